@@ -1,0 +1,163 @@
+// The Phong / Blinn-Phong light terms, written once for every precision variant.
+//
+//   I = ka*ia + sum_m att_m * (kd * max(N.L_m, 0) * id_m + ks * spec_m * is_m)
+//
+// Conventions shared with the CPU reference (src/reference.rs) and documented in docs/numerics.md:
+//   * normalize(0) = 0. A light exactly at P, or the eye exactly at P, gives a zero vector: N.L = 0, so
+//     that light contributes nothing; with V = 0, R.V = 0.
+//   * specular only where N.L > 0; x^0 = 1 including 0^0.
+//   * Blinn-Phong with L + V = 0: H = 0, so N.H = 0.
+//
+// Everything here is straight-line code (selects, no branches) -- see mathx.glsl for why.
+
+struct Surface {
+    gvec3 P;       // world position
+    rvec3 N;       // unit normal
+    rvec3 V;       // unit vector to the eye (0 if the eye is at P)
+    rvec3 Rv;      // V mirrored about N: R.V = L.Rv for R = reflect(-L, N)
+    real alpha;    // shininess
+    real zero_pow; // alpha == 0 ? 1 : 0, i.e. 0^alpha
+};
+
+// Per-pixel sums of the light terms before the material colours multiply them.
+struct Sums {
+    avec3 diffuse;  // sum att * max(N.L, 0) * id
+    avec3 specular; // sum att * spec * is
+};
+
+// Length-safe normalisation: scales by a power of two near 1/max|v_i| first (exact, integer ops only),
+// so lengths from 1e-38 to 3e38 neither underflow nor overflow. Returns 0 for the zero vector.
+vec3 safe_normalize_f32(vec3 v) {
+    float m = max(max(abs(v.x), abs(v.y)), abs(v.z));
+    int e = clamp(int(floatBitsToUint(m) >> 23), 1, 253);
+    vec3 u = v * uintBitsToFloat(uint(254 - e) << 23); // v * 2^(127 - e): max |u_i| in [1, 4)
+    float l2 = dot(u, u);
+    return m > 0.0 ? u * inversesqrt(l2) : vec3(0.0);
+}
+
+// Normalisation for vectors whose squared length cannot overflow (differences of coordinates within
+// +-2^62). Returns 0 when the squared length is 0 (the points coincide to within ~1e-19).
+vec3 normalize0_f32(vec3 v) {
+    float l2 = dot(v, v);
+    return l2 > 0.0 ? v * inversesqrt(l2) : vec3(0.0);
+}
+
+#if defined(PRECISION_F64)
+dvec3 safe_normalize_f64(dvec3 v) {
+    double m = max(max(abs(v.x), abs(v.y)), abs(v.z));
+    dvec3 u = v / max(m, 2.2250738585072014e-308LF);
+    double l2 = dot(u, u);
+    return m > 0.0LF ? u * inversesqrt(l2) : dvec3(0.0LF);
+}
+dvec3 normalize0_f64(dvec3 v) {
+    double l2 = dot(v, v);
+    return l2 > 0.0LF ? v * inversesqrt(l2) : dvec3(0.0LF);
+}
+#define safe_normalize safe_normalize_f64
+#define normalize0 normalize0_f64
+#define pow_1m pow_1m_f64
+#else
+#define safe_normalize safe_normalize_f32
+#define normalize0 normalize0_f32
+#define pow_1m pow_1m_f32
+#endif
+
+// The specular factor spec(L) for unit L (or L = 0), given n_dot_l = N.L. Model and accuracy are
+// specialisation constants: the unused paths are removed before code generation.
+real specular_factor(Surface s, rvec3 L, real n_dot_l) {
+    real base;   // R.V (Phong) or N.H (Blinn-Phong)
+    real t;      // 1 - base, computed without cancellation
+    if (BLINN) {
+        rvec3 h = L + s.V;
+        real h2 = dot(h, h);
+        rvec3 H = h2 > real(0.0) ? h * inversesqrt(h2) : rvec3(0.0);
+        base = dot(s.N, H);
+        rvec3 dh = s.N - H;
+        t = h2 > real(0.0) ? real(0.5) * dot(dh, dh) : real(1.0);
+    } else {
+        base = dot(L, s.Rv);
+        rvec3 dr = L - s.Rv;
+        t = real(0.5) * dot(dr, dr);
+    }
+    real p;
+    if (SPECULAR_MODE == 0) {
+        // fast: the driver's pow, with 0^0 = 1 restored (lavapipe returns pow(0, 0) = 0).
+        real x = max(base, real(0.0));
+#if defined(PRECISION_F64)
+        // GLSL has no f64 pow: the same evaluation as the accurate path, but from 1 - R.V.
+        p = pow_1m(real(1.0) - x, s.alpha, s.zero_pow);
+#else
+        p = x > real(0.0) ? pow(x, s.alpha) : s.zero_pow;
+#endif
+    } else if (SPECULAR_MODE == 2) {
+        // Schlick's rational approximation x / (alpha - alpha x + x) = x / (alpha t + x).
+        real x = max(base, real(0.0));
+        p = x > real(0.0) ? x / (s.alpha * t + x) : s.zero_pow;
+    } else {
+        // accurate: x^alpha = exp2(alpha * log2(1 - t)) with t = |L - Rv|^2 / 2 (or |N - H|^2 / 2).
+#if defined(PRECISION_F16)
+        p = real(pow_1m(float(t), float(s.alpha), float(s.zero_pow)));
+#else
+        p = pow_1m(t, s.alpha, s.zero_pow);
+#endif
+    }
+    return n_dot_l > real(0.0) ? p : real(0.0);
+}
+
+// Attenuation factors below FLUSH_LIMIT (2^-60) are flushed to zero. x86 without flush-to-zero spends
+// ~100 cycles on every denormal operation, which made a far-light scene 5x slower on lavapipe; with
+// att >= 2^-60 and exp2 flushed below 2^-60 (mathx.glsl), att * spec stays >= 2^-120, a normal number.
+// The dropped contribution is at most 2^-60 * |colour| per light (docs/numerics.md). f16 needs none:
+// lavapipe evaluates f16 in f32 registers, where an f16 denormal is a normal number.
+greal flush_att(greal att) {
+#if defined(PRECISION_F16)
+    return att;
+#else
+    return att < greal(FLUSH_LIMIT) ? greal(0.0) : att;
+#endif
+}
+
+// Unit vector from P towards a point light and the attenuation 1/(a d^2 + b d + c).
+// Returns L = 0 for a light exactly at P. The denominator is evaluated as (a d + b) d + c, which
+// never forms d^2 (it overflows only when the true denominator does, and then att = 0 is right).
+void point_geometry(gvec3 light_pos, gvec4 att_coef, gvec3 P, out rvec3 L, out greal att) {
+    gvec3 lv = light_pos - P;
+    greal d2 = dot(lv, lv);
+    greal inv = d2 > greal(0.0) ? inversesqrt(d2) : greal(0.0);
+#if defined(PRECISION_F16)
+    // f16: the unit direction is formed in f32 and only then rounded, so d^2 never meets f16's range.
+    L = rvec3(lv * inv);
+#else
+    L = lv * inv;
+#endif
+    if (ATTENUATION == 2) {
+        greal d = d2 * inv;
+        greal den = fma(fma(att_coef.x, d, att_coef.y), d, att_coef.z);
+        att = flush_att(min(greal(1.0) / den, GREAL_MAX));
+    } else {
+        att = att_coef.w; // 1 / c, computed on the host: no distance needed
+    }
+}
+
+void add_light(Surface s, rvec3 L, greal att, rvec3 id, rvec3 is, inout Sums acc) {
+    real n_dot_l = dot(s.N, L);
+#if defined(PRECISION_F16)
+    real att_r = real(min(att, 65504.0));
+#else
+    real att_r = att;
+#endif
+    real w = max(n_dot_l, real(0.0)) * att_r;
+    acc.diffuse += avec3(id * w);
+    if (SPECULAR) {
+        real ws = specular_factor(s, L, n_dot_l) * att_r;
+        acc.specular += avec3(is * ws);
+    }
+}
+
+// Smooth cone falloff of a spot light: 0 outside the outer cone, 1 inside the inner cone, smoothstep
+// between (in cos angle). axis is the unit direction the spot points along.
+greal spot_falloff(rvec3 L, gvec4 axis_outer, gvec4 cone) {
+    greal c = -dot(gvec3(L), axis_outer.xyz); // cos of the angle between the spot axis and P - light
+    greal x = clamp((c - axis_outer.w) * cone.y, greal(0.0), greal(1.0));
+    return x * x * (greal(3.0) - greal(2.0) * x);
+}

@@ -1,0 +1,52 @@
+// Arithmetic types for the three precision variants of the lighting kernel.
+//
+//   greal  geometry (positions, light vectors, distances, attenuation): f32, or f64 in the f64 variant.
+//   real   shading (dot products, specular power, colour products):     f16, f32 or f64.
+//
+// The f16 variant keeps geometry in f32 because positions and d^2 leave f16's range (65504) at
+// distances of about 256; it scales each light vector into a unit-sized f16 vector instead (see
+// phong.glsl). Accumulation is f32 in the f16 and f32 variants and f64 in the f64 variant.
+
+#if defined(PRECISION_F64)
+#define greal double
+#define gvec3 dvec3
+#define gvec4 dvec4
+#define real double
+#define rvec3 dvec3
+#define rvec4 dvec4
+#define areal double
+#define avec3 dvec3
+#define REAL_MAX 1.7976931348623157e308LF
+#define GREAL_MAX 1.7976931348623157e308LF
+#elif defined(PRECISION_F16)
+#extension GL_EXT_shader_explicit_arithmetic_types_float16 : require
+#define greal float
+#define gvec3 vec3
+#define gvec4 vec4
+#define real float16_t
+#define rvec3 f16vec3
+#define rvec4 f16vec4
+#define areal float
+#define avec3 vec3
+#define REAL_MAX float16_t(65504.0)
+#define GREAL_MAX 3.4028234663852886e38
+#else
+#define greal float
+#define gvec3 vec3
+#define gvec4 vec4
+#define real float
+#define rvec3 vec3
+#define rvec4 vec4
+#define areal float
+#define avec3 vec3
+#define REAL_MAX 3.4028234663852886e38
+#define GREAL_MAX 3.4028234663852886e38
+#endif
+
+// Largest coordinate magnitude of a G-buffer position, light position or eye (2^62). Differences of two
+// such coordinates stay below 2^63, so |d|^2 <= 3 * 2^126 never overflows f32. Pixels outside it are
+// background; the host rejects scenes outside it.
+#define COORD_LIMIT 4.611686018427388e18
+
+// Attenuation below this (2^-60) is flushed to zero (denormal guard, see phong.glsl).
+#define FLUSH_LIMIT 8.673617379884035e-19

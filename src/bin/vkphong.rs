@@ -1,0 +1,422 @@
+//! The `vkphong` command line: a thin layer over the library.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use vkphong::bench::{self, BenchConfig};
+use vkphong::engine::{Engine, ShadeOptions};
+use vkphong::gbuffer::GBuffer;
+use vkphong::gpu::{list_devices, DeviceOptions};
+use vkphong::io;
+use vkphong::metrics::{self, ErrorStats};
+use vkphong::shade::{explain, BufferEncoding, Precision, SceneTerms, SpecularAccuracy};
+use vkphong::Scene;
+
+#[derive(Parser)]
+#[command(name = "vkphong", version, about = "Vulkan compute-shader Phong shading of G-buffers")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List the Vulkan devices vkphong can use.
+    Devices,
+    /// Shade a G-buffer EXR with a scene JSON into a PNG or EXR.
+    Shade(ShadeArgs),
+    /// Shade with the GPU and the f64 CPU reference and compare them.
+    Validate(ValidateArgs),
+    /// Measure kernel throughput on the built-in synthetic G-buffer.
+    Bench(BenchArgs),
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum Backend {
+    Gpu,
+    Cpu,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum PngEncoding {
+    Srgb,
+    Linear,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum PrecisionArg {
+    F16,
+    F32,
+    F64,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum AccuracyArg {
+    Fast,
+    Accurate,
+    Schlick,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum GbufEncodingArg {
+    F32,
+    F16Normal,
+    OctNormal,
+    DepthOct,
+}
+
+#[derive(Args, Clone)]
+struct DeviceArgs {
+    /// Device index or name substring (see `vkphong devices`); overrides VKPHONG_DEVICE.
+    #[arg(long)]
+    device: Option<String>,
+}
+
+#[derive(Args, Clone)]
+struct KernelArgs {
+    /// Arithmetic precision of the kernel.
+    #[arg(long, value_enum, default_value = "f32")]
+    precision: PrecisionArg,
+    /// How x^alpha is evaluated.
+    #[arg(long = "specular-accuracy", value_enum, default_value = "accurate")]
+    specular_accuracy: AccuracyArg,
+    /// G-buffer encoding on the device.
+    #[arg(long = "gbuffer-encoding", value_enum, default_value = "f32")]
+    gbuffer_encoding: GbufEncodingArg,
+    /// Run the general kernel instead of one specialised to the scene.
+    #[arg(long)]
+    general: bool,
+}
+
+impl KernelArgs {
+    fn options(&self) -> ShadeOptions {
+        ShadeOptions {
+            precision: match self.precision {
+                PrecisionArg::F16 => Precision::F16,
+                PrecisionArg::F32 => Precision::F32,
+                PrecisionArg::F64 => Precision::F64,
+            },
+            accuracy: match self.specular_accuracy {
+                AccuracyArg::Fast => SpecularAccuracy::Fast,
+                AccuracyArg::Accurate => SpecularAccuracy::Accurate,
+                AccuracyArg::Schlick => SpecularAccuracy::Schlick,
+            },
+            encoding: match self.gbuffer_encoding {
+                GbufEncodingArg::F32 => BufferEncoding::F32,
+                GbufEncodingArg::F16Normal => BufferEncoding::F16Normal,
+                GbufEncodingArg::OctNormal => BufferEncoding::OctNormal,
+                GbufEncodingArg::DepthOct => BufferEncoding::DepthOct,
+            },
+            specialize: !self.general,
+            ..ShadeOptions::default()
+        }
+    }
+}
+
+#[derive(Args)]
+struct ShadeArgs {
+    /// G-buffer OpenEXR file (P.X/Y/Z, N.X/Y/Z, optional M; or Blender pass names).
+    #[arg(long)]
+    gbuffer: PathBuf,
+    /// Scene JSON file.
+    #[arg(long)]
+    scene: PathBuf,
+    /// Output file: .png (sRGB by default) or .exr (linear RGBA f32).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// gpu (Vulkan) or cpu (the f64 reference).
+    #[arg(long, value_enum, default_value = "gpu")]
+    backend: Backend,
+    /// PNG transfer encoding.
+    #[arg(long, value_enum, default_value = "srgb")]
+    encoding: PngEncoding,
+    /// Print which kernel variant was chosen and why.
+    #[arg(long)]
+    explain: bool,
+    #[command(flatten)]
+    kernel: KernelArgs,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+#[derive(Args)]
+struct ValidateArgs {
+    /// G-buffer OpenEXR file.
+    #[arg(long)]
+    gbuffer: PathBuf,
+    /// Scene JSON file.
+    #[arg(long)]
+    scene: PathBuf,
+    /// Largest accepted error relative to max(|ref|, 1).
+    #[arg(long, default_value_t = metrics::DEFAULT_TOLERANCE)]
+    tolerance: f64,
+    /// Print the figures as JSON.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    kernel: KernelArgs,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// G-buffer size, WIDTHxHEIGHT.
+    #[arg(long, default_value = "1920x1080")]
+    size: String,
+    /// Point-light counts, comma separated (each row adds the directional lights).
+    #[arg(long, default_value = "1,8,64,256")]
+    lights: String,
+    /// Directional lights per row.
+    #[arg(long, default_value_t = 1)]
+    directional: usize,
+    /// Timed runs per row (after one warm-up run).
+    #[arg(long, default_value_t = 5)]
+    repeat: usize,
+    /// Also time the plain baseline kernel and print the speedup.
+    #[arg(long)]
+    baseline: bool,
+    /// Also time a copy kernel that only reads the G-buffer and writes the output.
+    #[arg(long)]
+    roofline: bool,
+    /// Print every figure as JSON.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    kernel: KernelArgs,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+fn device_options(d: &DeviceArgs) -> DeviceOptions {
+    DeviceOptions {
+        selector: d.device.clone(),
+        ..Default::default()
+    }
+}
+
+fn load_inputs(gbuffer: &Path, scene: &Path) -> Result<(GBuffer, Scene)> {
+    let scene = io::read_scene(scene)?;
+    let g = io::exr::read_gbuffer(gbuffer)?;
+    g.check_materials(&scene, &gbuffer.display().to_string())?;
+    Ok((g, scene))
+}
+
+enum OutFormat {
+    Png,
+    Exr,
+}
+
+fn out_format(path: &Path) -> Result<OutFormat> {
+    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("png") => Ok(OutFormat::Png),
+        Some("exr") => Ok(OutFormat::Exr),
+        _ => bail!("{}: output: unsupported extension (use .png or .exr)", path.display()),
+    }
+}
+
+fn reference_pixels(g: &GBuffer, scene: &Scene) -> Vec<[f32; 4]> {
+    vkphong::reference::shade(g, scene)
+        .into_iter()
+        .map(|p| p.map(|v| v as f32))
+        .collect()
+}
+
+fn cmd_shade(a: &ShadeArgs) -> Result<()> {
+    let format = out_format(&a.output)?;
+    let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
+    let opts = a.kernel.options();
+    let t = std::time::Instant::now();
+    let (pixels, how) = match a.backend {
+        Backend::Cpu => (reference_pixels(&g, &scene), "the f64 CPU reference".to_string()),
+        Backend::Gpu => {
+            let mut engine = Engine::new(&device_options(&a.device))?;
+            if a.explain {
+                let terms = if opts.specialize { SceneTerms::of(&scene) } else { SceneTerms::general() };
+                print!("{}", explain(&scene, terms, opts.precision, opts.accuracy));
+            }
+            let out = engine.shade(&g, &scene, &opts)?;
+            let tm = out.timings;
+            (
+                out.pixels,
+                format!(
+                    "{} (kernel {:.2} ms, upload {:.2} ms, readback {:.2} ms)",
+                    engine.device().info().name,
+                    tm.kernel_ms,
+                    tm.upload_ms,
+                    tm.readback_ms
+                ),
+            )
+        }
+    };
+    match format {
+        OutFormat::Png => io::png::write(
+            &a.output,
+            g.width,
+            g.height,
+            &pixels,
+            match a.encoding {
+                PngEncoding::Srgb => io::png::Encoding::Srgb,
+                PngEncoding::Linear => io::png::Encoding::Linear,
+            },
+        )?,
+        OutFormat::Exr => io::exr::write_rgba(&a.output, g.width, g.height, &pixels)?,
+    }
+    println!(
+        "shaded {}x{} ({} background pixels) in {:.0} ms on {how} -> {}",
+        g.width,
+        g.height,
+        g.background_count(),
+        t.elapsed().as_secs_f64() * 1e3,
+        a.output.display()
+    );
+    Ok(())
+}
+
+fn print_stats(s: &ErrorStats, tolerance: f64) {
+    println!("{:<34} {:>14}", "metric", "value");
+    println!("{:<34} {:>14}", "pixels (covered)", format!("{} ({})", s.pixels, s.covered));
+    println!("{:<34} {:>14.3e}", "max abs error", s.max_abs);
+    println!("{:<34} {:>14.3e}", "max error / max(|ref|, 1)", s.max_rel);
+    println!("{:<34} {:>14.3e}", "RMSE", s.rmse);
+    println!("{:<34} {:>14.1}", "max ULP (f32, |ref| >= 2^-126)", s.max_ulp);
+    println!("{:<34} {:>13.4}%", "8-bit sRGB pixels differing", s.srgb8_diff_share * 100.0);
+    println!("{:<34} {:>14}", "8-bit sRGB max difference", s.srgb8_max_diff);
+    println!("{:<34} {:>14}", "non-finite values", s.non_finite);
+    println!("{:<34} {:>14}", "coverage mismatches", s.coverage_mismatch);
+    println!("{:<34} {:>14.3e}", "tolerance (max rel)", tolerance);
+}
+
+fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
+    let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
+    let mut engine = Engine::new(&device_options(&a.device))?;
+    let out = engine.shade(&g, &scene, &a.kernel.options())?;
+    let reference = vkphong::reference::shade(&g, &scene);
+    let stats = metrics::compare(&out.pixels, &reference);
+    let pass = stats.passes(a.tolerance);
+    if a.json {
+        let v = serde_json::json!({
+            "device": engine.device().info().name,
+            "background_pixels": g.background_count(),
+            "tolerance": a.tolerance,
+            "pass": pass,
+            "stats": stats,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!("device: {}", engine.device().info().name);
+        println!("background pixels: {}", g.background_count());
+        print_stats(&stats, a.tolerance);
+        println!("{}", if pass { "PASS" } else { "FAIL" });
+    }
+    Ok(pass)
+}
+
+fn parse_size(s: &str) -> Result<[u32; 2]> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--size: expected WIDTHxHEIGHT, got {s:?}"))?;
+    let w: u32 = w.trim().parse().with_context(|| format!("--size: bad width {w:?}"))?;
+    let h: u32 = h.trim().parse().with_context(|| format!("--size: bad height {h:?}"))?;
+    vkphong::gbuffer::check_size(w, h, "--size")?;
+    Ok([w, h])
+}
+
+fn cmd_bench(a: &BenchArgs) -> Result<()> {
+    let size = parse_size(&a.size)?;
+    let lights = a
+        .lights
+        .split(',')
+        .map(|s| s.trim().parse::<usize>().with_context(|| format!("--lights: bad count {s:?}")))
+        .collect::<Result<Vec<_>>>()?;
+    let mut engine = Engine::new(&device_options(&a.device))?;
+    let cfg = BenchConfig {
+        size,
+        lights,
+        directional: a.directional,
+        repeat: a.repeat,
+        options: a.kernel.options(),
+        baseline: a.baseline,
+        roofline: a.roofline,
+    };
+    let quiet = a.json;
+    let report = bench::run(&mut engine, &cfg, &mut |line| {
+        if !quiet {
+            eprintln!("  {line}");
+        }
+    })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!("device: {} ({})", report.device, report.driver);
+    println!(
+        "G-buffer {}x{}, variant {}, median of {} runs after a warm-up",
+        size[0], size[1], report.variant, report.repeat
+    );
+    println!(
+        "{:>7} {:>4} {:>10} {:>9} {:>9} {:>9} {:>7} {:>9} {:>11} {:>9} {:>8} {:>8}",
+        "points", "dirs", "kernel ms", "upload", "readback", "total", "xfer%", "Mpix/s", "Mevals/s", "base ms", "speedup", "/copy"
+    );
+    for r in &report.rows {
+        let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
+        println!(
+            "{:>7} {:>4} {:>10.2} {:>9.2} {:>9.2} {:>9.2} {:>7.1} {:>9.1} {:>11.1} {:>9} {:>8} {:>8}",
+            r.point_lights,
+            r.directional_lights,
+            r.kernel_ms,
+            r.upload_ms,
+            r.readback_ms,
+            r.total_ms,
+            r.transfer_share * 100.0,
+            r.mpixels_per_s,
+            r.mevals_per_s,
+            opt(r.baseline_kernel_ms, 2),
+            opt(r.baseline_speedup, 2),
+            opt(r.ratio_to_copy, 2),
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    std::panic::set_hook(Box::new(|info| {
+        eprintln!("vkphong: internal error: {info}");
+    }));
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Devices => (|| {
+            let devices = list_devices()?;
+            if devices.is_empty() {
+                return Err(vkphong::Error::NoDevice(String::new()).into());
+            }
+            for d in devices {
+                println!(
+                    "{}: {} [{}] Vulkan {} ({}), f16 {}, f64 {}",
+                    d.index,
+                    d.name,
+                    d.kind.name(),
+                    d.api_version,
+                    d.driver,
+                    if d.supported.shader_float16 { "yes" } else { "no" },
+                    if d.supported.shader_float64 { "yes" } else { "no" },
+                );
+            }
+            Ok(true)
+        })(),
+        Command::Shade(a) => cmd_shade(a).map(|_| true),
+        Command::Validate(a) => cmd_validate(a),
+        Command::Bench(a) => cmd_bench(a).map(|_| true),
+    };
+    match result {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(1),
+        Err(e) => {
+            eprintln!("vkphong: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

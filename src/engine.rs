@@ -1,0 +1,543 @@
+//! The self-contained path: vkphong owns the device, uploads a host G-buffer, shades it and reads the
+//! image back. A thin layer over [`LightingPass`]: it adds buffers, submission and timing.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Instant;
+
+use ash::vk;
+use glam::DMat4;
+
+use crate::error::{Error, Result};
+use crate::gbuffer::GBuffer;
+use crate::gpu::{Buffer, Commands, Device, DeviceOptions, Location, TexelView, Timestamps};
+use crate::model::Scene;
+use crate::shade::layout::{self, BufferEncoding};
+use crate::shade::{
+    BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc, OutputKind, OutputTarget,
+    Precision, SpecularAccuracy,
+};
+
+/// Options of one [`Engine::shade`] call.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShadeOptions {
+    /// Arithmetic precision.
+    pub precision: Precision,
+    /// Specular evaluation.
+    pub accuracy: SpecularAccuracy,
+    /// G-buffer encoding on the device.
+    pub encoding: BufferEncoding,
+    /// Specialise to the scene (false runs the general kernel).
+    pub specialize: bool,
+    /// World-to-clip transform used to encode depth for [`BufferEncoding::DepthOct`] (its inverse
+    /// reconstructs positions). `None` picks one that frames the G-buffer from the eye.
+    pub view_proj: Option<DMat4>,
+    /// Most pixels shaded per band (upload, dispatch, readback); `None` picks one from the device's
+    /// limits and a 256 MiB memory budget.
+    pub max_band_pixels: Option<u64>,
+}
+
+impl Default for ShadeOptions {
+    fn default() -> Self {
+        ShadeOptions {
+            precision: Precision::F32,
+            accuracy: SpecularAccuracy::Accurate,
+            encoding: BufferEncoding::F32,
+            specialize: true,
+            view_proj: None,
+            max_band_pixels: None,
+        }
+    }
+}
+
+/// Times of one shade call, in milliseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Timings {
+    /// Host time encoding and writing the G-buffer into device memory (plus staging copies).
+    pub upload_ms: f64,
+    /// GPU time of the lighting dispatches (timestamp queries), summed over bands.
+    pub kernel_ms: f64,
+    /// Host time reading the result back (plus the device-to-host copy).
+    pub readback_ms: f64,
+    /// Wall time of the whole call.
+    pub total_ms: f64,
+    /// Host time spent compiling pipelines (0 once cached).
+    pub compile_ms: f64,
+}
+
+/// The result of [`Engine::shade`].
+#[derive(Clone, Debug)]
+pub struct Shaded {
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+    /// Row-major linear RGB + coverage.
+    pub pixels: Vec<[f32; 4]>,
+    /// Timing breakdown.
+    pub timings: Timings,
+    /// Background pixels (coverage 0).
+    pub background: usize,
+    /// Bands the G-buffer was split into.
+    pub bands: usize,
+    /// Light chunks per band.
+    pub chunks: usize,
+    /// Dispatches in total.
+    pub dispatches: usize,
+}
+
+/// Device buffers for one band, reused while the band size allows.
+struct BandBuffers {
+    pos_view: TexelView,
+    nrm_view: Option<TexelView>,
+    position: Buffer,
+    normal: Buffer,
+    output: Buffer,
+    staging: Option<Buffer>,
+    readback: Option<Buffer>,
+    pixels: u64,
+}
+
+/// The self-contained engine: owns a device, a queue and lighting passes.
+pub struct Engine {
+    buffers: Option<(BufferEncoding, BandBuffers)>,
+    passes: HashMap<LightingPassDesc, LightingPass>,
+    timestamps: Option<Timestamps>,
+    commands: Commands,
+    device: Arc<Device>,
+}
+
+/// A band of the image: rows `y0..y0 + rows`, columns `x0..x0 + cols`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Band {
+    pub x0: u32,
+    pub y0: u32,
+    pub cols: u32,
+    pub rows: u32,
+}
+
+/// Splits a `width` x `height` image into bands of at most `max_pixels` (whole rows where possible).
+pub(crate) fn plan_bands(width: u32, height: u32, max_pixels: u64) -> Vec<Band> {
+    let max_pixels = max_pixels.max(1);
+    let mut out = Vec::new();
+    if width as u64 <= max_pixels {
+        let rows = (max_pixels / width as u64).max(1) as u32;
+        let mut y = 0;
+        while y < height {
+            let r = rows.min(height - y);
+            out.push(Band {
+                x0: 0,
+                y0: y,
+                cols: width,
+                rows: r,
+            });
+            y += r;
+        }
+    } else {
+        let cols = max_pixels as u32;
+        for y in 0..height {
+            let mut x = 0;
+            while x < width {
+                let c = cols.min(width - x);
+                out.push(Band {
+                    x0: x,
+                    y0: y,
+                    cols: c,
+                    rows: 1,
+                });
+                x += c;
+            }
+        }
+    }
+    out
+}
+
+/// A view-projection that frames the covered positions of `g` from `eye` (for depth encoding).
+pub fn framing_view_proj(g: &GBuffer, eye: glam::DVec3) -> DMat4 {
+    let (lo, hi) = g.bounds().unwrap_or(([-1.0; 3], [1.0; 3]));
+    let lo = glam::DVec3::from_array(lo.map(|v| v as f64));
+    let hi = glam::DVec3::from_array(hi.map(|v| v as f64));
+    let center = (lo + hi) * 0.5;
+    let radius = ((hi - lo).length() * 0.5).max(1e-6);
+    let mut dir = center - eye;
+    if dir.length_squared() == 0.0 {
+        dir = glam::DVec3::NEG_Z;
+    }
+    let dist = dir.length();
+    let up = if dir.normalize().cross(glam::DVec3::Z).length_squared() < 1e-12 {
+        glam::DVec3::Y
+    } else {
+        glam::DVec3::Z
+    };
+    let view = DMat4::look_at_rh(eye, eye + dir, up);
+    let near = (dist - radius).max(dist * 1e-3).max(1e-6);
+    let far = dist + radius * 1.01 + near;
+    let fov = (2.0 * (radius / dist.max(radius * 1.0001)).asin()).clamp(0.01, 3.0);
+    DMat4::perspective_rh(fov * 1.1, 1.0, near, far) * view
+}
+
+impl Engine {
+    /// Creates a device with `options` and an engine on it.
+    pub fn new(options: &DeviceOptions) -> Result<Self> {
+        Self::with_device(Device::new(options)?)
+    }
+
+    /// An engine on an existing vkphong-created device (it needs the device's own queue).
+    pub fn with_device(device: Arc<Device>) -> Result<Self> {
+        if !device.owns_queue() {
+            return Err(Error::Usage(
+                "Engine needs a device created by vkphong; embed with LightingPass on a host device".into(),
+            ));
+        }
+        Ok(Engine {
+            buffers: None,
+            passes: HashMap::new(),
+            timestamps: Timestamps::new(&device, 2)?,
+            commands: Commands::new(&device, "vkphong engine")?,
+            device,
+        })
+    }
+
+    /// The device.
+    pub fn device(&self) -> &Arc<Device> {
+        &self.device
+    }
+
+    fn pass(&mut self, desc: LightingPassDesc) -> Result<&mut LightingPass> {
+        if !self.passes.contains_key(&desc) {
+            let pass = LightingPass::new(&self.device, desc)?;
+            self.passes.insert(desc, pass);
+        }
+        self.passes
+            .get_mut(&desc)
+            .ok_or_else(|| Error::Usage("lighting pass cache".into()))
+    }
+
+    /// The pass description `shade` uses for `opts`.
+    pub fn desc_for(opts: &ShadeOptions) -> LightingPassDesc {
+        LightingPassDesc {
+            precision: opts.precision,
+            accuracy: opts.accuracy,
+            input: InputKind::Buffers(opts.encoding),
+            output: OutputKind::Buffer,
+            frames_in_flight: 1,
+            specialize: opts.specialize,
+        }
+    }
+
+    /// Compiles every pipeline `scene` needs under `opts` (so later timings exclude compilation).
+    pub fn prepare(&mut self, scene: &Scene, opts: &ShadeOptions) -> Result<usize> {
+        self.pass(Self::desc_for(opts))?.prepare(scene)
+    }
+
+    fn band_budget(&self, opts: &ShadeOptions) -> u64 {
+        let limits = &self.device.info().limits;
+        let per_binding = (limits.max_storage_range / 16).max(1);
+        let per_memory = (256u64 << 20) / (opts.encoding.bytes_per_pixel() + 16);
+        opts.max_band_pixels
+            .unwrap_or(u64::MAX)
+            .min(per_binding)
+            .min(per_memory)
+            .max(1)
+    }
+
+    fn ensure_buffers(&mut self, encoding: BufferEncoding, pixels: u64) -> Result<()> {
+        if let Some((e, b)) = &self.buffers {
+            if *e == encoding && b.pixels >= pixels {
+                return Ok(());
+            }
+        }
+        self.buffers = None;
+        let unified = self.device.info().limits.unified_memory;
+        let storage = vk::BufferUsageFlags::STORAGE_BUFFER;
+        let texel = vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER;
+        let (sp, sn) = encoding.strides();
+        let (dev_loc, in_usage, out_usage) = if unified {
+            (Location::Upload, texel, storage)
+        } else {
+            (
+                Location::Device,
+                texel | vk::BufferUsageFlags::TRANSFER_DST,
+                storage | vk::BufferUsageFlags::TRANSFER_SRC,
+            )
+        };
+        let d = &self.device;
+        let position = Buffer::new(d, "vkphong gbuffer positions", pixels * sp, in_usage, dev_loc)?;
+        let normal = Buffer::new(d, "vkphong gbuffer normals", (pixels * sn).max(16), in_usage, dev_loc)?;
+        let output = Buffer::new(
+            d,
+            "vkphong output",
+            pixels * 16,
+            out_usage,
+            if unified { Location::Readback } else { Location::Device },
+        )?;
+        let (staging, readback) = if unified {
+            (None, None)
+        } else {
+            (
+                Some(Buffer::new(
+                    d,
+                    "vkphong staging",
+                    pixels * (sp + sn),
+                    vk::BufferUsageFlags::TRANSFER_SRC,
+                    Location::Upload,
+                )?),
+                Some(Buffer::new(
+                    d,
+                    "vkphong readback",
+                    pixels * 16,
+                    vk::BufferUsageFlags::TRANSFER_DST,
+                    Location::Readback,
+                )?),
+            )
+        };
+        let (pf, nf) = encoding.formats();
+        let pos_view = TexelView::new(d, "vkphong gbuffer position texels", position.raw(), pf, 0, pixels * sp)?;
+        let nrm_view = match nf {
+            Some(f) => Some(TexelView::new(d, "vkphong gbuffer normal texels", normal.raw(), f, 0, pixels * sn)?),
+            None => None,
+        };
+        self.buffers = Some((
+            encoding,
+            BandBuffers {
+                pos_view,
+                nrm_view,
+                position,
+                normal,
+                output,
+                staging,
+                readback,
+                pixels,
+            },
+        ));
+        Ok(())
+    }
+
+    /// Shades `g` under `scene` and returns the image. Large G-buffers are shaded in bands; any light
+    /// count up to [`crate::model::MAX_LIGHTS`] is shaded in chunks.
+    pub fn shade(&mut self, g: &GBuffer, scene: &Scene, opts: &ShadeOptions) -> Result<Shaded> {
+        let t_total = Instant::now();
+        g.check_layout("<gbuffer>")?;
+        scene.validate("<scene>")?;
+        g.check_materials(scene, "<gbuffer>")?;
+        let desc = Self::desc_for(opts);
+        let t_compile = Instant::now();
+        let compiled = self.pass(desc)?.prepare(scene)?;
+        let compile_ms = if compiled > 0 { t_compile.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
+
+        let view_proj = match opts.encoding {
+            BufferEncoding::DepthOct => Some(opts.view_proj.unwrap_or_else(|| framing_view_proj(g, scene.resolved().eye))),
+            _ => None,
+        };
+        let inv_view_proj = view_proj.map(|m| m.inverse());
+        let bands = plan_bands(g.width, g.height, self.band_budget(opts));
+        let max_band = bands.iter().map(|b| b.cols as u64 * b.rows as u64).max().unwrap_or(1);
+        self.ensure_buffers(opts.encoding, max_band)?;
+
+        let mut pixels = vec![[0.0f32; 4]; g.len()];
+        let mut timings = Timings {
+            compile_ms,
+            ..Default::default()
+        };
+        let (mut chunks, mut dispatches) = (0, 0);
+        let (sp, sn) = opts.encoding.strides();
+        for band in &bands {
+            let n = band.cols as u64 * band.rows as u64;
+            // Upload.
+            let t_up = Instant::now();
+            let sub = if band.cols == g.width {
+                None
+            } else {
+                Some(sub_gbuffer(g, band))
+            };
+            let (src, rows) = match &sub {
+                Some(s) => (s, 0..1),
+                None => (g, band.y0..band.y0 + band.rows),
+            };
+            let (pos_bytes, nrm_bytes) = layout::encode_gbuffer(src, rows, opts.encoding, view_proj);
+            let Some((_, bufs)) = self.buffers.as_mut() else {
+                return Err(Error::Usage("band buffers missing".into()));
+            };
+            match bufs.staging.as_mut() {
+                None => {
+                    bufs.position.write(0, &pos_bytes)?;
+                    if sn > 0 {
+                        bufs.normal.write(0, &nrm_bytes)?;
+                    }
+                }
+                Some(st) => {
+                    st.write(0, &pos_bytes)?;
+                    st.write(pos_bytes.len() as u64, &nrm_bytes)?;
+                }
+            }
+            timings.upload_ms += t_up.elapsed().as_secs_f64() * 1e3;
+
+            let cmd = self.commands.begin()?;
+            let raw = self.device.raw();
+            let pos_view = bufs.pos_view.raw();
+            let nrm_view = bufs.nrm_view.as_ref().map(|v| v.raw());
+            let out_range = BufferRange {
+                buffer: bufs.output.raw(),
+                offset: 0,
+                range: n * 16,
+            };
+            let mut wait = None;
+            if let Some(st) = &bufs.staging {
+                let c0 = [vk::BufferCopy {
+                    src_offset: 0,
+                    dst_offset: 0,
+                    size: n * sp,
+                }];
+                // SAFETY: `cmd` is recording; both buffers are large enough for the band.
+                unsafe { raw.cmd_copy_buffer(cmd, st.raw(), bufs.position.raw(), &c0) };
+                if sn > 0 {
+                    let c1 = [vk::BufferCopy {
+                        src_offset: n * sp,
+                        dst_offset: 0,
+                        size: n * sn,
+                    }];
+                    // SAFETY: as above.
+                    unsafe { raw.cmd_copy_buffer(cmd, st.raw(), bufs.normal.raw(), &c1) };
+                }
+                wait = Some((vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_WRITE));
+            }
+            if let Some(ts) = &self.timestamps {
+                ts.reset(cmd);
+                ts.write(cmd, 0);
+            }
+            let inputs = FrameInputs {
+                frame: 0,
+                scene,
+                gbuffer: GBufferInput::Buffers {
+                    position: pos_view,
+                    normal: nrm_view,
+                },
+                output: OutputTarget::Buffer(out_range),
+                extent: [band.cols, band.rows],
+                origin: [band.x0, band.y0],
+                base_index: 0,
+                row_stride: band.cols,
+                full_extent: [g.width, g.height],
+                inv_view_proj,
+                wait,
+            };
+            let pass = self
+                .passes
+                .get_mut(&desc)
+                .ok_or_else(|| Error::Usage("lighting pass missing".into()))?;
+            let info = pass.record(cmd, &inputs)?;
+            chunks = info.chunks;
+            dispatches += info.dispatches;
+            if let Some(ts) = &self.timestamps {
+                ts.write(cmd, 1);
+            }
+            let host_barrier = |dst_stage, dst_access| {
+                let b = [vk::MemoryBarrier::default()
+                    .src_access_mask(vk::AccessFlags::SHADER_WRITE)
+                    .dst_access_mask(dst_access)];
+                // SAFETY: `cmd` is recording.
+                unsafe {
+                    raw.cmd_pipeline_barrier(
+                        cmd,
+                        vk::PipelineStageFlags::COMPUTE_SHADER,
+                        dst_stage,
+                        vk::DependencyFlags::empty(),
+                        &b,
+                        &[],
+                        &[],
+                    )
+                };
+            };
+            if let Some(rb) = &bufs.readback {
+                host_barrier(vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_READ);
+                let c = [vk::BufferCopy {
+                    src_offset: 0,
+                    dst_offset: 0,
+                    size: n * 16,
+                }];
+                // SAFETY: both buffers hold the band's output.
+                unsafe { raw.cmd_copy_buffer(cmd, bufs.output.raw(), rb.raw(), &c) };
+                let b = [vk::MemoryBarrier::default()
+                    .src_access_mask(vk::AccessFlags::TRANSFER_WRITE)
+                    .dst_access_mask(vk::AccessFlags::HOST_READ)];
+                // SAFETY: `cmd` is recording.
+                unsafe {
+                    raw.cmd_pipeline_barrier(
+                        cmd,
+                        vk::PipelineStageFlags::TRANSFER,
+                        vk::PipelineStageFlags::HOST,
+                        vk::DependencyFlags::empty(),
+                        &b,
+                        &[],
+                        &[],
+                    )
+                };
+            } else {
+                host_barrier(vk::PipelineStageFlags::HOST, vk::AccessFlags::HOST_READ);
+            }
+            self.commands.submit_and_wait("the lighting pass")?;
+            if let Some(ts) = &self.timestamps {
+                let t = ts.read_ns(2)?;
+                timings.kernel_ms += (t[1] - t[0]) * 1e-6;
+            }
+
+            // Readback.
+            let t_rb = Instant::now();
+            let Some((_, bufs)) = self.buffers.as_ref() else {
+                return Err(Error::Usage("band buffers missing".into()));
+            };
+            let src = bufs.readback.as_ref().unwrap_or(&bufs.output);
+            let bytes = src
+                .mapped()
+                .ok_or_else(|| Error::Usage("the output buffer is not host visible".into()))?;
+            let texels: &[[f32; 4]] = bytemuck::cast_slice(&bytes[..(n * 16) as usize]);
+            for r in 0..band.rows {
+                let dst = (band.y0 + r) as usize * g.width as usize + band.x0 as usize;
+                let s = (r * band.cols) as usize;
+                pixels[dst..dst + band.cols as usize].copy_from_slice(&texels[s..s + band.cols as usize]);
+            }
+            timings.readback_ms += t_rb.elapsed().as_secs_f64() * 1e3;
+        }
+        timings.total_ms = t_total.elapsed().as_secs_f64() * 1e3 - compile_ms;
+        let background = pixels.iter().filter(|p| p[3] == 0.0).count();
+        Ok(Shaded {
+            width: g.width,
+            height: g.height,
+            pixels,
+            timings,
+            background,
+            bands: bands.len(),
+            chunks,
+            dispatches,
+        })
+    }
+}
+
+fn sub_gbuffer(g: &GBuffer, b: &Band) -> GBuffer {
+    let start = b.y0 as usize * g.width as usize + b.x0 as usize;
+    let end = start + b.cols as usize;
+    GBuffer {
+        width: b.cols,
+        height: 1,
+        position: g.position[start..end].to_vec(),
+        normal: g.normal[start..end].to_vec(),
+        material: g.material[start..end].to_vec(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bands_cover_the_image() {
+        let b = plan_bands(1920, 1080, 1920 * 100);
+        assert_eq!(b.len(), 11);
+        assert_eq!(b.iter().map(|b| b.rows).sum::<u32>(), 1080);
+        let b = plan_bands(1000, 3, 300);
+        assert_eq!(b.len(), 12);
+        assert!(b.iter().all(|b| b.rows == 1 && b.cols <= 300));
+        let covered: u64 = b.iter().map(|b| b.cols as u64).sum();
+        assert_eq!(covered, 3000);
+    }
+}

@@ -1,0 +1,844 @@
+//! The Vulkan device vkphong works on: either created headless by vkphong (no surface or window
+//! extensions) or borrowed from a host renderer ([`Device::from_host`]).
+//!
+//! Field order is drop order: the allocator goes before the device, the device before the debug
+//! messenger, the messenger before the instance.
+
+use std::ffi::{c_void, CStr, CString};
+use std::mem::ManuallyDrop;
+use std::sync::{Arc, Mutex};
+
+use ash::vk;
+use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
+
+use crate::error::{Error, Result, VkContext};
+
+/// The Khronos validation layer.
+const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
+
+/// How to pick and set up the device vkphong creates.
+#[derive(Clone, Debug, Default)]
+pub struct DeviceOptions {
+    /// `index` (as listed by [`list_devices`]) or a case-insensitive name substring. `None` reads
+    /// `VKPHONG_DEVICE`, and without it picks discrete GPU, then integrated, then virtual, then CPU.
+    pub selector: Option<String>,
+    /// Enable the Khronos validation layer. `None` reads `VKPHONG_VALIDATION=1`.
+    pub validation: Option<bool>,
+    /// With validation on, also enable synchronization validation.
+    pub synchronization_validation: bool,
+}
+
+/// Kind of physical device, in the order vkphong prefers them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum DeviceKind {
+    /// A discrete GPU.
+    Discrete,
+    /// An integrated GPU.
+    Integrated,
+    /// A virtual GPU.
+    Virtual,
+    /// A CPU implementation such as lavapipe.
+    Cpu,
+    /// Anything else.
+    Other,
+}
+
+impl DeviceKind {
+    fn from_vk(t: vk::PhysicalDeviceType) -> Self {
+        match t {
+            vk::PhysicalDeviceType::DISCRETE_GPU => DeviceKind::Discrete,
+            vk::PhysicalDeviceType::INTEGRATED_GPU => DeviceKind::Integrated,
+            vk::PhysicalDeviceType::VIRTUAL_GPU => DeviceKind::Virtual,
+            vk::PhysicalDeviceType::CPU => DeviceKind::Cpu,
+            _ => DeviceKind::Other,
+        }
+    }
+
+    /// A short lowercase name.
+    pub fn name(self) -> &'static str {
+        match self {
+            DeviceKind::Discrete => "discrete GPU",
+            DeviceKind::Integrated => "integrated GPU",
+            DeviceKind::Virtual => "virtual GPU",
+            DeviceKind::Cpu => "CPU",
+            DeviceKind::Other => "other",
+        }
+    }
+}
+
+/// Limits of the device that shape how vkphong splits work.
+#[derive(Clone, Debug)]
+pub struct DeviceLimits {
+    /// maxComputeWorkGroupCount.
+    pub max_workgroups: [u32; 3],
+    /// maxStorageBufferRange.
+    pub max_storage_range: u64,
+    /// maxUniformBufferRange.
+    pub max_uniform_range: u64,
+    /// minUniformBufferOffsetAlignment.
+    pub uniform_align: u64,
+    /// minStorageBufferOffsetAlignment.
+    pub storage_align: u64,
+    /// maxImageDimension2D.
+    pub max_image_dimension: u32,
+    /// Nanoseconds per timestamp tick.
+    pub timestamp_period: f64,
+    /// Whether the chosen queue family writes timestamps.
+    pub timestamps: bool,
+    /// Size of the largest device-local heap.
+    pub device_heap: u64,
+    /// True when device-local memory is also host visible (CPU drivers, integrated GPUs with UMA):
+    /// uploads then write the device buffers directly.
+    pub unified_memory: bool,
+}
+
+/// Which optional features the device has enabled.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EnabledFeatures {
+    /// `shaderFloat16` (Vulkan 1.2): needed by the f16 precision variant.
+    pub shader_float16: bool,
+    /// `shaderFloat64`: needed by the f64 precision variant.
+    pub shader_float64: bool,
+}
+
+/// What a device is.
+#[derive(Clone, Debug)]
+pub struct DeviceInfo {
+    /// Index in enumeration order.
+    pub index: usize,
+    /// Device name, for example `llvmpipe (LLVM 15.0.6, 256 bits)`.
+    pub name: String,
+    /// Kind.
+    pub kind: DeviceKind,
+    /// Vulkan version the device supports, as `major.minor.patch`.
+    pub api_version: String,
+    /// Driver name and info.
+    pub driver: String,
+    /// Limits.
+    pub limits: DeviceLimits,
+    /// Optional features in use.
+    pub features: EnabledFeatures,
+    /// Features the physical device supports (what `features` could be).
+    pub supported: EnabledFeatures,
+}
+
+/// The features and extensions vkphong's kernels need, for a host that creates its own device.
+#[derive(Clone, Debug)]
+pub struct RequiredDeviceFeatures {
+    /// Minimum Vulkan API version (the kernels are SPIR-V 1.5).
+    pub api_version: u32,
+    /// Device extensions: none.
+    pub extensions: Vec<&'static CStr>,
+    /// Features the f16 variant needs on top: `shaderFloat16`.
+    pub for_f16: EnabledFeatures,
+    /// Features the f64 variant needs on top: `shaderFloat64`.
+    pub for_f64: EnabledFeatures,
+}
+
+/// What a host must enable on its device before it creates it (see [`Device::from_host`]). The f32
+/// kernels need nothing beyond Vulkan 1.2 core.
+pub fn required_device_features() -> RequiredDeviceFeatures {
+    RequiredDeviceFeatures {
+        api_version: vk::API_VERSION_1_2,
+        extensions: Vec::new(),
+        for_f16: EnabledFeatures {
+            shader_float16: true,
+            shader_float64: false,
+        },
+        for_f64: EnabledFeatures {
+            shader_float16: false,
+            shader_float64: true,
+        },
+    }
+}
+
+/// Validation-layer messages of severity warning or error, collected by the debug messenger.
+#[derive(Debug, Default)]
+pub struct ValidationLog {
+    messages: Mutex<Vec<String>>,
+}
+
+impl ValidationLog {
+    /// Everything recorded so far.
+    pub fn messages(&self) -> Vec<String> {
+        self.messages.lock().map(|m| m.clone()).unwrap_or_default()
+    }
+
+    /// Forgets what was recorded.
+    pub fn clear(&self) {
+        if let Ok(mut m) = self.messages.lock() {
+            m.clear();
+        }
+    }
+
+    fn push(&self, msg: String) {
+        if let Ok(mut m) = self.messages.lock() {
+            m.push(msg);
+        }
+    }
+}
+
+/// The debug-utils messenger callback. It records and prints warnings and errors.
+///
+/// # Safety
+/// Called by the validation layer with a valid callback-data pointer and the `ValidationLog` pointer
+/// vkphong registered, which outlives the messenger.
+unsafe extern "system" fn debug_callback(
+    severity: vk::DebugUtilsMessageSeverityFlagsEXT,
+    _types: vk::DebugUtilsMessageTypeFlagsEXT,
+    data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
+    user: *mut c_void,
+) -> vk::Bool32 {
+    if !severity.intersects(
+        vk::DebugUtilsMessageSeverityFlagsEXT::WARNING | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+    ) || data.is_null()
+        || user.is_null()
+    {
+        return vk::FALSE;
+    }
+    // SAFETY: the layer passes a valid callback-data struct for the duration of the call.
+    let data = unsafe { &*data };
+    let text = if data.p_message.is_null() {
+        String::from("(no message)")
+    } else {
+        // SAFETY: p_message is a NUL-terminated string owned by the layer for the call.
+        unsafe { CStr::from_ptr(data.p_message) }.to_string_lossy().into_owned()
+    };
+    let level = if severity.contains(vk::DebugUtilsMessageSeverityFlagsEXT::ERROR) {
+        "error"
+    } else {
+        "warning"
+    };
+    let msg = format!("validation {level}: {text}");
+    eprintln!("vkphong: {msg}");
+    // SAFETY: `user` is the ValidationLog pointer registered with the messenger; the Device keeps the
+    // Arc alive until after the messenger is destroyed.
+    let log = unsafe { &*(user as *const ValidationLog) };
+    log.push(msg);
+    vk::FALSE
+}
+
+struct Messenger {
+    loader: ash::ext::debug_utils::Instance,
+    raw: vk::DebugUtilsMessengerEXT,
+}
+
+/// Parts that exist only when vkphong created the instance and device itself.
+struct Owned {
+    queue: Mutex<vk::Queue>,
+    messenger: Option<Messenger>,
+    _entry: ash::Entry,
+}
+
+/// A Vulkan device with its allocator. Shared by everything built on it through `Arc<Device>`.
+///
+/// `Device` is `Send + Sync`: its queue is behind a mutex, and the allocator is `Arc<Mutex<_>>`.
+pub struct Device {
+    allocator: ManuallyDrop<Arc<Mutex<Allocator>>>,
+    raw: ash::Device,
+    debug_utils: Option<ash::ext::debug_utils::Device>,
+    owned: Option<Owned>,
+    instance: ash::Instance,
+    physical: vk::PhysicalDevice,
+    queue_family: u32,
+    info: DeviceInfo,
+    validation: Option<Arc<ValidationLog>>,
+}
+
+impl std::fmt::Debug for Device {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Device").field("info", &self.info).finish_non_exhaustive()
+    }
+}
+
+fn env_flag(name: &str) -> bool {
+    std::env::var(name).is_ok_and(|v| v == "1" || v.eq_ignore_ascii_case("true"))
+}
+
+fn load_entry() -> Result<ash::Entry> {
+    // SAFETY: loading the system Vulkan loader; ash keeps the library alive inside Entry.
+    unsafe { ash::Entry::load() }.map_err(|e| Error::Loader(e.to_string()))
+}
+
+fn version_string(v: u32) -> String {
+    format!(
+        "{}.{}.{}",
+        vk::api_version_major(v),
+        vk::api_version_minor(v),
+        vk::api_version_patch(v)
+    )
+}
+
+fn cstr_field(bytes: &[std::ffi::c_char]) -> String {
+    let bytes: Vec<u8> = bytes.iter().take_while(|&&c| c != 0).map(|&c| c as u8).collect();
+    String::from_utf8_lossy(&bytes).into_owned()
+}
+
+/// Picks the queue family: graphics + compute if there is one (the raster pass needs graphics), else
+/// any compute family.
+fn pick_queue_family(instance: &ash::Instance, pd: vk::PhysicalDevice) -> Option<(u32, bool)> {
+    // SAFETY: `pd` was enumerated from `instance`.
+    let families = unsafe { instance.get_physical_device_queue_family_properties(pd) };
+    let score = |f: &vk::QueueFamilyProperties| {
+        let c = f.queue_flags.contains(vk::QueueFlags::COMPUTE);
+        let g = f.queue_flags.contains(vk::QueueFlags::GRAPHICS);
+        match (c, g) {
+            (true, true) => 2,
+            (true, false) => 1,
+            _ => 0,
+        }
+    };
+    families
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| score(f) > 0)
+        .max_by_key(|(_, f)| score(f))
+        .map(|(i, f)| (i as u32, f.timestamp_valid_bits > 0))
+}
+
+fn describe(
+    instance: &ash::Instance,
+    pd: vk::PhysicalDevice,
+    index: usize,
+    enabled: EnabledFeatures,
+    timestamps: bool,
+) -> DeviceInfo {
+    let mut driver = vk::PhysicalDeviceDriverProperties::default();
+    let mut props2 = vk::PhysicalDeviceProperties2::default().push_next(&mut driver);
+    // SAFETY: `pd` belongs to `instance`; the chain holds valid structs (Vulkan 1.1+).
+    unsafe { instance.get_physical_device_properties2(pd, &mut props2) };
+    let props = props2.properties;
+    let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
+    let mut f2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut f12);
+    // SAFETY: as above.
+    unsafe { instance.get_physical_device_features2(pd, &mut f2) };
+    let shader_float64 = f2.features.shader_float64 == vk::TRUE;
+    let supported = EnabledFeatures {
+        shader_float16: f12.shader_float16 == vk::TRUE,
+        shader_float64,
+    };
+    // SAFETY: as above.
+    let mem = unsafe { instance.get_physical_device_memory_properties(pd) };
+    let mut device_heap = 0;
+    let mut unified = false;
+    for t in &mem.memory_types[..mem.memory_type_count as usize] {
+        if t.property_flags.contains(vk::MemoryPropertyFlags::DEVICE_LOCAL) {
+            let heap = mem.memory_heaps[t.heap_index as usize].size;
+            device_heap = device_heap.max(heap);
+            if t.property_flags.contains(vk::MemoryPropertyFlags::HOST_VISIBLE | vk::MemoryPropertyFlags::HOST_COHERENT) {
+                unified = true;
+            }
+        }
+    }
+    let l = props.limits;
+    DeviceInfo {
+        index,
+        name: cstr_field(&props.device_name),
+        kind: DeviceKind::from_vk(props.device_type),
+        api_version: version_string(props.api_version),
+        driver: format!("{} {}", cstr_field(&driver.driver_name), cstr_field(&driver.driver_info))
+            .trim()
+            .to_string(),
+        limits: DeviceLimits {
+            max_workgroups: l.max_compute_work_group_count,
+            max_storage_range: l.max_storage_buffer_range as u64,
+            max_uniform_range: l.max_uniform_buffer_range as u64,
+            uniform_align: l.min_uniform_buffer_offset_alignment,
+            storage_align: l.min_storage_buffer_offset_alignment,
+            max_image_dimension: l.max_image_dimension2_d,
+            timestamp_period: l.timestamp_period as f64,
+            timestamps: timestamps && (l.timestamp_compute_and_graphics == vk::TRUE),
+            device_heap,
+            unified_memory: unified && props.device_type != vk::PhysicalDeviceType::DISCRETE_GPU,
+        },
+        features: enabled,
+        supported,
+    }
+}
+
+/// Lists the Vulkan devices vkphong can use (API 1.2 or later, with a compute queue).
+pub fn list_devices() -> Result<Vec<DeviceInfo>> {
+    let entry = load_entry()?;
+    let instance = create_instance(&entry, false, false)?.0;
+    let result = enumerate(&instance);
+    // SAFETY: no objects were created from this instance.
+    unsafe { instance.destroy_instance(None) };
+    Ok(result?.into_iter().map(|(_, info, _)| info).collect())
+}
+
+fn enumerate(instance: &ash::Instance) -> Result<Vec<(vk::PhysicalDevice, DeviceInfo, u32)>> {
+    // SAFETY: valid instance.
+    let pds = unsafe { instance.enumerate_physical_devices() }.vk_context("vkEnumeratePhysicalDevices")?;
+    let mut out = Vec::new();
+    for (i, pd) in pds.into_iter().enumerate() {
+        // SAFETY: enumerated from this instance.
+        let props = unsafe { instance.get_physical_device_properties(pd) };
+        if props.api_version < vk::API_VERSION_1_2 {
+            continue;
+        }
+        let Some((family, timestamps)) = pick_queue_family(instance, pd) else {
+            continue;
+        };
+        out.push((pd, describe(instance, pd, i, EnabledFeatures::default(), timestamps), family));
+    }
+    Ok(out)
+}
+
+fn create_instance(entry: &ash::Entry, validation: bool, sync_validation: bool) -> Result<(ash::Instance, bool)> {
+    // SAFETY: plain queries of the loader.
+    let layers = unsafe { entry.enumerate_instance_layer_properties() }.unwrap_or_default();
+    if validation && !layers.iter().any(|l| l.layer_name_as_c_str() == Ok(VALIDATION_LAYER)) {
+        return Err(Error::MissingFeature {
+            device: "the Vulkan loader".into(),
+            feature: "the validation layer VK_LAYER_KHRONOS_validation (apt-get install vulkan-validationlayers)".into(),
+        });
+    }
+    // SAFETY: as above.
+    let exts = unsafe { entry.enumerate_instance_extension_properties(None) }.unwrap_or_default();
+    let has_ext = |name: &CStr| exts.iter().any(|e| e.extension_name_as_c_str() == Ok(name));
+    let debug_utils = has_ext(ash::ext::debug_utils::NAME);
+    let mut ext_names = Vec::new();
+    if debug_utils {
+        ext_names.push(ash::ext::debug_utils::NAME.as_ptr());
+    }
+    let mut flags = vk::InstanceCreateFlags::empty();
+    if has_ext(ash::khr::portability_enumeration::NAME) {
+        ext_names.push(ash::khr::portability_enumeration::NAME.as_ptr());
+        flags |= vk::InstanceCreateFlags::ENUMERATE_PORTABILITY_KHR;
+    }
+    let layer_names = if validation { vec![VALIDATION_LAYER.as_ptr()] } else { Vec::new() };
+    let app_name = c"vkphong";
+    let app = vk::ApplicationInfo::default()
+        .application_name(app_name)
+        .engine_name(app_name)
+        .application_version(1)
+        .api_version(vk::API_VERSION_1_2);
+    let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
+    let mut features = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+    let mut info = vk::InstanceCreateInfo::default()
+        .application_info(&app)
+        .enabled_layer_names(&layer_names)
+        .enabled_extension_names(&ext_names)
+        .flags(flags);
+    if validation && sync_validation {
+        info = info.push_next(&mut features);
+    }
+    // SAFETY: every pointer in `info` refers to locals that outlive the call.
+    let instance = unsafe { entry.create_instance(&info, None) }.map_err(|r| match r {
+        vk::Result::ERROR_INCOMPATIBLE_DRIVER => Error::NoDevice(" (no Vulkan 1.2 driver is installed)".into()),
+        r => Error::vk("vkCreateInstance", r),
+    })?;
+    Ok((instance, debug_utils))
+}
+
+fn select<'a>(
+    candidates: &'a [(vk::PhysicalDevice, DeviceInfo, u32)],
+    selector: Option<&str>,
+) -> Result<&'a (vk::PhysicalDevice, DeviceInfo, u32)> {
+    if candidates.is_empty() {
+        return Err(Error::NoDevice(String::new()));
+    }
+    match selector.map(str::trim).filter(|s| !s.is_empty()) {
+        None => Ok(candidates
+            .iter()
+            .min_by_key(|(_, info, _)| (info.kind, info.index))
+            .unwrap_or(&candidates[0])),
+        Some(sel) => {
+            if let Ok(i) = sel.parse::<usize>() {
+                return candidates.iter().find(|c| c.1.index == i).ok_or_else(|| {
+                    Error::NoDevice(format!(" with index {i} (`vkphong devices` lists them)"))
+                });
+            }
+            let lower = sel.to_lowercase();
+            candidates
+                .iter()
+                .find(|c| c.1.name.to_lowercase().contains(&lower))
+                .ok_or_else(|| Error::NoDevice(format!(" matching {sel:?} (`vkphong devices` lists them)")))
+        }
+    }
+}
+
+impl Device {
+    /// Creates a headless instance and device (no surface or window extensions).
+    pub fn new(options: &DeviceOptions) -> Result<Arc<Device>> {
+        let validation = options.validation.unwrap_or_else(|| env_flag("VKPHONG_VALIDATION"));
+        let entry = load_entry()?;
+        let (instance, debug_utils_ext) = create_instance(&entry, validation, options.synchronization_validation)?;
+        // From here on, the instance must be destroyed on error.
+        match Self::with_instance(entry, instance.clone(), debug_utils_ext, validation, options) {
+            Ok(d) => Ok(d),
+            Err(e) => {
+                // SAFETY: nothing created from the instance survived the failed setup.
+                unsafe { instance.destroy_instance(None) };
+                Err(e)
+            }
+        }
+    }
+
+    fn with_instance(
+        entry: ash::Entry,
+        instance: ash::Instance,
+        debug_utils_ext: bool,
+        validation: bool,
+        options: &DeviceOptions,
+    ) -> Result<Arc<Device>> {
+        let log = validation.then(|| Arc::new(ValidationLog::default()));
+        let messenger = match (&log, debug_utils_ext) {
+            (Some(log), true) => {
+                let loader = ash::ext::debug_utils::Instance::new(&entry, &instance);
+                let info = vk::DebugUtilsMessengerCreateInfoEXT::default()
+                    .message_severity(
+                        vk::DebugUtilsMessageSeverityFlagsEXT::WARNING | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+                    )
+                    .message_type(
+                        vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
+                            | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
+                            | vk::DebugUtilsMessageTypeFlagsEXT::PERFORMANCE,
+                    )
+                    .pfn_user_callback(Some(debug_callback))
+                    .user_data(Arc::as_ptr(log) as *mut c_void);
+                // SAFETY: the callback and user data stay valid until the messenger is destroyed in Drop.
+                let raw = unsafe { loader.create_debug_utils_messenger(&info, None) }
+                    .vk_context("vkCreateDebugUtilsMessengerEXT")?;
+                Some(Messenger { loader, raw })
+            }
+            _ => None,
+        };
+        let destroy_messenger = |m: &Option<Messenger>| {
+            if let Some(m) = m {
+                // SAFETY: created above, not yet destroyed.
+                unsafe { m.loader.destroy_debug_utils_messenger(m.raw, None) };
+            }
+        };
+
+        let env_selector = std::env::var("VKPHONG_DEVICE").ok();
+        let selector = options.selector.as_deref().or(env_selector.as_deref());
+        let candidates = match enumerate(&instance) {
+            Ok(c) => c,
+            Err(e) => {
+                destroy_messenger(&messenger);
+                return Err(e);
+            }
+        };
+        let (pd, info, family) = match select(&candidates, selector) {
+            Ok(c) => c.clone(),
+            Err(e) => {
+                destroy_messenger(&messenger);
+                return Err(e);
+            }
+        };
+
+        let enabled = info.supported;
+        let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(enabled.shader_float16);
+        let core = vk::PhysicalDeviceFeatures::default().shader_float64(enabled.shader_float64);
+        let priorities = [1.0f32];
+        let queue_info = [vk::DeviceQueueCreateInfo::default()
+            .queue_family_index(family)
+            .queue_priorities(&priorities)];
+        let device_info = vk::DeviceCreateInfo::default()
+            .queue_create_infos(&queue_info)
+            .enabled_features(&core)
+            .push_next(&mut f12);
+        // SAFETY: `pd` comes from `instance`; the create info points at locals that outlive the call.
+        let raw = match unsafe { instance.create_device(pd, &device_info, None) } {
+            Ok(d) => d,
+            Err(r) => {
+                destroy_messenger(&messenger);
+                return Err(Error::vk("vkCreateDevice", r));
+            }
+        };
+        // SAFETY: the family was requested with one queue.
+        let queue = unsafe { raw.get_device_queue(family, 0) };
+        let allocator = match Allocator::new(&AllocatorCreateDesc {
+            instance: instance.clone(),
+            device: raw.clone(),
+            physical_device: pd,
+            debug_settings: Default::default(),
+            buffer_device_address: false,
+            allocation_sizes: Default::default(),
+        }) {
+            Ok(a) => a,
+            Err(e) => {
+                // SAFETY: the device has no objects yet.
+                unsafe { raw.destroy_device(None) };
+                destroy_messenger(&messenger);
+                return Err(Error::Vulkan {
+                    what: format!("creating the memory allocator: {e}"),
+                    result: vk::Result::ERROR_INITIALIZATION_FAILED,
+                });
+            }
+        };
+        let debug_utils = debug_utils_ext.then(|| ash::ext::debug_utils::Device::new(&instance, &raw));
+        let mut info = describe(&instance, pd, info.index, enabled, info.limits.timestamps);
+        info.features = enabled;
+        Ok(Arc::new(Device {
+            allocator: ManuallyDrop::new(Arc::new(Mutex::new(allocator))),
+            raw,
+            debug_utils,
+            owned: Some(Owned {
+                queue: Mutex::new(queue),
+                messenger,
+                _entry: entry,
+            }),
+            instance,
+            physical: pd,
+            queue_family: family,
+            info,
+            validation: log,
+        }))
+    }
+
+    /// Wraps a host renderer's device. vkphong never touches a queue of it.
+    ///
+    /// `enabled` states which optional features the host enabled when it created `device`; kernels
+    /// that need a feature it lacks fail with [`Error::MissingFeature`]. With `allocator = None`
+    /// vkphong creates its own allocator on the host's device.
+    ///
+    /// # Safety
+    /// `instance`, `physical` and `device` must be valid, related handles; `device` must have been
+    /// created with at least Vulkan 1.2 and a queue of `queue_family`, and must outlive the returned
+    /// `Device` and everything built on it. `enabled` must describe the device truthfully.
+    pub unsafe fn from_host(
+        instance: ash::Instance,
+        physical: vk::PhysicalDevice,
+        device: ash::Device,
+        queue_family: u32,
+        enabled: EnabledFeatures,
+        allocator: Option<Arc<Mutex<Allocator>>>,
+    ) -> Result<Arc<Device>> {
+        // SAFETY: the caller guarantees the handles are valid.
+        let props = unsafe { instance.get_physical_device_properties(physical) };
+        let name = cstr_field(&props.device_name);
+        if props.api_version < vk::API_VERSION_1_2 {
+            return Err(Error::MissingFeature {
+                device: name,
+                feature: "Vulkan 1.2".into(),
+            });
+        }
+        // SAFETY: as above.
+        let families = unsafe { instance.get_physical_device_queue_family_properties(physical) };
+        let family = families.get(queue_family as usize).ok_or_else(|| {
+            Error::Usage(format!("queue family {queue_family} does not exist on {name}"))
+        })?;
+        if !family.queue_flags.contains(vk::QueueFlags::COMPUTE) {
+            return Err(Error::MissingFeature {
+                device: name,
+                feature: format!("compute on queue family {queue_family}"),
+            });
+        }
+        let allocator = match allocator {
+            Some(a) => a,
+            None => Arc::new(Mutex::new(
+                Allocator::new(&AllocatorCreateDesc {
+                    instance: instance.clone(),
+                    device: device.clone(),
+                    physical_device: physical,
+                    debug_settings: Default::default(),
+                    buffer_device_address: false,
+                    allocation_sizes: Default::default(),
+                })
+                .map_err(|e| Error::Vulkan {
+                    what: format!("creating the memory allocator: {e}"),
+                    result: vk::Result::ERROR_INITIALIZATION_FAILED,
+                })?,
+            )),
+        };
+        let info = describe(&instance, physical, 0, enabled, family.timestamp_valid_bits > 0);
+        Ok(Arc::new(Device {
+            allocator: ManuallyDrop::new(allocator),
+            raw: device,
+            debug_utils: None,
+            owned: None,
+            instance,
+            physical,
+            queue_family,
+            info,
+            validation: None,
+        }))
+    }
+
+    /// The ash device.
+    pub fn raw(&self) -> &ash::Device {
+        &self.raw
+    }
+
+    /// The ash instance.
+    pub fn instance(&self) -> &ash::Instance {
+        &self.instance
+    }
+
+    /// The physical device.
+    pub fn physical(&self) -> vk::PhysicalDevice {
+        self.physical
+    }
+
+    /// The queue family vkphong records for.
+    pub fn queue_family(&self) -> u32 {
+        self.queue_family
+    }
+
+    /// Device name, kind, limits and features.
+    pub fn info(&self) -> &DeviceInfo {
+        &self.info
+    }
+
+    /// The memory allocator (shared with the host when it supplied one).
+    pub fn allocator(&self) -> &Arc<Mutex<Allocator>> {
+        &self.allocator
+    }
+
+    /// The validation messages recorded so far (empty without validation).
+    pub fn validation_messages(&self) -> Vec<String> {
+        self.validation.as_ref().map(|l| l.messages()).unwrap_or_default()
+    }
+
+    /// Forgets recorded validation messages.
+    pub fn clear_validation_messages(&self) {
+        if let Some(l) = &self.validation {
+            l.clear();
+        }
+    }
+
+    /// True when vkphong's validation messenger is active.
+    pub fn validation_enabled(&self) -> bool {
+        self.validation.is_some()
+    }
+
+    /// True when vkphong created the device (and owns a queue on it).
+    pub fn owns_queue(&self) -> bool {
+        self.owned.is_some()
+    }
+
+    /// Fails with [`Error::MissingFeature`] unless every feature in `need` is enabled.
+    pub fn require(&self, need: EnabledFeatures) -> Result<()> {
+        let have = self.info.features;
+        let missing = |name: &str| Error::MissingFeature {
+            device: self.info.name.clone(),
+            feature: format!("{name} (enable it when creating the device)"),
+        };
+        if need.shader_float16 && !have.shader_float16 {
+            return Err(missing("shaderFloat16"));
+        }
+        if need.shader_float64 && !have.shader_float64 {
+            return Err(missing("shaderFloat64"));
+        }
+        Ok(())
+    }
+
+    /// Gives a Vulkan object a debug name, so validation messages name it. No-op without debug utils.
+    pub fn set_name<H: vk::Handle>(&self, handle: H, name: &str) {
+        let Some(du) = &self.debug_utils else { return };
+        let Ok(cname) = CString::new(name) else { return };
+        let info = vk::DebugUtilsObjectNameInfoEXT::default()
+            .object_handle(handle)
+            .object_name(&cname);
+        // SAFETY: `handle` is a live object of this device; naming has no other effect.
+        let _ = unsafe { du.set_debug_utils_object_name(&info) };
+    }
+
+    /// Submits `cmd` on vkphong's own queue and waits for it (self-contained path only).
+    pub fn submit_and_wait(&self, cmd: vk::CommandBuffer, what: &str) -> Result<()> {
+        let owned = self
+            .owned
+            .as_ref()
+            .ok_or_else(|| Error::Usage("a host device: vkphong does not submit to the host's queues".into()))?;
+        // SAFETY: a plain fence create.
+        let fence = unsafe { self.raw.create_fence(&vk::FenceCreateInfo::default(), None) }
+            .vk_context("vkCreateFence")?;
+        let cmds = [cmd];
+        let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
+        let result = (|| {
+            let queue = owned
+                .queue
+                .lock()
+                .map_err(|_| Error::Usage("the queue mutex was poisoned".into()))?;
+            // SAFETY: `cmd` is a recorded primary command buffer of this device; the queue is
+            // externally synchronised by the mutex.
+            unsafe { self.raw.queue_submit(*queue, &submit, fence) }.vk_context(&format!("vkQueueSubmit ({what})"))?;
+            drop(queue);
+            // SAFETY: the fence was just submitted.
+            unsafe { self.raw.wait_for_fences(&[fence], true, u64::MAX) }.vk_context(&format!("waiting for {what}"))
+        })();
+        // SAFETY: the fence is signalled (or the submit failed); no pending use remains.
+        unsafe { self.raw.destroy_fence(fence, None) };
+        result
+    }
+
+    /// Waits until the device is idle.
+    pub fn wait_idle(&self) -> Result<()> {
+        // SAFETY: valid device; the caller's objects stay alive.
+        unsafe { self.raw.device_wait_idle() }.vk_context("vkDeviceWaitIdle")
+    }
+}
+
+impl Drop for Device {
+    fn drop(&mut self) {
+        // SAFETY: this drops vkphong's reference to the allocator, before the device it allocates
+        // from goes away; it is never used again.
+        unsafe { ManuallyDrop::drop(&mut self.allocator) };
+        if let Some(owned) = self.owned.take() {
+            // SAFETY: vkphong created this device and instance; every object built on it holds an
+            // Arc<Device>, so none is left. Waiting for idle first makes destruction safe.
+            unsafe {
+                let _ = self.raw.device_wait_idle();
+            }
+            // SAFETY: as above.
+            unsafe { self.raw.destroy_device(None) };
+            if let Some(m) = &owned.messenger {
+                // SAFETY: created by this Device; the instance is still alive.
+                unsafe { m.loader.destroy_debug_utils_messenger(m.raw, None) };
+            }
+            // SAFETY: all children of the instance are gone.
+            unsafe { self.instance.destroy_instance(None) };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fake(kind: DeviceKind, index: usize, name: &str) -> (vk::PhysicalDevice, DeviceInfo, u32) {
+        (
+            vk::PhysicalDevice::null(),
+            DeviceInfo {
+                index,
+                name: name.into(),
+                kind,
+                api_version: "1.3.0".into(),
+                driver: String::new(),
+                limits: DeviceLimits {
+                    max_workgroups: [65535; 3],
+                    max_storage_range: 1 << 27,
+                    max_uniform_range: 65536,
+                    uniform_align: 16,
+                    storage_align: 16,
+                    max_image_dimension: 16384,
+                    timestamp_period: 1.0,
+                    timestamps: true,
+                    device_heap: 1 << 31,
+                    unified_memory: true,
+                },
+                features: EnabledFeatures::default(),
+                supported: EnabledFeatures::default(),
+            },
+            0,
+        )
+    }
+
+    #[test]
+    fn prefers_discrete_then_integrated_then_cpu() {
+        let c = vec![
+            fake(DeviceKind::Cpu, 0, "llvmpipe"),
+            fake(DeviceKind::Integrated, 1, "Intel UHD"),
+            fake(DeviceKind::Discrete, 2, "NVIDIA H100"),
+        ];
+        assert_eq!(select(&c, None).unwrap().1.index, 2);
+        assert_eq!(select(&c[..2], None).unwrap().1.index, 1);
+        assert_eq!(select(&c, Some("0")).unwrap().1.name, "llvmpipe");
+        assert_eq!(select(&c, Some("nvidia")).unwrap().1.index, 2);
+        let e = select(&c, Some("radeon")).unwrap_err().to_string();
+        assert!(e.contains("radeon") && e.contains("mesa-vulkan-drivers"), "{e}");
+        assert!(select(&[], None).is_err());
+    }
+}

@@ -1,0 +1,14 @@
+//! Vulkan plumbing: the device and its allocator, buffers and images, pipelines, command submission.
+
+mod commands;
+mod context;
+mod memory;
+mod pipeline;
+
+pub use commands::{Commands, Timestamps};
+pub use context::{
+    list_devices, required_device_features, Device, DeviceInfo, DeviceKind, DeviceLimits, DeviceOptions,
+    EnabledFeatures, RequiredDeviceFeatures, ValidationLog,
+};
+pub use memory::{Buffer, Image, Location, TexelView};
+pub use pipeline::{ComputePipeline, PipelineCache, ShaderModule, SpecData};

@@ -1,0 +1,210 @@
+//! Shader modules, compute pipelines with specialisation constants, and the on-disk pipeline cache.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use ash::vk;
+
+use super::Device;
+use crate::error::{Error, Result, VkContext};
+
+/// A `VkShaderModule`.
+pub struct ShaderModule {
+    raw: vk::ShaderModule,
+    device: Arc<Device>,
+}
+
+impl ShaderModule {
+    /// Creates a module from embedded SPIR-V bytes.
+    pub fn new(device: &Arc<Device>, name: &str, spirv: &[u8]) -> Result<Self> {
+        let words = ash::util::read_spv(&mut std::io::Cursor::new(spirv))
+            .map_err(|e| Error::Usage(format!("shader {name}: invalid SPIR-V: {e}")))?;
+        let info = vk::ShaderModuleCreateInfo::default().code(&words);
+        // SAFETY: `words` is SPIR-V produced and validated at build time.
+        let raw = unsafe { device.raw().create_shader_module(&info, None) }
+            .map_err(|r| Error::vk(format!("creating shader module {name}"), r))?;
+        device.set_name(raw, name);
+        Ok(ShaderModule {
+            raw,
+            device: device.clone(),
+        })
+    }
+
+    /// The handle.
+    pub fn raw(&self) -> vk::ShaderModule {
+        self.raw
+    }
+}
+
+impl Drop for ShaderModule {
+    fn drop(&mut self) {
+        // SAFETY: pipelines created from the module do not need it any more.
+        unsafe { self.device.raw().destroy_shader_module(self.raw, None) };
+    }
+}
+
+/// Specialisation-constant values, all 32-bit (ints, uints and bools alike).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Hash)]
+pub struct SpecData {
+    entries: Vec<(u32, u32)>,
+}
+
+impl SpecData {
+    /// Sets constant `id` to `value`.
+    pub fn set(mut self, id: u32, value: u32) -> Self {
+        self.entries.retain(|(i, _)| *i != id);
+        self.entries.push((id, value));
+        self
+    }
+
+    /// Sets a boolean constant.
+    pub fn set_bool(self, id: u32, value: bool) -> Self {
+        self.set(id, value as u32)
+    }
+
+    /// The (id, value) pairs.
+    pub fn entries(&self) -> &[(u32, u32)] {
+        &self.entries
+    }
+}
+
+/// A `VkPipelineCache`, loaded from and saved to disk so that later runs skip driver compilation where
+/// the driver supports it.
+pub struct PipelineCache {
+    raw: vk::PipelineCache,
+    path: Option<PathBuf>,
+    device: Arc<Device>,
+}
+
+fn cache_dir() -> Option<PathBuf> {
+    if let Some(d) = std::env::var_os("VKPHONG_CACHE_DIR") {
+        return Some(PathBuf::from(d));
+    }
+    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
+        return Some(PathBuf::from(d).join("vkphong"));
+    }
+    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache").join("vkphong"))
+}
+
+impl PipelineCache {
+    /// Opens the cache for this device. With `persistent`, existing data is loaded from the cache
+    /// directory (`VKPHONG_CACHE_DIR`, else `$XDG_CACHE_HOME/vkphong`, else `~/.cache/vkphong`) when
+    /// its header matches the device.
+    pub fn new(device: &Arc<Device>, persistent: bool) -> Result<Self> {
+        // SAFETY: valid handles.
+        let props = unsafe { device.instance().get_physical_device_properties(device.physical()) };
+        let uuid: String = props.pipeline_cache_uuid.iter().map(|b| format!("{b:02x}")).collect();
+        let path = persistent
+            .then(cache_dir)
+            .flatten()
+            .map(|d| d.join(format!("pipelines-{:04x}-{:04x}-{uuid}.bin", props.vendor_id, props.device_id)));
+        let mut initial = path
+            .as_ref()
+            .and_then(|p| std::fs::read(p).ok())
+            .unwrap_or_default();
+        // Header (Vulkan spec, "Pipeline Cache Header"): length, version, vendor, device, uuid.
+        let header_ok = initial.len() >= 32 && {
+            let u32_at = |o: usize| u32::from_le_bytes([initial[o], initial[o + 1], initial[o + 2], initial[o + 3]]);
+            u32_at(4) == 1
+                && u32_at(8) == props.vendor_id
+                && u32_at(12) == props.device_id
+                && initial[16..32] == props.pipeline_cache_uuid
+        };
+        if !header_ok {
+            initial.clear();
+        }
+        let info = vk::PipelineCacheCreateInfo::default().initial_data(&initial);
+        // SAFETY: the initial data was checked against this device's cache header.
+        let raw = unsafe { device.raw().create_pipeline_cache(&info, None) }.vk_context("vkCreatePipelineCache")?;
+        Ok(PipelineCache {
+            raw,
+            path,
+            device: device.clone(),
+        })
+    }
+
+    /// The handle.
+    pub fn raw(&self) -> vk::PipelineCache {
+        self.raw
+    }
+
+    /// Writes the cache to disk (atomically: temporary file, then rename). Errors are ignored: the cache
+    /// is an optimisation.
+    pub fn save(&self) {
+        let Some(path) = &self.path else { return };
+        // SAFETY: valid cache.
+        let Ok(data) = (unsafe { self.device.raw().get_pipeline_cache_data(self.raw) }) else {
+            return;
+        };
+        if let Some(dir) = path.parent() {
+            let _ = std::fs::create_dir_all(dir);
+        }
+        let _ = crate::io::write_atomic(path, &data);
+    }
+}
+
+impl Drop for PipelineCache {
+    fn drop(&mut self) {
+        self.save();
+        // SAFETY: no pipeline creation is in flight.
+        unsafe { self.device.raw().destroy_pipeline_cache(self.raw, None) };
+    }
+}
+
+/// A compute pipeline.
+pub struct ComputePipeline {
+    raw: vk::Pipeline,
+    device: Arc<Device>,
+}
+
+impl ComputePipeline {
+    /// Creates a compute pipeline from `module`'s `main` with the given specialisation constants.
+    pub fn new(
+        device: &Arc<Device>,
+        name: &str,
+        module: &ShaderModule,
+        layout: vk::PipelineLayout,
+        spec: &SpecData,
+        cache: Option<&PipelineCache>,
+    ) -> Result<Self> {
+        let entries: Vec<vk::SpecializationMapEntry> = spec
+            .entries()
+            .iter()
+            .enumerate()
+            .map(|(i, (id, _))| vk::SpecializationMapEntry {
+                constant_id: *id,
+                offset: (i * 4) as u32,
+                size: 4,
+            })
+            .collect();
+        let data: Vec<u8> = spec.entries().iter().flat_map(|(_, v)| v.to_le_bytes()).collect();
+        let spec_info = vk::SpecializationInfo::default().map_entries(&entries).data(&data);
+        let stage = vk::PipelineShaderStageCreateInfo::default()
+            .stage(vk::ShaderStageFlags::COMPUTE)
+            .module(module.raw())
+            .name(c"main")
+            .specialization_info(&spec_info);
+        let info = [vk::ComputePipelineCreateInfo::default().stage(stage).layout(layout)];
+        let cache = cache.map_or(vk::PipelineCache::null(), |c| c.raw());
+        // SAFETY: module, layout and cache belong to this device; the info points at live locals.
+        let raw = unsafe { device.raw().create_compute_pipelines(cache, &info, None) }
+            .map_err(|(_, r)| Error::vk(format!("creating compute pipeline {name}"), r))?[0];
+        device.set_name(raw, name);
+        Ok(ComputePipeline {
+            raw,
+            device: device.clone(),
+        })
+    }
+
+    /// The handle.
+    pub fn raw(&self) -> vk::Pipeline {
+        self.raw
+    }
+}
+
+impl Drop for ComputePipeline {
+    fn drop(&mut self) {
+        // SAFETY: the owner guarantees no command buffer using the pipeline is pending.
+        unsafe { self.device.raw().destroy_pipeline(self.raw, None) };
+    }
+}

@@ -1,0 +1,266 @@
+//! OpenEXR G-buffers and images.
+//!
+//! A G-buffer file holds `P.X P.Y P.Z` (world position), `N.X N.Y N.Z` (normal) and optionally `M`
+//! (material index as a float holding an integer; 0 when absent). Blender's multilayer pass names are
+//! accepted too: `<layer>.Position.X/Y/Z`, `<layer>.Normal.X/Y/Z` and `<layer>.IndexMA.X`.
+
+use std::collections::HashMap;
+use std::io::Cursor;
+use std::path::Path;
+
+use ::exr::prelude::*;
+
+use crate::error::{Error as VkError, Result};
+use crate::gbuffer::{check_size, is_background, GBuffer};
+
+/// Most channels a G-buffer file may declare (hostile files declare thousands).
+pub const MAX_CHANNELS: usize = 256;
+
+fn bad(path: &Path, field: &str, msg: impl Into<String>) -> VkError {
+    VkError::input(path.display().to_string(), field, msg)
+}
+
+fn exr_error(path: &Path, e: ::exr::error::Error) -> VkError {
+    match e {
+        ::exr::error::Error::Io(io) if io.kind() == std::io::ErrorKind::NotFound => VkError::io(path, io),
+        ::exr::error::Error::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            bad(path, "file", "truncated OpenEXR file")
+        }
+        other => bad(path, "file", format!("not a valid OpenEXR file: {other}")),
+    }
+}
+
+/// One channel's samples as f32, with its sample count.
+fn samples_f32(s: &FlatSamples) -> Vec<f32> {
+    match s {
+        FlatSamples::F16(v) => v.iter().map(|h| h.to_f32()).collect(),
+        FlatSamples::F32(v) => v.clone(),
+        FlatSamples::U32(v) => v.iter().map(|&u| u as f32).collect(),
+    }
+}
+
+/// Finds the three channel names for a vector pass: `P.X` style or Blender's `<layer>.<Pass>.X`.
+fn find_vector(names: &[String], short: &str, blender: &str) -> Option<[String; 3]> {
+    let direct = ["X", "Y", "Z"].map(|a| format!("{short}.{a}"));
+    if direct.iter().all(|n| names.contains(n)) {
+        return Some(direct);
+    }
+    let suffix = format!(".{blender}.X");
+    let mut prefixes: Vec<&str> = names
+        .iter()
+        .filter_map(|n| n.strip_suffix(&suffix))
+        .collect();
+    prefixes.sort_unstable();
+    for p in prefixes {
+        let full = ["X", "Y", "Z"].map(|a| format!("{p}.{blender}.{a}"));
+        if full.iter().all(|n| names.contains(n)) {
+            return Some(full);
+        }
+    }
+    // A single-layer Blender file may drop the layer prefix.
+    let bare = ["X", "Y", "Z"].map(|a| format!("{blender}.{a}"));
+    bare.iter().all(|n| names.contains(n)).then_some(bare)
+}
+
+/// Reads a G-buffer EXR. Sizes are checked from the header before any pixel is read.
+pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
+    let file = path.display().to_string();
+    let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
+    let mut total_channels = 0;
+    for h in &meta.headers {
+        check_size(h.layer_size.0 as u32, h.layer_size.1 as u32, &file).map_err(|e| match e {
+            VkError::Input { .. } if h.layer_size.0 == 0 || h.layer_size.1 == 0 => {
+                bad(path, "size", format!("{}x{} is empty", h.layer_size.0, h.layer_size.1))
+            }
+            other => other,
+        })?;
+        if h.layer_size.0 > u32::MAX as usize || h.layer_size.1 > u32::MAX as usize {
+            return Err(bad(path, "size", "dimensions overflow"));
+        }
+        if h.deep {
+            return Err(bad(path, "file", "deep-data EXR files are not supported"));
+        }
+        total_channels += h.channels.list.len();
+    }
+    if total_channels > MAX_CHANNELS {
+        return Err(VkError::Limit {
+            what: format!("{file}: the channel count"),
+            value: total_channels as u64,
+            limit: MAX_CHANNELS as u64,
+            hint: String::new(),
+        });
+    }
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .all_layers()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| exr_error(path, e))?;
+
+    // Flatten layers into full channel names with their sizes.
+    let mut channels: HashMap<String, (Vec2<usize>, &FlatSamples)> = HashMap::new();
+    let mut names = Vec::new();
+    for layer in &image.layer_data {
+        let prefix = layer.attributes.layer_name.as_ref().map(|t| t.to_string());
+        for ch in &layer.channel_data.list {
+            let name = match &prefix {
+                Some(p) if !p.is_empty() => format!("{p}.{}", ch.name),
+                _ => ch.name.to_string(),
+            };
+            let size = Vec2(layer.size.0 / ch.sampling.0.max(1), layer.size.1 / ch.sampling.1.max(1));
+            names.push(name.clone());
+            channels.insert(name, (size, &ch.sample_data));
+        }
+    }
+    let pos = find_vector(&names, "P", "Position")
+        .ok_or_else(|| bad(path, "P", "missing channels P.X, P.Y, P.Z (or Blender's <layer>.Position.X/Y/Z)"))?;
+    let nrm = find_vector(&names, "N", "Normal")
+        .ok_or_else(|| bad(path, "N", "missing channels N.X, N.Y, N.Z (or Blender's <layer>.Normal.X/Y/Z)"))?;
+    let mat_name = if names.iter().any(|n| n == "M") {
+        Some("M".to_string())
+    } else {
+        let mut c: Vec<&String> = names.iter().filter(|n| n.ends_with("IndexMA.X") || n.as_str() == "IndexMA").collect();
+        c.sort();
+        c.first().map(|s| s.to_string())
+    };
+
+    let (size, _) = channels[&pos[0]];
+    let (w, h) = (size.0, size.1);
+    check_size(w as u32, h as u32, &file)?;
+    let mut all: Vec<&String> = pos.iter().chain(nrm.iter()).collect();
+    if let Some(m) = &mat_name {
+        all.push(m);
+    }
+    for name in &all {
+        let (s, data) = channels[*name];
+        if s != size || data.len() != w * h {
+            return Err(bad(
+                path,
+                name,
+                format!(
+                    "channel is {}x{} ({} samples) but {} is {w}x{h}: mismatched channel sizes",
+                    s.0,
+                    s.1,
+                    data.len(),
+                    pos[0]
+                ),
+            ));
+        }
+    }
+    let get = |name: &String| samples_f32(channels[name].1);
+    let (px, py, pz) = (get(&pos[0]), get(&pos[1]), get(&pos[2]));
+    let (nx, ny, nz) = (get(&nrm[0]), get(&nrm[1]), get(&nrm[2]));
+    let n = w * h;
+    let position: Vec<[f32; 3]> = (0..n).map(|i| [px[i], py[i], pz[i]]).collect();
+    let normal: Vec<[f32; 3]> = (0..n).map(|i| [nx[i], ny[i], nz[i]]).collect();
+    let mut material = vec![0u32; n];
+    if let Some(m) = &mat_name {
+        let mv = get(m);
+        for i in 0..n {
+            let v = mv[i];
+            if is_background(position[i], normal[i]) {
+                material[i] = if v.is_finite() && v >= 0.0 && v.fract() == 0.0 && v < u32::MAX as f32 {
+                    v as u32
+                } else {
+                    0
+                };
+                continue;
+            }
+            let (x, y) = (i % w, i / w);
+            if !v.is_finite() || v < 0.0 {
+                return Err(bad(path, m, format!("pixel ({x}, {y}) has material index {v}: must be a non-negative integer")));
+            }
+            if v.fract() != 0.0 {
+                return Err(bad(path, m, format!("pixel ({x}, {y}) has fractional material index {v}")));
+            }
+            if v >= 16_777_216.0 {
+                return Err(bad(path, m, format!("pixel ({x}, {y}) has material index {v}, too large")));
+            }
+            material[i] = v as u32;
+        }
+    }
+    Ok(GBuffer {
+        width: w as u32,
+        height: h as u32,
+        position,
+        normal,
+        material,
+    })
+}
+
+/// Encodes a G-buffer as EXR bytes in vkphong's channel layout (`P.*`, `N.*`, `M`).
+pub fn encode_gbuffer(g: &GBuffer) -> Result<Vec<u8>> {
+    let n = g.len();
+    let comp = |v: &[[f32; 3]], k: usize| FlatSamples::F32((0..n).map(|i| v[i][k]).collect());
+    let list = SmallVec::from_vec(vec![
+        AnyChannel::new("P.X", comp(&g.position, 0)),
+        AnyChannel::new("P.Y", comp(&g.position, 1)),
+        AnyChannel::new("P.Z", comp(&g.position, 2)),
+        AnyChannel::new("N.X", comp(&g.normal, 0)),
+        AnyChannel::new("N.Y", comp(&g.normal, 1)),
+        AnyChannel::new("N.Z", comp(&g.normal, 2)),
+        AnyChannel::new("M", FlatSamples::F32(g.material.iter().map(|&m| m as f32).collect())),
+    ]);
+    let image = Image::from_channels((g.width as usize, g.height as usize), AnyChannels::sort(list));
+    let mut out = Cursor::new(Vec::new());
+    image
+        .write()
+        .to_buffered(&mut out)
+        .map_err(|e| VkError::Usage(format!("encoding EXR: {e}")))?;
+    Ok(out.into_inner())
+}
+
+/// Writes a G-buffer EXR atomically.
+pub fn write_gbuffer(path: &Path, g: &GBuffer) -> Result<()> {
+    super::write_atomic(path, &encode_gbuffer(g)?)
+}
+
+/// Writes linear RGBA f32 pixels (A = coverage) as an EXR, atomically.
+pub fn write_rgba(path: &Path, width: u32, height: u32, pixels: &[[f32; 4]]) -> Result<()> {
+    let n = width as usize * height as usize;
+    if pixels.len() != n {
+        return Err(VkError::Usage(format!("{} pixels for a {width}x{height} image", pixels.len())));
+    }
+    let ch = |k: usize| FlatSamples::F32(pixels.iter().map(|p| p[k]).collect());
+    let list = SmallVec::from_vec(vec![
+        AnyChannel::new("R", ch(0)),
+        AnyChannel::new("G", ch(1)),
+        AnyChannel::new("B", ch(2)),
+        AnyChannel::new("A", ch(3)),
+    ]);
+    let image = Image::from_channels((width as usize, height as usize), AnyChannels::sort(list));
+    let mut out = Cursor::new(Vec::new());
+    image
+        .write()
+        .to_buffered(&mut out)
+        .map_err(|e| VkError::Usage(format!("encoding EXR: {e}")))?;
+    super::write_atomic(path, &out.into_inner())
+}
+
+/// Reads an RGBA EXR written by [`write_rgba`] (for tests and round trips).
+pub fn read_rgba(path: &Path) -> Result<(u32, u32, Vec<[f32; 4]>)> {
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| exr_error(path, e))?;
+    let layer = &image.layer_data;
+    let (w, h) = (layer.size.0, layer.size.1);
+    let find = |name: &str| {
+        layer
+            .channel_data
+            .list
+            .iter()
+            .find(|c| c.name.to_string() == name)
+            .map(|c| samples_f32(&c.sample_data))
+            .ok_or_else(|| bad(path, name, "missing channel"))
+    };
+    let (r, g, b, a) = (find("R")?, find("G")?, find("B")?, find("A")?);
+    let pixels = (0..w * h).map(|i| [r[i], g[i], b[i], a[i]]).collect();
+    Ok((w as u32, h as u32, pixels))
+}

@@ -1,0 +1,153 @@
+//! Error metrics of a shaded image against the f64 reference (pure functions, no device).
+//!
+//! All metrics run over the RGB channels of pixels the reference covers; coverage itself must match
+//! exactly and mismatches are counted separately.
+
+use serde::Serialize;
+
+/// The default tolerance of `vkphong validate`: max error relative to max(|ref|, 1) of 2^-16.
+pub const DEFAULT_TOLERANCE: f64 = 1.0 / 65536.0;
+
+/// Comparison of a test image against the reference.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ErrorStats {
+    /// Pixels compared.
+    pub pixels: u64,
+    /// Pixels the reference covers.
+    pub covered: u64,
+    /// Largest |test - ref| over covered RGB channels.
+    pub max_abs: f64,
+    /// Largest |test - ref| / max(|ref|, 1).
+    pub max_rel: f64,
+    /// Root mean square of test - ref over covered RGB channels.
+    pub rmse: f64,
+    /// Peak signal-to-noise ratio in dB for a peak of max(max |ref|, 1).
+    pub psnr_db: f64,
+    /// Largest |test - ref| in units in the last place of f32 at ref (over |ref| >= 2^-126; values below
+    /// are flushed by design, see docs/numerics.md).
+    pub max_ulp: f64,
+    /// Share of covered pixels whose 8-bit sRGB encoding differs in any channel.
+    pub srgb8_diff_share: f64,
+    /// Largest 8-bit sRGB difference in levels.
+    pub srgb8_max_diff: u32,
+    /// Number of non-finite values in the test image (all four channels).
+    pub non_finite: u64,
+    /// Pixels whose coverage differs.
+    pub coverage_mismatch: u64,
+}
+
+/// f32's unit in the last place at |x| (for |x| >= 2^-126).
+pub fn ulp_f32(x: f64) -> f64 {
+    let a = x.abs().max(f32::MIN_POSITIVE as f64);
+    let e = a.log2().floor();
+    2f64.powf(e - 23.0)
+}
+
+/// Linear value to the 8-bit sRGB level PNG output uses (clamped to [0, 1]).
+pub fn srgb8(linear: f64) -> u8 {
+    let x = if linear.is_nan() { 0.0 } else { linear.clamp(0.0, 1.0) };
+    let s = if x <= 0.003_130_8 {
+        12.92 * x
+    } else {
+        1.055 * x.powf(1.0 / 2.4) - 0.055
+    };
+    (s * 255.0 + 0.5).floor().clamp(0.0, 255.0) as u8
+}
+
+/// Compares `test` (f32 RGBA, as the GPU produces it) against `reference` (f64 RGBA).
+pub fn compare(test: &[[f32; 4]], reference: &[[f64; 4]]) -> ErrorStats {
+    let mut s = ErrorStats {
+        pixels: test.len().min(reference.len()) as u64,
+        ..Default::default()
+    };
+    let mut sum_sq = 0.0;
+    let mut channels = 0u64;
+    let mut srgb_diff = 0u64;
+    let mut peak: f64 = 1.0;
+    for (t, r) in test.iter().zip(reference) {
+        s.non_finite += t.iter().filter(|v| !v.is_finite()).count() as u64;
+        let covered = r[3] > 0.0;
+        if (t[3] > 0.0) != covered {
+            s.coverage_mismatch += 1;
+        }
+        if !covered {
+            continue;
+        }
+        s.covered += 1;
+        let mut differs = false;
+        for c in 0..3 {
+            let (tv, rv) = (t[c] as f64, r[c]);
+            let err = if tv.is_finite() { (tv - rv).abs() } else { f64::INFINITY };
+            s.max_abs = s.max_abs.max(err);
+            s.max_rel = s.max_rel.max(err / rv.abs().max(1.0));
+            sum_sq += err * err;
+            channels += 1;
+            peak = peak.max(rv.abs());
+            if rv.abs() >= f32::MIN_POSITIVE as f64 {
+                s.max_ulp = s.max_ulp.max(err / ulp_f32(rv));
+            }
+            let d = (srgb8(tv) as i32 - srgb8(rv) as i32).unsigned_abs();
+            s.srgb8_max_diff = s.srgb8_max_diff.max(d);
+            differs |= d != 0;
+        }
+        srgb_diff += differs as u64;
+    }
+    if channels > 0 {
+        s.rmse = (sum_sq / channels as f64).sqrt();
+        s.psnr_db = if s.rmse > 0.0 {
+            20.0 * (peak / s.rmse).log10()
+        } else {
+            f64::INFINITY
+        };
+    }
+    if s.covered > 0 {
+        s.srgb8_diff_share = srgb_diff as f64 / s.covered as f64;
+    }
+    s
+}
+
+impl ErrorStats {
+    /// True when the comparison is within `tolerance` (max relative error), every value is finite and
+    /// coverage matches.
+    pub fn passes(&self, tolerance: f64) -> bool {
+        self.non_finite == 0 && self.coverage_mismatch == 0 && self.max_rel <= tolerance
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ulp_of_one_is_epsilon() {
+        assert_eq!(ulp_f32(1.0), f32::EPSILON as f64);
+        assert_eq!(ulp_f32(1.5), f32::EPSILON as f64);
+        assert_eq!(ulp_f32(2.0), 2.0 * f32::EPSILON as f64);
+    }
+
+    #[test]
+    fn srgb_endpoints() {
+        assert_eq!(srgb8(0.0), 0);
+        assert_eq!(srgb8(1.0), 255);
+        assert_eq!(srgb8(2.0), 255);
+        assert_eq!(srgb8(-1.0), 0);
+        assert_eq!(srgb8(0.5), 188);
+    }
+
+    #[test]
+    fn compare_counts_errors() {
+        let r = vec![[0.5, 0.25, 2.0, 1.0], [0.0, 0.0, 0.0, 0.0]];
+        let t = vec![[0.5f32, 0.25, 2.0, 1.0], [0.0, 0.0, 0.0, 0.0]];
+        let s = compare(&t, &r);
+        assert_eq!(s.max_abs, 0.0);
+        assert_eq!(s.covered, 1);
+        assert!(s.passes(0.0));
+        let t2 = vec![[0.5f32, 0.26, 2.002, 1.0], [f32::NAN, 0.0, 0.0, 0.0]];
+        let s2 = compare(&t2, &r);
+        assert!((s2.max_abs - 0.01).abs() < 1e-6);
+        assert!((s2.max_rel - 0.01).abs() < 1e-6); // 0.26 vs 0.25 over max(0.25, 1)
+        assert_eq!(s2.non_finite, 1);
+        assert_eq!(s2.srgb8_diff_share, 1.0);
+        assert!(!s2.passes(1.0));
+    }
+}

@@ -1,0 +1,368 @@
+//! Scene JSON: parsing with errors that name the file and the field (`lights[2].attenuation`).
+//!
+//! The schema is documented in the README. Unknown keys are errors, so a typo never silently falls back
+//! to a default.
+
+use glam::{DMat4, DVec3};
+use serde_json::{Map, Value};
+
+use super::{
+    Attenuation, DirectionalLight, Light, Material, PointLight, Scene, Space, SpecularModel, SpotLight,
+};
+use crate::error::{Error, Result};
+
+/// Largest scene JSON accepted (bytes), so a hostile file cannot exhaust memory.
+pub const MAX_SCENE_BYTES: usize = 64 << 20;
+
+/// Parses and validates scene JSON text. `file` names the source in errors.
+pub fn parse_scene(text: &str, file: &str) -> Result<Scene> {
+    if text.len() > MAX_SCENE_BYTES {
+        return Err(Error::Limit {
+            what: format!("{file}: the scene file size"),
+            value: text.len() as u64,
+            limit: MAX_SCENE_BYTES as u64,
+            hint: String::new(),
+        });
+    }
+    let value: Value = serde_json::from_str(text).map_err(|e| {
+        let kind = if e.is_eof() { "truncated JSON" } else { "malformed JSON" };
+        Error::input(file, format!("line {} column {}", e.line(), e.column()), format!("{kind}: {e}"))
+    })?;
+    parse_scene_value(&value, file)
+}
+
+/// Builds and validates a scene from an already parsed JSON value.
+pub fn parse_scene_value(value: &Value, file: &str) -> Result<Scene> {
+    let p = Parser { file };
+    let root = p.object(value, "scene")?;
+    p.allowed(root, "", &["eye", "ambient", "specular", "camera", "materials", "lights"])?;
+
+    let camera = match root.get("camera") {
+        Some(v) => Some(p.camera(v)?),
+        None => None,
+    };
+    let eye = match (p.vec3(root, "", "eye")?, &camera) {
+        (Some(e), _) => e,
+        (None, Some(c)) => c.w_axis.truncate(),
+        (None, None) => return Err(Error::input(file, "eye", "missing (give \"eye\" or \"camera\")")),
+    };
+    let ambient = p.vec3(root, "", "ambient")?.unwrap_or(DVec3::ZERO);
+    let specular = match root.get("specular") {
+        None => SpecularModel::Phong,
+        Some(Value::String(s)) => match s.as_str() {
+            "phong" => SpecularModel::Phong,
+            "blinn-phong" | "blinn" => SpecularModel::BlinnPhong,
+            other => {
+                return Err(Error::input(
+                    file,
+                    "specular",
+                    format!("unknown specular model {other:?} (expected \"phong\" or \"blinn-phong\")"),
+                ))
+            }
+        },
+        Some(_) => return Err(Error::input(file, "specular", "expected a string")),
+    };
+
+    let materials_value = root
+        .get("materials")
+        .ok_or_else(|| Error::input(file, "materials", "missing"))?;
+    let materials_array = p.array(materials_value, "materials")?;
+    let mut materials = Vec::with_capacity(materials_array.len().min(super::MAX_MATERIALS + 1));
+    for (i, m) in materials_array.iter().enumerate() {
+        materials.push(p.material(m, &format!("materials[{i}]"))?);
+    }
+
+    let mut lights = Vec::new();
+    if let Some(v) = root.get("lights") {
+        let arr = p.array(v, "lights")?;
+        if arr.len() > super::MAX_LIGHTS {
+            return Err(Error::Limit {
+                what: format!("{file}: the light count"),
+                value: arr.len() as u64,
+                limit: super::MAX_LIGHTS as u64,
+                hint: String::new(),
+            });
+        }
+        lights.reserve(arr.len());
+        for (i, l) in arr.iter().enumerate() {
+            lights.push(p.light(l, &format!("lights[{i}]"))?);
+        }
+    }
+
+    let scene = Scene {
+        eye,
+        ambient,
+        specular,
+        materials,
+        lights,
+        view_to_world: camera,
+    };
+    scene.validate(file)?;
+    Ok(scene)
+}
+
+struct Parser<'a> {
+    file: &'a str,
+}
+
+fn join(path: &str, key: &str) -> String {
+    if path.is_empty() {
+        key.to_string()
+    } else {
+        format!("{path}.{key}")
+    }
+}
+
+impl Parser<'_> {
+    fn err(&self, field: impl Into<String>, msg: impl Into<String>) -> Error {
+        Error::input(self.file, field, msg)
+    }
+
+    fn object<'v>(&self, v: &'v Value, path: &str) -> Result<&'v Map<String, Value>> {
+        v.as_object()
+            .ok_or_else(|| self.err(path, format!("expected an object, got {}", kind(v))))
+    }
+
+    fn array<'v>(&self, v: &'v Value, path: &str) -> Result<&'v Vec<Value>> {
+        v.as_array()
+            .ok_or_else(|| self.err(path, format!("expected an array, got {}", kind(v))))
+    }
+
+    fn allowed(&self, m: &Map<String, Value>, path: &str, keys: &[&str]) -> Result<()> {
+        for k in m.keys() {
+            if !keys.contains(&k.as_str()) {
+                return Err(self.err(
+                    join(path, k),
+                    format!("unknown field (expected one of: {})", keys.join(", ")),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn number(&self, m: &Map<String, Value>, path: &str, key: &str) -> Result<Option<f64>> {
+        match m.get(key) {
+            None => Ok(None),
+            Some(Value::Number(n)) => n
+                .as_f64()
+                .filter(|x| x.is_finite())
+                .map(Some)
+                .ok_or_else(|| self.err(join(path, key), "expected a finite number")),
+            Some(v) => Err(self.err(join(path, key), format!("expected a number, got {}", kind(v)))),
+        }
+    }
+
+    fn numbers<const N: usize>(&self, m: &Map<String, Value>, path: &str, key: &str) -> Result<Option<[f64; N]>> {
+        let Some(v) = m.get(key) else { return Ok(None) };
+        let field = join(path, key);
+        let arr = v
+            .as_array()
+            .ok_or_else(|| self.err(&field, format!("expected an array of {N} numbers, got {}", kind(v))))?;
+        if arr.len() != N {
+            return Err(self.err(&field, format!("expected {N} numbers, got {}", arr.len())));
+        }
+        let mut out = [0.0; N];
+        for (i, x) in arr.iter().enumerate() {
+            out[i] = x
+                .as_f64()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| self.err(format!("{field}[{i}]"), format!("expected a finite number, got {}", kind(x))))?;
+        }
+        Ok(Some(out))
+    }
+
+    fn vec3(&self, m: &Map<String, Value>, path: &str, key: &str) -> Result<Option<DVec3>> {
+        Ok(self.numbers::<3>(m, path, key)?.map(DVec3::from_array))
+    }
+
+    fn required_vec3(&self, m: &Map<String, Value>, path: &str, key: &str) -> Result<DVec3> {
+        self.vec3(m, path, key)?
+            .ok_or_else(|| self.err(join(path, key), "missing"))
+    }
+
+    fn string<'v>(&self, m: &'v Map<String, Value>, path: &str, key: &str) -> Result<Option<&'v str>> {
+        match m.get(key) {
+            None => Ok(None),
+            Some(Value::String(s)) => Ok(Some(s)),
+            Some(v) => Err(self.err(join(path, key), format!("expected a string, got {}", kind(v)))),
+        }
+    }
+
+    fn camera(&self, v: &Value) -> Result<DMat4> {
+        let m = self.object(v, "camera")?;
+        self.allowed(m, "camera", &["position", "target", "up"])?;
+        let pos = self.required_vec3(m, "camera", "position")?;
+        let target = self.required_vec3(m, "camera", "target")?;
+        let up = self.vec3(m, "camera", "up")?.unwrap_or(DVec3::Z);
+        let fwd = target - pos;
+        if fwd.length_squared() == 0.0 {
+            return Err(self.err("camera.target", "must differ from camera.position"));
+        }
+        if fwd.cross(up).length_squared() == 0.0 {
+            return Err(self.err("camera.up", "must not be parallel to the view direction"));
+        }
+        // Camera looks along -Z in its own frame (the glTF convention).
+        Ok(DMat4::look_at_rh(pos, target, up).inverse())
+    }
+
+    fn space(&self, m: &Map<String, Value>, path: &str) -> Result<Space> {
+        match self.string(m, path, "space")? {
+            None | Some("world") => Ok(Space::World),
+            Some("view") | Some("camera") => Ok(Space::View),
+            Some(other) => Err(self.err(
+                join(path, "space"),
+                format!("unknown space {other:?} (expected \"world\" or \"view\")"),
+            )),
+        }
+    }
+
+    fn attenuation(&self, m: &Map<String, Value>, path: &str) -> Result<Attenuation> {
+        Ok(match self.numbers::<3>(m, path, "attenuation")? {
+            Some([a, b, c]) => Attenuation { a, b, c },
+            None => Attenuation::NONE,
+        })
+    }
+
+    fn material(&self, v: &Value, path: &str) -> Result<Material> {
+        let m = self.object(v, path)?;
+        self.allowed(m, path, &["name", "ka", "kd", "ks", "shininess"])?;
+        Ok(Material {
+            name: self.string(m, path, "name")?.map(str::to_string),
+            ka: self.vec3(m, path, "ka")?.unwrap_or(DVec3::ZERO),
+            kd: self.required_vec3(m, path, "kd")?,
+            ks: self.vec3(m, path, "ks")?.unwrap_or(DVec3::ZERO),
+            shininess: self.number(m, path, "shininess")?.unwrap_or(1.0),
+        })
+    }
+
+    fn light(&self, v: &Value, path: &str) -> Result<Light> {
+        let m = self.object(v, path)?;
+        let ty = self
+            .string(m, path, "type")?
+            .ok_or_else(|| self.err(join(path, "type"), "missing"))?;
+        let colors = |m: &Map<String, Value>| -> Result<(DVec3, DVec3)> {
+            let diffuse = self.required_vec3(m, path, "diffuse")?;
+            let specular = self.vec3(m, path, "specular")?.unwrap_or(diffuse);
+            Ok((diffuse, specular))
+        };
+        match ty {
+            "point" => {
+                self.allowed(m, path, &["type", "position", "diffuse", "specular", "attenuation", "space"])?;
+                let (diffuse, specular) = colors(m)?;
+                Ok(Light::Point(PointLight {
+                    position: self.required_vec3(m, path, "position")?,
+                    diffuse,
+                    specular,
+                    attenuation: self.attenuation(m, path)?,
+                    space: self.space(m, path)?,
+                }))
+            }
+            "directional" => {
+                self.allowed(m, path, &["type", "direction", "diffuse", "specular", "space"])?;
+                let (diffuse, specular) = colors(m)?;
+                Ok(Light::Directional(DirectionalLight {
+                    direction: self.required_vec3(m, path, "direction")?,
+                    diffuse,
+                    specular,
+                    space: self.space(m, path)?,
+                }))
+            }
+            "spot" => {
+                self.allowed(
+                    m,
+                    path,
+                    &[
+                        "type",
+                        "position",
+                        "direction",
+                        "diffuse",
+                        "specular",
+                        "attenuation",
+                        "inner_cone_angle",
+                        "outer_cone_angle",
+                        "space",
+                    ],
+                )?;
+                let (diffuse, specular) = colors(m)?;
+                Ok(Light::Spot(SpotLight {
+                    position: self.required_vec3(m, path, "position")?,
+                    direction: self.required_vec3(m, path, "direction")?,
+                    diffuse,
+                    specular,
+                    attenuation: self.attenuation(m, path)?,
+                    inner_cone: self.number(m, path, "inner_cone_angle")?.unwrap_or(0.0),
+                    outer_cone: self
+                        .number(m, path, "outer_cone_angle")?
+                        .unwrap_or(std::f64::consts::FRAC_PI_4),
+                    space: self.space(m, path)?,
+                }))
+            }
+            "ambient" => {
+                self.allowed(m, path, &["type", "color"])?;
+                Ok(Light::Ambient(self.required_vec3(m, path, "color")?))
+            }
+            other => Err(self.err(
+                join(path, "type"),
+                format!("unknown light type {other:?} (expected point, directional, spot or ambient)"),
+            )),
+        }
+    }
+}
+
+fn kind(v: &Value) -> &'static str {
+    match v {
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "an array",
+        Value::Object(_) => "an object",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EXAMPLE: &str = r#"{"eye": [0, -15, 12], "ambient": [0.05, 0.05, 0.05], "specular": "phong",
+   "materials": [{"ka": [0.1,0.1,0.1], "kd": [0.6,0.6,0.6], "ks": [0.3,0.3,0.3], "shininess": 32}],
+   "lights": [{"type": "point", "position": [1,2,3], "diffuse": [1,0,0], "specular": [1,1,1], "attenuation": [0.02, 0.1, 1.0]},
+              {"type": "directional", "direction": [0.3,0.5,-1], "diffuse": [0.3,0.3,0.3], "specular": [0.2,0.2,0.2]},
+              {"type": "ambient", "color": [0.02,0.02,0.02]}]}"#;
+
+    #[test]
+    fn parses_the_readme_example() {
+        let s = parse_scene(EXAMPLE, "s.json").unwrap();
+        assert_eq!(s.eye, DVec3::new(0.0, -15.0, 12.0));
+        assert_eq!(s.materials.len(), 1);
+        assert_eq!(s.lights.len(), 3);
+        assert_eq!(s.light_counts().point, 1);
+        assert!((s.ambient_intensity() - DVec3::splat(0.07)).abs().max_element() < 1e-15);
+    }
+
+    fn err(text: &str) -> String {
+        parse_scene(text, "bad.json").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn errors_name_file_and_field() {
+        let e = err(&EXAMPLE.replace("\"attenuation\": [0.02, 0.1, 1.0]", "\"attenuation\": [0.02, 0.1]"));
+        assert!(e.starts_with("bad.json: lights[0].attenuation: expected 3 numbers"), "{e}");
+        let e = err(&EXAMPLE.replace("\"type\": \"point\"", "\"type\": \"area\""));
+        assert!(e.contains("lights[0].type") && e.contains("area"), "{e}");
+        let e = err(&EXAMPLE.replace("\"phong\"", "\"cook-torrance\""));
+        assert!(e.contains("bad.json: specular: unknown specular model"), "{e}");
+        let e = err(&EXAMPLE.replace("[0.3,0.5,-1]", "[0,0,0]"));
+        assert!(e.contains("lights[1].direction") && e.contains("zero length"), "{e}");
+        let e = err(&EXAMPLE.replace("\"shininess\": 32", "\"shininess\": -1"));
+        assert!(e.contains("materials[0].shininess"), "{e}");
+        let e = err(&EXAMPLE.replace("\"kd\": [0.6,0.6,0.6]", "\"kd\": [0.6,-0.6,0.6]"));
+        assert!(e.contains("materials[0].kd") && e.contains("non-negative"), "{e}");
+        let e = err(&EXAMPLE.replace("\"attenuation\"", "\"attenuaton\""));
+        assert!(e.contains("lights[0].attenuaton: unknown field"), "{e}");
+        let e = err(&EXAMPLE[..EXAMPLE.len() / 2]);
+        assert!(e.contains("truncated JSON"), "{e}");
+        let e = err("{\"eye\": [0,0,0], \"materials\": 3}");
+        assert!(e.contains("materials: expected an array"), "{e}");
+    }
+}

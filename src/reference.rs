@@ -1,0 +1,246 @@
+//! The CPU reference: the lecture's Phong sum, evaluated in f64 and written to be read.
+//!
+//! It is the oracle every GPU variant is checked against. It shares no code with the shader and copies
+//! none of its shortcuts (no reflected view vector, no cancellation-free rewrite of 1 - R.V, no flushing);
+//! it only shares the documented conventions for degenerate input:
+//! * a background pixel ([`crate::gbuffer::is_background`]) is (0, 0, 0) with coverage 0;
+//! * normalize(0) = 0: a light exactly at P contributes nothing, an eye exactly at P gives V = 0;
+//! * specular only where N.L > 0, and x^0 = 1 (including 0^0);
+//! * Blinn-Phong with L + V = 0 has H = 0.
+
+use glam::DVec3;
+
+use crate::gbuffer::{is_background, GBuffer};
+use crate::model::{Light, Material, Scene, SpecularModel};
+
+/// `v / |v|`, or 0 for the zero vector.
+fn normalize0(v: DVec3) -> DVec3 {
+    let len = v.length();
+    if len > 0.0 {
+        v / len
+    } else {
+        DVec3::ZERO
+    }
+}
+
+/// x^alpha for x >= 0 with 0^0 = 1.
+fn power(x: f64, alpha: f64) -> f64 {
+    if alpha == 0.0 {
+        1.0
+    } else {
+        x.powf(alpha)
+    }
+}
+
+/// The contribution of one light with unit direction `l` (towards the light) and attenuation `att`.
+fn light_term(
+    model: SpecularModel,
+    m: &Material,
+    n: DVec3,
+    v: DVec3,
+    l: DVec3,
+    att: f64,
+    id: DVec3,
+    is: DVec3,
+) -> DVec3 {
+    let n_dot_l = n.dot(l);
+    let diffuse = m.kd * n_dot_l.max(0.0) * id;
+    let spec = if n_dot_l > 0.0 {
+        let x = match model {
+            SpecularModel::Phong => {
+                let r = 2.0 * n_dot_l * n - l;
+                r.dot(v).max(0.0)
+            }
+            SpecularModel::BlinnPhong => {
+                let h = normalize0(l + v);
+                n.dot(h).max(0.0)
+            }
+        };
+        power(x, m.shininess)
+    } else {
+        0.0
+    };
+    att * (diffuse + m.ks * spec * is)
+}
+
+/// Shades one surface point. `scene` must already be resolved to world space ([`Scene::resolved`]).
+/// Returns linear RGB.
+pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -> DVec3 {
+    let n = normalize0(n_raw);
+    let v = normalize0(scene.eye - p);
+    let mut color = material.ka * scene.ambient_intensity();
+    for light in &scene.lights {
+        match light {
+            Light::Point(pl) => {
+                let to_light = pl.position - p;
+                let d = to_light.length();
+                if d == 0.0 {
+                    continue; // L = 0: no diffuse, and no specular since N.L = 0
+                }
+                let att = pl.attenuation.at(d);
+                color += light_term(scene.specular, material, n, v, to_light / d, att, pl.diffuse, pl.specular);
+            }
+            Light::Directional(dl) => {
+                let l = -dl.direction.normalize();
+                color += light_term(scene.specular, material, n, v, l, 1.0, dl.diffuse, dl.specular);
+            }
+            Light::Spot(sl) => {
+                let to_light = sl.position - p;
+                let d = to_light.length();
+                if d == 0.0 {
+                    continue;
+                }
+                let l = to_light / d;
+                let cos_angle = (-l).dot(sl.direction.normalize());
+                let att = sl.attenuation.at(d) * sl.falloff(cos_angle);
+                color += light_term(scene.specular, material, n, v, l, att, sl.diffuse, sl.specular);
+            }
+            Light::Ambient(_) => {} // part of ia
+        }
+    }
+    color
+}
+
+/// Shades one G-buffer texel: RGB plus coverage (0 for background).
+pub fn shade_texel(scene: &Scene, p: [f32; 3], n: [f32; 3], material: u32) -> [f64; 4] {
+    if is_background(p, n) {
+        return [0.0; 4];
+    }
+    let m = &scene.materials[(material as usize).min(scene.materials.len() - 1)];
+    let pd = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    let nd = DVec3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+    let c = shade_point(scene, pd, nd, m);
+    [c.x, c.y, c.z, 1.0]
+}
+
+/// Shades a whole G-buffer on the CPU in f64, using every core. Returns row-major RGBA.
+pub fn shade(gbuffer: &GBuffer, scene: &Scene) -> Vec<[f64; 4]> {
+    let scene = scene.resolved();
+    let n = gbuffer.len();
+    let mut out = vec![[0.0; 4]; n];
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(n.max(1));
+    let chunk = n.div_ceil(threads).max(1);
+    std::thread::scope(|s| {
+        for (ci, slice) in out.chunks_mut(chunk).enumerate() {
+            let scene = &scene;
+            s.spawn(move || {
+                let base = ci * chunk;
+                for (j, texel) in slice.iter_mut().enumerate() {
+                    let i = base + j;
+                    *texel = shade_texel(scene, gbuffer.position[i], gbuffer.normal[i], gbuffer.material[i]);
+                }
+            });
+        }
+    });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Attenuation, DirectionalLight, PointLight, Space};
+
+    fn material(shininess: f64) -> Material {
+        Material {
+            name: None,
+            ka: DVec3::new(0.1, 0.2, 0.3),
+            kd: DVec3::new(0.5, 0.6, 0.7),
+            ks: DVec3::new(0.3, 0.2, 0.1),
+            shininess,
+        }
+    }
+
+    fn scene_with(light: Light, shininess: f64) -> Scene {
+        Scene {
+            eye: DVec3::new(0.0, 0.0, 10.0),
+            ambient: DVec3::ZERO,
+            specular: SpecularModel::Phong,
+            materials: vec![material(shininess)],
+            lights: vec![light],
+            view_to_world: None,
+        }
+    }
+
+    #[test]
+    fn directional_light_on_a_plane_is_kd_cos_id() {
+        // Light travels along (-1, 0, -1)/sqrt2 onto the plane z = 0: N.L = cos 45 degrees.
+        let light = Light::Directional(DirectionalLight {
+            direction: DVec3::new(-1.0, 0.0, -1.0),
+            diffuse: DVec3::ONE,
+            specular: DVec3::ZERO,
+            space: Space::World,
+        });
+        let s = scene_with(light, 8.0);
+        let c = shade_point(&s, DVec3::ZERO, DVec3::Z, &s.materials[0]);
+        let expect = s.materials[0].kd * std::f64::consts::FRAC_1_SQRT_2;
+        assert!((c - expect).abs().max_element() < 1e-15, "{c} vs {expect}");
+    }
+
+    #[test]
+    fn point_light_above_gives_attenuation_and_mirror_specular() {
+        // Light straight above P at d = 2, eye straight above too: N.L = 1, R = V, spec = 1.
+        let light = Light::Point(PointLight {
+            position: DVec3::new(0.0, 0.0, 2.0),
+            diffuse: DVec3::new(1.0, 0.5, 0.25),
+            specular: DVec3::new(0.5, 1.0, 2.0),
+            attenuation: Attenuation { a: 0.25, b: 0.5, c: 1.0 },
+            space: Space::World,
+        });
+        let s = scene_with(light, 64.0);
+        let m = &s.materials[0];
+        let c = shade_point(&s, DVec3::ZERO, DVec3::Z * 3.0, m);
+        let att = 1.0 / (0.25 * 4.0 + 0.5 * 2.0 + 1.0);
+        let expect = att * (m.kd * DVec3::new(1.0, 0.5, 0.25) + m.ks * DVec3::new(0.5, 1.0, 2.0));
+        assert!((c - expect).abs().max_element() < 1e-15, "{c} vs {expect}");
+    }
+
+    #[test]
+    fn light_behind_the_surface_gives_nothing() {
+        let light = Light::Point(PointLight {
+            position: DVec3::new(0.0, 0.0, -2.0),
+            diffuse: DVec3::ONE,
+            specular: DVec3::ONE,
+            attenuation: Attenuation::NONE,
+            space: Space::World,
+        });
+        let s = scene_with(light, 1.0);
+        assert_eq!(shade_point(&s, DVec3::ZERO, DVec3::Z, &s.materials[0]), DVec3::ZERO);
+    }
+
+    #[test]
+    fn shininess_zero_gives_full_specular_wherever_lit() {
+        // alpha = 0: spec = 1 even where R.V <= 0 (0^0 = 1), as long as N.L > 0.
+        let light = Light::Directional(DirectionalLight {
+            direction: DVec3::new(1.0, 0.0, -0.01),
+            diffuse: DVec3::ZERO,
+            specular: DVec3::ONE,
+            space: Space::World,
+        });
+        let mut s = scene_with(light, 0.0);
+        s.eye = DVec3::new(-100.0, 0.0, 0.001);
+        let c = shade_point(&s, DVec3::ZERO, DVec3::Z, &s.materials[0]);
+        assert!((c - s.materials[0].ks).abs().max_element() < 1e-15, "{c}");
+    }
+
+    #[test]
+    fn light_at_the_point_and_eye_at_the_point_stay_finite() {
+        let light = Light::Point(PointLight {
+            position: DVec3::ZERO,
+            diffuse: DVec3::ONE,
+            specular: DVec3::ONE,
+            attenuation: Attenuation::INVERSE_SQUARE,
+            space: Space::World,
+        });
+        let mut s = scene_with(light, 16.0);
+        s.eye = DVec3::ZERO;
+        let c = shade_point(&s, DVec3::ZERO, DVec3::Z, &s.materials[0]);
+        assert_eq!(c, DVec3::ZERO);
+    }
+
+    #[test]
+    fn background_texels_are_zero() {
+        let s = Scene::default();
+        assert_eq!(shade_texel(&s, [0.0; 3], [0.0; 3], 0), [0.0; 4]);
+        assert_eq!(shade_texel(&s, [f32::NAN, 0.0, 0.0], [0.0, 0.0, 1.0], 0), [0.0; 4]);
+    }
+}

@@ -1,0 +1,501 @@
+//! Host-side packing of the kernel's uniform data and G-buffer encodings (pure, no device).
+//!
+//! Mirrors the std140 blocks in `glsl/shade.comp` and the buffer layouts in `glsl/include/gbuffer.glsl`.
+//! Every struct is a sequence of 4-component vectors of the storage scalar: f32 for the f16 and f32
+//! variants, f64 for the f64 variant. Derived values (L = -normalize(direction), 1/c, ka * ia, 0^alpha,
+//! cos of the cone angles) are computed here in f64 and rounded once.
+
+use glam::{DMat4, DVec3, Mat4};
+
+use super::variant::{Precision, MAX_DIR_PER_CHUNK, MAX_POINT_PER_CHUNK, MAX_SPOT_PER_CHUNK};
+use super::ChunkPlan;
+use crate::gbuffer::{is_background, GBuffer};
+use crate::model::{Light, Scene};
+
+/// vec4s per struct, as in the GLSL.
+pub const POINT_VEC4S: usize = 4;
+/// vec4s per directional light.
+pub const DIR_VEC4S: usize = 3;
+/// vec4s per spot light.
+pub const SPOT_VEC4S: usize = 6;
+/// vec4s per material.
+pub const MATERIAL_VEC4S: usize = 3;
+
+/// Bytes of one storage scalar.
+pub fn scalar_bytes(p: Precision) -> usize {
+    match p {
+        Precision::F64 => 8,
+        _ => 4,
+    }
+}
+
+/// Byte size of the `points` uniform block (MAX_POINT lights).
+pub fn point_block_bytes(p: Precision) -> usize {
+    MAX_POINT_PER_CHUNK * POINT_VEC4S * 4 * scalar_bytes(p)
+}
+/// Byte size of the `dirs` block.
+pub fn dir_block_bytes(p: Precision) -> usize {
+    MAX_DIR_PER_CHUNK * DIR_VEC4S * 4 * scalar_bytes(p)
+}
+/// Byte size of the `spots` block.
+pub fn spot_block_bytes(p: Precision) -> usize {
+    MAX_SPOT_PER_CHUNK * SPOT_VEC4S * 4 * scalar_bytes(p)
+}
+/// Most materials in the table for this precision (the uniform block holds 48 KiB).
+pub fn max_materials(p: Precision) -> usize {
+    match p {
+        Precision::F64 => 512,
+        _ => 1024,
+    }
+}
+/// Byte size of the `materials` block.
+pub fn material_block_bytes(p: Precision) -> usize {
+    max_materials(p) * MATERIAL_VEC4S * 4 * scalar_bytes(p)
+}
+/// Byte size of the `frame` block (std140: eye, mat4, vec4; eye is a dvec4 in f64).
+pub fn frame_block_bytes(p: Precision) -> usize {
+    match p {
+        Precision::F64 => 128,
+        _ => 96,
+    }
+}
+
+/// Rounds `n` up to a multiple of `align` (a power of two or any positive value).
+pub fn align_up(n: u64, align: u64) -> u64 {
+    let a = align.max(1);
+    n.div_ceil(a) * a
+}
+
+/// Appends vec4s in the storage precision.
+struct Writer {
+    f64: bool,
+    bytes: Vec<u8>,
+}
+
+impl Writer {
+    fn new(p: Precision) -> Self {
+        Writer {
+            f64: p == Precision::F64,
+            bytes: Vec::new(),
+        }
+    }
+    fn vec4(&mut self, v: [f64; 4]) {
+        for x in v {
+            if self.f64 {
+                self.bytes.extend_from_slice(&x.to_le_bytes());
+            } else {
+                self.bytes.extend_from_slice(&(x as f32).to_le_bytes());
+            }
+        }
+    }
+    fn v3(&mut self, v: DVec3, w: f64) {
+        self.vec4([v.x, v.y, v.z, w]);
+    }
+    fn pad_to(&mut self, len: usize) {
+        if self.bytes.len() < len {
+            self.bytes.resize(len, 0);
+        }
+    }
+}
+
+/// The scene's lights split by type, in scene order (the scene must be resolved to world space).
+pub struct SortedLights<'a> {
+    /// Point lights.
+    pub points: Vec<&'a crate::model::PointLight>,
+    /// Directional lights.
+    pub dirs: Vec<&'a crate::model::DirectionalLight>,
+    /// Spot lights.
+    pub spots: Vec<&'a crate::model::SpotLight>,
+}
+
+/// Splits the lights by type.
+pub fn sort_lights(scene: &Scene) -> SortedLights<'_> {
+    let mut s = SortedLights {
+        points: Vec::new(),
+        dirs: Vec::new(),
+        spots: Vec::new(),
+    };
+    for l in &scene.lights {
+        match l {
+            Light::Point(p) => s.points.push(p),
+            Light::Directional(d) => s.dirs.push(d),
+            Light::Spot(sp) => s.spots.push(sp),
+            Light::Ambient(_) => {}
+        }
+    }
+    s
+}
+
+/// The packed light blocks: one block per chunk and type, each `stride` bytes apart.
+pub struct PackedLights {
+    /// All point blocks.
+    pub points: Vec<u8>,
+    /// All directional blocks.
+    pub dirs: Vec<u8>,
+    /// All spot blocks.
+    pub spots: Vec<u8>,
+    /// Distance between consecutive chunks' point blocks.
+    pub point_stride: u64,
+    /// Same for directional blocks.
+    pub dir_stride: u64,
+    /// Same for spot blocks.
+    pub spot_stride: u64,
+}
+
+/// Packs every chunk's lights. `uniform_align` is minUniformBufferOffsetAlignment.
+pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align: u64) -> PackedLights {
+    let lights = sort_lights(scene);
+    let point_stride = align_up(point_block_bytes(p) as u64, uniform_align);
+    let dir_stride = align_up(dir_block_bytes(p) as u64, uniform_align);
+    let spot_stride = align_up(spot_block_bytes(p) as u64, uniform_align);
+    let n = plan.chunks.len().max(1);
+    let mut points = Writer::new(p);
+    let mut dirs = Writer::new(p);
+    let mut spots = Writer::new(p);
+    for (ci, chunk) in plan.chunks.iter().enumerate() {
+        points.pad_to(ci * point_stride as usize);
+        for l in &lights.points[chunk.points.clone()] {
+            let a = l.attenuation;
+            points.v3(l.position, 0.0);
+            points.v3(l.diffuse, 0.0);
+            points.v3(l.specular, 0.0);
+            points.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
+        }
+        dirs.pad_to(ci * dir_stride as usize);
+        for l in &lights.dirs[chunk.dirs.clone()] {
+            dirs.v3(-l.direction.normalize(), 0.0);
+            dirs.v3(l.diffuse, 0.0);
+            dirs.v3(l.specular, 0.0);
+        }
+        spots.pad_to(ci * spot_stride as usize);
+        for l in &lights.spots[chunk.spots.clone()] {
+            let a = l.attenuation;
+            spots.v3(l.position, 0.0);
+            spots.v3(l.diffuse, 0.0);
+            spots.v3(l.specular, 0.0);
+            spots.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
+            let (ci_, co) = (l.inner_cone.cos(), l.outer_cone.cos());
+            spots.v3(l.direction.normalize(), co);
+            spots.vec4([ci_, 1.0 / (ci_ - co), 0.0, 0.0]);
+        }
+    }
+    // Every dispatch binds a whole block, so the last chunk's block is complete.
+    points.pad_to(n * point_stride as usize);
+    dirs.pad_to(n * dir_stride as usize);
+    spots.pad_to(n * spot_stride as usize);
+    PackedLights {
+        points: points.bytes,
+        dirs: dirs.bytes,
+        spots: spots.bytes,
+        point_stride,
+        dir_stride,
+        spot_stride,
+    }
+}
+
+/// Packs the material table (ambient term ka * ia precomputed per material).
+pub fn pack_materials(scene: &Scene, p: Precision) -> Vec<u8> {
+    let ia = scene.ambient_intensity();
+    let mut w = Writer::new(p);
+    for m in &scene.materials {
+        w.v3(m.ka * ia, 0.0);
+        w.v3(m.kd, m.shininess);
+        w.v3(m.ks, if m.shininess == 0.0 { 1.0 } else { 0.0 });
+    }
+    w.pad_to(material_block_bytes(p));
+    w.bytes
+}
+
+/// Packs the frame block: eye, inverse view-projection (depth layout) and the full image size.
+pub fn pack_frame(eye: DVec3, inv_view_proj: Option<DMat4>, full: (u32, u32), p: Precision) -> Vec<u8> {
+    let mut bytes = Vec::with_capacity(frame_block_bytes(p));
+    if p == Precision::F64 {
+        for x in [eye.x, eye.y, eye.z, 0.0] {
+            bytes.extend_from_slice(&x.to_le_bytes());
+        }
+    } else {
+        for x in [eye.x, eye.y, eye.z, 0.0] {
+            bytes.extend_from_slice(&(x as f32).to_le_bytes());
+        }
+    }
+    let m: Mat4 = inv_view_proj.unwrap_or(DMat4::IDENTITY).as_mat4();
+    for x in m.to_cols_array() {
+        bytes.extend_from_slice(&x.to_le_bytes());
+    }
+    let (w, h) = (full.0.max(1) as f32, full.1.max(1) as f32);
+    for x in [w, h, 1.0 / w, 1.0 / h] {
+        bytes.extend_from_slice(&x.to_le_bytes());
+    }
+    bytes.resize(frame_block_bytes(p), 0);
+    bytes
+}
+
+/// G-buffer encodings of the buffer path (see `docs/gbuffer.md`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum BufferEncoding {
+    /// vec4 {P, material}, vec4 {N, 0}: 32 bytes per pixel, exact.
+    F32,
+    /// vec4 {P, material}, 3 x f16 normal: 24 bytes per pixel.
+    F16Normal,
+    /// vec4 {P, material}, octahedral 2 x 16-bit snorm normal: 20 bytes per pixel.
+    OctNormal,
+    /// uvec4 {depth, octahedral normal, material, 0}: 16 bytes per pixel; positions reconstructed from
+    /// depth and the inverse view-projection.
+    DepthOct,
+}
+
+impl BufferEncoding {
+    /// Every encoding.
+    pub const ALL: [BufferEncoding; 4] = [
+        BufferEncoding::F32,
+        BufferEncoding::F16Normal,
+        BufferEncoding::OctNormal,
+        BufferEncoding::DepthOct,
+    ];
+
+    /// Bytes per pixel of each binding (position binding 5, normal binding 6; 0 = unused).
+    pub fn strides(self) -> (u64, u64) {
+        match self {
+            BufferEncoding::F32 => (16, 16),
+            BufferEncoding::F16Normal => (16, 8),
+            BufferEncoding::OctNormal => (16, 4),
+            BufferEncoding::DepthOct => (16, 0),
+        }
+    }
+
+    /// Texel formats of the position and normal views (`None`: no normal binding).
+    pub fn formats(self) -> (ash::vk::Format, Option<ash::vk::Format>) {
+        use ash::vk::Format;
+        match self {
+            BufferEncoding::F32 => (Format::R32G32B32A32_SFLOAT, Some(Format::R32G32B32A32_SFLOAT)),
+            BufferEncoding::F16Normal => (Format::R32G32B32A32_SFLOAT, Some(Format::R16G16B16A16_SFLOAT)),
+            BufferEncoding::OctNormal => (Format::R32G32B32A32_SFLOAT, Some(Format::R32_UINT)),
+            BufferEncoding::DepthOct => (Format::R32G32B32A32_UINT, None),
+        }
+    }
+
+    /// Total bytes per pixel.
+    pub fn bytes_per_pixel(self) -> u64 {
+        let (a, b) = self.strides();
+        a + b
+    }
+
+    /// Name used on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            BufferEncoding::F32 => "f32",
+            BufferEncoding::F16Normal => "f16-normal",
+            BufferEncoding::OctNormal => "oct-normal",
+            BufferEncoding::DepthOct => "depth-oct",
+        }
+    }
+
+    /// Parses [`BufferEncoding::name`].
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|e| e.name() == s)
+    }
+
+    /// Shader variant suffix.
+    pub(crate) fn shader_tag(self) -> &'static str {
+        match self {
+            BufferEncoding::F32 => "buf",
+            BufferEncoding::F16Normal => "buf16",
+            BufferEncoding::OctNormal => "bufoct",
+            BufferEncoding::DepthOct => "bufdepth",
+        }
+    }
+}
+
+/// Octahedral encoding of a normal into 2 x 16-bit snorm (x in the low half). Zero or non-finite
+/// normals give the background code.
+pub fn oct_encode(n: [f32; 3]) -> u32 {
+    let [x, y, z] = n.map(|v| v as f64);
+    let l1 = x.abs() + y.abs() + z.abs();
+    if !(l1 > 0.0 && l1.is_finite()) {
+        return OCT_BACKGROUND;
+    }
+    let (mut u, mut v) = (x / l1, y / l1);
+    if z < 0.0 {
+        let (ou, ov) = (u, v);
+        u = (1.0 - ov.abs()) * if ou >= 0.0 { 1.0 } else { -1.0 };
+        v = (1.0 - ou.abs()) * if ov >= 0.0 { 1.0 } else { -1.0 };
+    }
+    let q = |t: f64| ((t.clamp(-1.0, 1.0) * 32767.0).round() as i16) as u16 as u32;
+    q(u) | (q(v) << 16)
+}
+
+/// The octahedral code that marks a background pixel.
+pub const OCT_BACKGROUND: u32 = 0x8000_8000;
+
+/// Decodes [`oct_encode`] (not unit length; callers normalise), as the shader does.
+pub fn oct_decode(code: u32) -> [f32; 3] {
+    let s = |h: u32| ((h as u16 as i16) as f32 / 32767.0).max(-1.0);
+    let (ex, ey) = (s(code & 0xffff), s(code >> 16));
+    let mut v = [ex, ey, 1.0 - ex.abs() - ey.abs()];
+    let t = (-v[2]).max(0.0);
+    v[0] += if v[0] >= 0.0 { -t } else { t };
+    v[1] += if v[1] >= 0.0 { -t } else { t };
+    v
+}
+
+/// Encodes rows `rows` of a G-buffer into the bytes of the two position/normal bindings. For
+/// [`BufferEncoding::DepthOct`], `view_proj` maps world positions to clip space.
+pub fn encode_gbuffer(
+    g: &GBuffer,
+    rows: std::ops::Range<u32>,
+    encoding: BufferEncoding,
+    view_proj: Option<DMat4>,
+) -> (Vec<u8>, Vec<u8>) {
+    let (sp, sn) = encoding.strides();
+    let w = g.width as usize;
+    let first = rows.start as usize * w;
+    let count = (rows.end - rows.start) as usize * w;
+    let mut pos = Vec::with_capacity(count * sp as usize);
+    let mut nrm = Vec::with_capacity(count * sn as usize);
+    let vp = view_proj.unwrap_or(DMat4::IDENTITY);
+    for i in first..first + count {
+        let p = g.position[i];
+        let n = g.normal[i];
+        let m = g.material[i];
+        match encoding {
+            BufferEncoding::DepthOct => {
+                let background = is_background(p, n);
+                let depth = if background {
+                    1.0f32
+                } else {
+                    let c = vp * glam::DVec4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
+                    (c.z / c.w) as f32
+                };
+                let code = if background { OCT_BACKGROUND } else { oct_encode(n) };
+                for x in [depth.to_bits(), code, m, 0] {
+                    pos.extend_from_slice(&x.to_le_bytes());
+                }
+            }
+            _ => {
+                for x in [p[0], p[1], p[2], m as f32] {
+                    pos.extend_from_slice(&x.to_le_bytes());
+                }
+                match encoding {
+                    BufferEncoding::F32 => {
+                        for x in [n[0], n[1], n[2], 0.0] {
+                            nrm.extend_from_slice(&x.to_le_bytes());
+                        }
+                    }
+                    BufferEncoding::F16Normal => {
+                        let h = |v: f32| f32_to_f16(v) as u32;
+                        nrm.extend_from_slice(&(h(n[0]) | (h(n[1]) << 16)).to_le_bytes());
+                        nrm.extend_from_slice(&h(n[2]).to_le_bytes());
+                    }
+                    BufferEncoding::OctNormal => {
+                        let code = if is_background(p, n) { OCT_BACKGROUND } else { oct_encode(n) };
+                        nrm.extend_from_slice(&code.to_le_bytes());
+                    }
+                    BufferEncoding::DepthOct => {}
+                }
+            }
+        }
+    }
+    (pos, nrm)
+}
+
+/// IEEE half from f32, round to nearest even; overflow goes to infinity, NaN stays NaN.
+pub fn f32_to_f16(v: f32) -> u16 {
+    let b = v.to_bits();
+    let sign = ((b >> 16) & 0x8000) as u16;
+    let exp = ((b >> 23) & 0xff) as i32;
+    let man = b & 0x7f_ffff;
+    if exp == 0xff {
+        return sign | 0x7c00 | if man != 0 { 0x200 } else { 0 };
+    }
+    let e = exp - 127 + 15;
+    if e >= 0x1f {
+        return sign | 0x7c00;
+    }
+    if e <= 0 {
+        if e < -10 {
+            return sign;
+        }
+        let m = man | 0x80_0000;
+        let shift = (14 - e) as u32;
+        let half = 1u32 << (shift - 1);
+        let rounded = (m + half - 1 + ((m >> shift) & 1)) >> shift;
+        return sign | rounded as u16;
+    }
+    let rounded = man + 0xfff + ((man >> 13) & 1);
+    if rounded & 0x80_0000 != 0 {
+        let e2 = e + 1;
+        if e2 >= 0x1f {
+            return sign | 0x7c00;
+        }
+        return sign | ((e2 as u16) << 10);
+    }
+    sign | ((e as u16) << 10) | (rounded >> 13) as u16
+}
+
+/// f32 from IEEE half.
+pub fn f16_to_f32(h: u16) -> f32 {
+    let sign = ((h & 0x8000) as u32) << 16;
+    let exp = ((h >> 10) & 0x1f) as u32;
+    let man = (h & 0x3ff) as u32;
+    let bits = match (exp, man) {
+        (0, 0) => sign,
+        (0, m) => {
+            // subnormal: renormalise
+            let mut e = 127 - 15 + 1;
+            let mut m = m;
+            while m & 0x400 == 0 {
+                m <<= 1;
+                e -= 1;
+            }
+            sign | ((e as u32) << 23) | ((m & 0x3ff) << 13)
+        }
+        (0x1f, m) => sign | 0x7f80_0000 | (m << 13),
+        (e, m) => sign | ((e + 127 - 15) << 23) | (m << 13),
+    };
+    f32::from_bits(bits)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn block_sizes_match_the_glsl() {
+        // std140 sizes of the blocks declared in glsl/shade.comp.
+        assert_eq!(point_block_bytes(Precision::F32), 64 * 64);
+        assert_eq!(dir_block_bytes(Precision::F32), 16 * 48);
+        assert_eq!(spot_block_bytes(Precision::F32), 16 * 96);
+        assert_eq!(material_block_bytes(Precision::F32), 1024 * 48);
+        assert_eq!(point_block_bytes(Precision::F64), 64 * 128);
+        assert_eq!(material_block_bytes(Precision::F64), 512 * 96);
+        assert!(material_block_bytes(Precision::F64) <= 65536);
+    }
+
+    #[test]
+    fn f16_round_trip() {
+        for v in [0.0f32, 1.0, -2.5, 65504.0, 6.1035156e-5, 5.9604645e-8, 0.33325195] {
+            assert_eq!(f16_to_f32(f32_to_f16(v)), v, "{v}");
+        }
+        assert_eq!(f16_to_f32(f32_to_f16(1e6)), f32::INFINITY);
+        assert!(f16_to_f32(f32_to_f16(f32::NAN)).is_nan());
+        // Round to nearest even at 1 + 2^-11 (halfway between 1 and 1 + 2^-10).
+        assert_eq!(f16_to_f32(f32_to_f16(1.0 + 1.0 / 2048.0)), 1.0);
+    }
+
+    #[test]
+    fn octahedral_round_trip_error_is_small() {
+        let mut worst: f64 = 0.0;
+        for i in 0..2000 {
+            let t = i as f64 * 0.618;
+            let z = (i as f64 / 1000.0) - 1.0;
+            let r = (1.0 - z * z).max(0.0).sqrt();
+            let n = [(r * t.cos()) as f32, (r * t.sin()) as f32, z as f32];
+            let d = oct_decode(oct_encode(n));
+            let dl = (d.iter().map(|v| (*v as f64).powi(2)).sum::<f64>()).sqrt();
+            let dot = n.iter().zip(d).map(|(a, b)| *a as f64 * b as f64).sum::<f64>() / dl;
+            worst = worst.max(dot.clamp(-1.0, 1.0).acos());
+        }
+        assert!(worst < 1e-4, "worst angular error {worst} rad");
+        assert_eq!(oct_encode([0.0; 3]), OCT_BACKGROUND);
+    }
+}

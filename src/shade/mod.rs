@@ -1,0 +1,15 @@
+//! The lighting pass: kernel variants, uniform layouts and recording into a command buffer.
+
+pub mod layout;
+mod pass;
+mod variant;
+
+pub use layout::BufferEncoding;
+pub use pass::{
+    BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc, OutputKind, OutputTarget,
+    RecordInfo,
+};
+pub use variant::{
+    explain, Chunk, ChunkPlan, KernelSpec, Precision, SceneTerms, SpecularAccuracy, MAX_DIR_PER_CHUNK,
+    MAX_POINT_PER_CHUNK, MAX_SPOT_PER_CHUNK,
+};

@@ -1,0 +1,880 @@
+//! [`LightingPass`]: records the lighting of a G-buffer into a command buffer the caller owns.
+//!
+//! This is the embedding API and also what the self-contained [`crate::Engine`] is built on. It never
+//! submits, waits or touches a queue.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use ash::vk;
+use glam::DMat4;
+
+use super::layout::{self, BufferEncoding};
+use super::variant::{ChunkPlan, KernelSpec, Precision, SceneTerms, SpecularAccuracy};
+use crate::error::{Error, Result, VkContext};
+use crate::gpu::{Buffer, ComputePipeline, Device, EnabledFeatures, Location, PipelineCache, ShaderModule, TexelView};
+use crate::model::Scene;
+
+/// Where the lighting pass reads the G-buffer from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum InputKind {
+    /// Storage buffers in one of the [`BufferEncoding`]s.
+    Buffers(BufferEncoding),
+    /// Sampled images: position (RGBA32F or RGBA16F, xyz), normal (RGBA32F/RGBA16F/RGBA8_SNORM..., xyz)
+    /// and material (R32UI, R16UI or R8UI), in `SHADER_READ_ONLY_OPTIMAL` layout.
+    Images,
+}
+
+/// Where the lighting pass writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum OutputKind {
+    /// A storage buffer of `vec4` (RGB + coverage), indexed like the G-buffer buffers.
+    Buffer,
+    /// A storage image view of format `R32G32B32A32_SFLOAT` in `GENERAL` layout.
+    Image,
+}
+
+/// How a [`LightingPass`] is built. Everything scene-dependent is chosen per frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct LightingPassDesc {
+    /// Arithmetic precision.
+    pub precision: Precision,
+    /// Specular evaluation.
+    pub accuracy: SpecularAccuracy,
+    /// G-buffer source.
+    pub input: InputKind,
+    /// Output target.
+    pub output: OutputKind,
+    /// Frames in flight: each has its own uniform buffers and descriptor pool.
+    pub frames_in_flight: usize,
+    /// Specialise the kernel to the scene's terms (true) or always run the general kernel (false, for
+    /// comparisons).
+    pub specialize: bool,
+}
+
+impl Default for LightingPassDesc {
+    fn default() -> Self {
+        LightingPassDesc {
+            precision: Precision::F32,
+            accuracy: SpecularAccuracy::Accurate,
+            input: InputKind::Buffers(BufferEncoding::F32),
+            output: OutputKind::Buffer,
+            frames_in_flight: 2,
+            specialize: true,
+        }
+    }
+}
+
+/// A range of a host buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BufferRange {
+    /// The buffer (needs `STORAGE_BUFFER` usage).
+    pub buffer: vk::Buffer,
+    /// Byte offset (a multiple of minStorageBufferOffsetAlignment).
+    pub offset: u64,
+    /// Byte size.
+    pub range: u64,
+}
+
+/// The G-buffer resources of one frame.
+#[derive(Clone, Copy, Debug)]
+pub enum GBufferInput {
+    /// Texel-buffer views of buffers laid out as [`LightingPassDesc::input`]'s encoding, in the formats
+    /// [`BufferEncoding::formats`] names (the buffers need `UNIFORM_TEXEL_BUFFER` usage).
+    Buffers {
+        /// Positions with material, or the depth texels.
+        position: vk::BufferView,
+        /// Normals (`None` for [`BufferEncoding::DepthOct`]).
+        normal: Option<vk::BufferView>,
+    },
+    /// Image views, in `SHADER_READ_ONLY_OPTIMAL` layout, created with `SAMPLED` usage.
+    Images {
+        /// World position in xyz.
+        position: vk::ImageView,
+        /// Normal in xyz (any length; zero marks background).
+        normal: vk::ImageView,
+        /// Material index.
+        material: vk::ImageView,
+    },
+}
+
+/// Where one frame's result goes.
+#[derive(Clone, Copy, Debug)]
+pub enum OutputTarget {
+    /// A storage buffer of vec4.
+    Buffer(BufferRange),
+    /// A storage image view (`R32G32B32A32_SFLOAT`, `GENERAL` layout).
+    Image(vk::ImageView),
+}
+
+/// Everything one `record` call needs.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameInputs<'a> {
+    /// Frame-in-flight slot, `0..frames_in_flight`. The caller guarantees the GPU finished the last
+    /// work recorded with this slot before recording it again.
+    pub frame: usize,
+    /// Lights, materials and eye of this frame (view-space lights are resolved here).
+    pub scene: &'a Scene,
+    /// The G-buffer.
+    pub gbuffer: GBufferInput,
+    /// The output.
+    pub output: OutputTarget,
+    /// Size of the region to shade, in pixels.
+    pub extent: [u32; 2],
+    /// Region origin in the images (image input/output) and for depth reconstruction.
+    pub origin: [u32; 2],
+    /// Buffer element of the region's first pixel (buffer input/output).
+    pub base_index: u32,
+    /// Buffer elements per row (buffer input/output); usually the full width.
+    pub row_stride: u32,
+    /// Size of the whole image (depth reconstruction maps pixels to NDC with it).
+    pub full_extent: [u32; 2],
+    /// NDC-to-world transform, for [`BufferEncoding::DepthOct`] only.
+    pub inv_view_proj: Option<DMat4>,
+    /// The pipeline stage and access that produced the G-buffer. `Some` makes `record` begin with a
+    /// barrier from them to compute-shader reads; `None` means the caller already synchronised.
+    pub wait: Option<(vk::PipelineStageFlags, vk::AccessFlags)>,
+}
+
+impl<'a> FrameInputs<'a> {
+    /// Inputs for a whole `width` x `height` G-buffer in buffers, written to an output buffer.
+    pub fn buffers(
+        frame: usize,
+        scene: &'a Scene,
+        extent: [u32; 2],
+        position: vk::BufferView,
+        normal: Option<vk::BufferView>,
+        output: BufferRange,
+    ) -> Self {
+        FrameInputs {
+            frame,
+            scene,
+            gbuffer: GBufferInput::Buffers { position, normal },
+            output: OutputTarget::Buffer(output),
+            extent,
+            origin: [0, 0],
+            base_index: 0,
+            row_stride: extent[0],
+            full_extent: extent,
+            inv_view_proj: None,
+            wait: None,
+        }
+    }
+}
+
+/// What one `record` call did.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RecordInfo {
+    /// Light chunks (accumulating dispatch passes).
+    pub chunks: usize,
+    /// `vkCmdDispatch` calls.
+    pub dispatches: usize,
+    /// Pipelines compiled during this call (0 once [`LightingPass::prepare`] ran for the scene).
+    pub compiled: usize,
+}
+
+const PUSH_BYTES: u32 = 32;
+
+/// The compiled kernels of one (precision, input, output) combination.
+struct Kernels {
+    pipelines: HashMap<KernelSpec, ComputePipeline>,
+    cache: PipelineCache,
+    module: ShaderModule,
+    layout: vk::PipelineLayout,
+    set_layout: vk::DescriptorSetLayout,
+    sampler: vk::Sampler,
+    name: String,
+    device: Arc<Device>,
+}
+
+impl Drop for Kernels {
+    fn drop(&mut self) {
+        self.pipelines.clear();
+        // SAFETY: the pipelines using the layouts are destroyed above; the owner guarantees no pending
+        // command buffer uses them.
+        unsafe { self.device.raw().destroy_pipeline_layout(self.layout, None) };
+        // SAFETY: as above.
+        unsafe { self.device.raw().destroy_descriptor_set_layout(self.set_layout, None) };
+        if self.sampler != vk::Sampler::null() {
+            // SAFETY: only referenced by the destroyed set layout.
+            unsafe { self.device.raw().destroy_sampler(self.sampler, None) };
+        }
+    }
+}
+
+fn storage_binding(b: u32, ty: vk::DescriptorType) -> vk::DescriptorSetLayoutBinding<'static> {
+    vk::DescriptorSetLayoutBinding::default()
+        .binding(b)
+        .descriptor_type(ty)
+        .descriptor_count(1)
+        .stage_flags(vk::ShaderStageFlags::COMPUTE)
+}
+
+impl Kernels {
+    fn new(device: &Arc<Device>, desc: &LightingPassDesc) -> Result<Self> {
+        let input_tag = match desc.input {
+            InputKind::Buffers(e) => e.shader_tag(),
+            InputKind::Images => "img",
+        };
+        let output_tag = match desc.output {
+            OutputKind::Buffer => "buf",
+            OutputKind::Image => "img",
+        };
+        let name = format!("shade.{}.{input_tag}.{output_tag}", desc.precision.name());
+        let spirv = crate::shaders::ALL
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, s)| *s)
+            .ok_or_else(|| Error::Usage(format!("no shader variant {name}")))?;
+
+        let mut sampler = vk::Sampler::null();
+        if desc.input == InputKind::Images {
+            let info = vk::SamplerCreateInfo::default()
+                .mag_filter(vk::Filter::NEAREST)
+                .min_filter(vk::Filter::NEAREST)
+                .mipmap_mode(vk::SamplerMipmapMode::NEAREST)
+                .address_mode_u(vk::SamplerAddressMode::CLAMP_TO_EDGE)
+                .address_mode_v(vk::SamplerAddressMode::CLAMP_TO_EDGE)
+                .address_mode_w(vk::SamplerAddressMode::CLAMP_TO_EDGE)
+                .max_lod(0.0);
+            // SAFETY: valid device and create info.
+            sampler = unsafe { device.raw().create_sampler(&info, None) }.vk_context("vkCreateSampler")?;
+        }
+        let samplers = [sampler];
+        let mut bindings = vec![
+            storage_binding(0, vk::DescriptorType::UNIFORM_BUFFER),
+            storage_binding(1, vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC),
+            storage_binding(2, vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC),
+            storage_binding(3, vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC),
+            storage_binding(4, vk::DescriptorType::UNIFORM_BUFFER),
+        ];
+        match desc.input {
+            InputKind::Buffers(BufferEncoding::DepthOct) => {
+                bindings.push(storage_binding(5, vk::DescriptorType::UNIFORM_TEXEL_BUFFER));
+            }
+            InputKind::Buffers(_) => {
+                bindings.push(storage_binding(5, vk::DescriptorType::UNIFORM_TEXEL_BUFFER));
+                bindings.push(storage_binding(6, vk::DescriptorType::UNIFORM_TEXEL_BUFFER));
+            }
+            InputKind::Images => {
+                for b in 5..8 {
+                    bindings.push(
+                        storage_binding(b, vk::DescriptorType::COMBINED_IMAGE_SAMPLER).immutable_samplers(&samplers),
+                    );
+                }
+            }
+        }
+        if desc.precision != Precision::F64 {
+            bindings.push(storage_binding(9, vk::DescriptorType::UNIFORM_TEXEL_BUFFER));
+        }
+        bindings.push(storage_binding(
+            8,
+            match desc.output {
+                OutputKind::Buffer => vk::DescriptorType::STORAGE_BUFFER,
+                OutputKind::Image => vk::DescriptorType::STORAGE_IMAGE,
+            },
+        ));
+        let dsl_info = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
+        // SAFETY: valid device; the immutable sampler outlives the layout (destroyed after it).
+        let set_layout = match unsafe { device.raw().create_descriptor_set_layout(&dsl_info, None) } {
+            Ok(l) => l,
+            Err(r) => {
+                if sampler != vk::Sampler::null() {
+                    // SAFETY: unused sampler.
+                    unsafe { device.raw().destroy_sampler(sampler, None) };
+                }
+                return Err(Error::vk("vkCreateDescriptorSetLayout", r));
+            }
+        };
+        let push = [vk::PushConstantRange::default()
+            .stage_flags(vk::ShaderStageFlags::COMPUTE)
+            .size(PUSH_BYTES)];
+        let set_layouts = [set_layout];
+        let pl_info = vk::PipelineLayoutCreateInfo::default()
+            .set_layouts(&set_layouts)
+            .push_constant_ranges(&push);
+        // SAFETY: valid device and set layout.
+        let layout = match unsafe { device.raw().create_pipeline_layout(&pl_info, None) } {
+            Ok(l) => l,
+            Err(r) => {
+                // SAFETY: unused set layout and sampler.
+                unsafe { device.raw().destroy_descriptor_set_layout(set_layout, None) };
+                if sampler != vk::Sampler::null() {
+                    // SAFETY: unused sampler.
+                    unsafe { device.raw().destroy_sampler(sampler, None) };
+                }
+                return Err(Error::vk("vkCreatePipelineLayout", r));
+            }
+        };
+        // From here on `Kernels::drop` cleans up.
+        let module = ShaderModule::new(device, &name, spirv);
+        let cache = PipelineCache::new(device, true);
+        let (module, cache) = match (module, cache) {
+            (Ok(m), Ok(c)) => (m, c),
+            (Err(e), _) | (_, Err(e)) => {
+                // SAFETY: unused layouts and sampler.
+                unsafe { device.raw().destroy_pipeline_layout(layout, None) };
+                // SAFETY: as above.
+                unsafe { device.raw().destroy_descriptor_set_layout(set_layout, None) };
+                if sampler != vk::Sampler::null() {
+                    // SAFETY: as above.
+                    unsafe { device.raw().destroy_sampler(sampler, None) };
+                }
+                return Err(e);
+            }
+        };
+        Ok(Kernels {
+            pipelines: HashMap::new(),
+            cache,
+            module,
+            layout,
+            set_layout,
+            sampler,
+            name,
+            device: device.clone(),
+        })
+    }
+
+    fn pipeline(&mut self, spec: &KernelSpec, compiled: &mut usize) -> Result<vk::Pipeline> {
+        if let Some(p) = self.pipelines.get(spec) {
+            return Ok(p.raw());
+        }
+        let name = format!(
+            "{} p{} d{} s{}{}",
+            self.name,
+            spec.points,
+            spec.dirs,
+            spec.spots,
+            if spec.accumulate { " acc" } else { "" }
+        );
+        let p = ComputePipeline::new(&self.device, &name, &self.module, self.layout, &spec.data(), Some(&self.cache))?;
+        let raw = p.raw();
+        self.pipelines.insert(*spec, p);
+        *compiled += 1;
+        Ok(raw)
+    }
+}
+
+/// Per-frame-in-flight resources.
+struct FrameSlot {
+    frame: Buffer,
+    points: Buffer,
+    dirs: Buffer,
+    spots: Buffer,
+    material_view: Option<TexelView>,
+    materials: Buffer,
+    pool: vk::DescriptorPool,
+    device: Arc<Device>,
+}
+
+impl Drop for FrameSlot {
+    fn drop(&mut self) {
+        // SAFETY: the owner guarantees no pending command buffer uses the pool's sets.
+        unsafe { self.device.raw().destroy_descriptor_pool(self.pool, None) };
+    }
+}
+
+fn uniform_buffer(device: &Arc<Device>, name: &str, size: u64) -> Result<Buffer> {
+    Buffer::new(device, name, size, vk::BufferUsageFlags::UNIFORM_BUFFER, Location::Upload)
+}
+
+impl FrameSlot {
+    fn new(device: &Arc<Device>, p: Precision, index: usize) -> Result<Self> {
+        let align = device.info().limits.uniform_align;
+        let sizes = [
+            vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::UNIFORM_BUFFER,
+                descriptor_count: 2,
+            },
+            vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC,
+                descriptor_count: 3,
+            },
+            vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::STORAGE_BUFFER,
+                descriptor_count: 3,
+            },
+            vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::COMBINED_IMAGE_SAMPLER,
+                descriptor_count: 3,
+            },
+            vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::STORAGE_IMAGE,
+                descriptor_count: 1,
+            },
+            vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER,
+                descriptor_count: 3,
+            },
+        ];
+        let info = vk::DescriptorPoolCreateInfo::default().max_sets(1).pool_sizes(&sizes);
+        let frame = uniform_buffer(device, &format!("vkphong frame {index}"), layout::frame_block_bytes(p) as u64)?;
+        let points = uniform_buffer(
+            device,
+            &format!("vkphong point lights {index}"),
+            layout::align_up(layout::point_block_bytes(p) as u64, align),
+        )?;
+        let dirs = uniform_buffer(
+            device,
+            &format!("vkphong directional lights {index}"),
+            layout::align_up(layout::dir_block_bytes(p) as u64, align),
+        )?;
+        let spots = uniform_buffer(
+            device,
+            &format!("vkphong spot lights {index}"),
+            layout::align_up(layout::spot_block_bytes(p) as u64, align),
+        )?;
+        let mat_bytes = layout::material_block_bytes(p) as u64;
+        let materials = Buffer::new(
+            device,
+            &format!("vkphong materials {index}"),
+            mat_bytes,
+            vk::BufferUsageFlags::UNIFORM_BUFFER | vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER,
+            Location::Upload,
+        )?;
+        let material_view = if p == Precision::F64 {
+            None
+        } else {
+            Some(TexelView::new(
+                device,
+                &format!("vkphong material texels {index}"),
+                materials.raw(),
+                vk::Format::R32G32B32A32_SFLOAT,
+                0,
+                mat_bytes,
+            )?)
+        };
+        // SAFETY: valid device and create info.
+        let pool = unsafe { device.raw().create_descriptor_pool(&info, None) }.vk_context("vkCreateDescriptorPool")?;
+        device.set_name(pool, &format!("vkphong descriptors {index}"));
+        Ok(FrameSlot {
+            frame,
+            points,
+            dirs,
+            spots,
+            material_view,
+            materials,
+            pool,
+            device: device.clone(),
+        })
+    }
+
+    /// Grows a light buffer to hold `bytes`, replacing it (the slot is not in use while recording).
+    fn ensure(device: &Arc<Device>, buf: &mut Buffer, bytes: u64, name: &str) -> Result<()> {
+        if buf.size() < bytes {
+            *buf = uniform_buffer(device, name, bytes.next_power_of_two())?;
+        }
+        Ok(())
+    }
+}
+
+/// The lighting pass. Build it once, then call [`LightingPass::record`] every frame.
+///
+/// Thread safety: `LightingPass` is `Send` (it may move to another thread) but not `Sync`; `record`
+/// takes `&mut self`. Several passes may share one [`Device`].
+pub struct LightingPass {
+    frames: Vec<FrameSlot>,
+    kernels: Kernels,
+    desc: LightingPassDesc,
+    device: Arc<Device>,
+}
+
+impl LightingPass {
+    /// Creates the pass: descriptor layouts, shader module, pipeline cache and per-frame buffers.
+    /// Fails with [`Error::MissingFeature`] when the device lacks what `desc.precision` needs.
+    pub fn new(device: &Arc<Device>, desc: LightingPassDesc) -> Result<Self> {
+        if desc.frames_in_flight == 0 {
+            return Err(Error::Usage("frames_in_flight must be at least 1".into()));
+        }
+        device.require(match desc.precision {
+            Precision::F16 => EnabledFeatures {
+                shader_float16: true,
+                shader_float64: false,
+            },
+            Precision::F64 => EnabledFeatures {
+                shader_float16: false,
+                shader_float64: true,
+            },
+            Precision::F32 => EnabledFeatures::default(),
+        })?;
+        let kernels = Kernels::new(device, &desc)?;
+        let frames = (0..desc.frames_in_flight)
+            .map(|i| FrameSlot::new(device, desc.precision, i))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(LightingPass {
+            frames,
+            kernels,
+            desc,
+            device: device.clone(),
+        })
+    }
+
+    /// How the pass was built.
+    pub fn desc(&self) -> &LightingPassDesc {
+        &self.desc
+    }
+
+    /// The device.
+    pub fn device(&self) -> &Arc<Device> {
+        &self.device
+    }
+
+    fn specs(&self, scene: &Scene) -> (ChunkPlan, Vec<KernelSpec>) {
+        let terms = if self.desc.specialize {
+            SceneTerms::of(scene)
+        } else {
+            SceneTerms::general()
+        };
+        let plan = ChunkPlan::for_scene(scene);
+        let specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy);
+        (plan, specs)
+    }
+
+    /// Compiles every pipeline `scene` needs, so that `record` compiles nothing. Returns how many were
+    /// compiled.
+    pub fn prepare(&mut self, scene: &Scene) -> Result<usize> {
+        let (_, specs) = self.specs(scene);
+        let mut compiled = 0;
+        for s in &specs {
+            self.kernels.pipeline(s, &mut compiled)?;
+        }
+        Ok(compiled)
+    }
+
+    /// Records the lighting of `inputs` into `cmd` (which must be recording, on a queue family with
+    /// compute): an optional barrier from `inputs.wait`, then one dispatch per light chunk and per
+    /// 65535-workgroup slice, with compute-to-compute barriers between chunks.
+    ///
+    /// Expects the G-buffer images in `SHADER_READ_ONLY_OPTIMAL` and the output image in `GENERAL`;
+    /// leaves them so. On return the output is written by `COMPUTE_SHADER` with `SHADER_WRITE` access:
+    /// the caller's next barrier must make that visible. Never submits or waits.
+    pub fn record(&mut self, cmd: vk::CommandBuffer, inputs: &FrameInputs<'_>) -> Result<RecordInfo> {
+        let p = self.desc.precision;
+        let slot_count = self.frames.len();
+        if inputs.frame >= slot_count {
+            return Err(Error::Usage(format!(
+                "frame {} is out of range: the pass has {slot_count} frames in flight",
+                inputs.frame
+            )));
+        }
+        if inputs.extent[0] == 0 || inputs.extent[1] == 0 {
+            return Ok(RecordInfo::default());
+        }
+        self.check_bindings(inputs)?;
+        let scene = inputs.scene.resolved();
+        if scene.materials.is_empty() {
+            return Err(Error::input("<scene>", "materials", "the material table is empty"));
+        }
+        if scene.materials.len() > layout::max_materials(p) {
+            return Err(Error::Limit {
+                what: format!("the material count for {} shading", p.name()),
+                value: scene.materials.len() as u64,
+                limit: layout::max_materials(p) as u64,
+                hint: String::new(),
+            });
+        }
+        let (plan, specs) = self.specs(&scene);
+        let mut info = RecordInfo {
+            chunks: plan.chunks.len(),
+            ..Default::default()
+        };
+        let pipelines = specs
+            .iter()
+            .map(|s| self.kernels.pipeline(s, &mut info.compiled))
+            .collect::<Result<Vec<_>>>()?;
+
+        // Uniform data of this frame slot.
+        let device = self.device.clone();
+        let align = device.info().limits.uniform_align;
+        let packed = layout::pack_lights(&scene, &plan, p, align);
+        let slot = &mut self.frames[inputs.frame];
+        let f = inputs.frame;
+        FrameSlot::ensure(&device, &mut slot.points, packed.points.len() as u64, &format!("vkphong point lights {f}"))?;
+        FrameSlot::ensure(&device, &mut slot.dirs, packed.dirs.len() as u64, &format!("vkphong directional lights {f}"))?;
+        FrameSlot::ensure(&device, &mut slot.spots, packed.spots.len() as u64, &format!("vkphong spot lights {f}"))?;
+        slot.points.write(0, &packed.points)?;
+        slot.dirs.write(0, &packed.dirs)?;
+        slot.spots.write(0, &packed.spots)?;
+        slot.materials.write(0, &layout::pack_materials(&scene, p))?;
+        slot.frame.write(0, &layout::pack_frame(scene.eye, inputs.inv_view_proj, (inputs.full_extent[0], inputs.full_extent[1]), p))?;
+
+        // Descriptor set.
+        // SAFETY: the caller guarantees this slot's previous work finished, so no set of the pool is in
+        // use.
+        unsafe { device.raw().reset_descriptor_pool(slot.pool, vk::DescriptorPoolResetFlags::empty()) }
+            .vk_context("vkResetDescriptorPool")?;
+        let set_layouts = [self.kernels.set_layout];
+        let alloc = vk::DescriptorSetAllocateInfo::default()
+            .descriptor_pool(slot.pool)
+            .set_layouts(&set_layouts);
+        // SAFETY: the pool was reset and holds room for one set of this layout.
+        let set = unsafe { device.raw().allocate_descriptor_sets(&alloc) }.vk_context("vkAllocateDescriptorSets")?[0];
+        let ubo = |b: &Buffer, range: u64| {
+            [vk::DescriptorBufferInfo {
+                buffer: b.raw(),
+                offset: 0,
+                range,
+            }]
+        };
+        let frame_info = ubo(&slot.frame, layout::frame_block_bytes(p) as u64);
+        let point_info = ubo(&slot.points, layout::point_block_bytes(p) as u64);
+        let dir_info = ubo(&slot.dirs, layout::dir_block_bytes(p) as u64);
+        let spot_info = ubo(&slot.spots, layout::spot_block_bytes(p) as u64);
+        let mat_info = ubo(&slot.materials, layout::material_block_bytes(p) as u64);
+        let write = |binding: u32, ty: vk::DescriptorType| {
+            vk::WriteDescriptorSet::default()
+                .dst_set(set)
+                .dst_binding(binding)
+                .descriptor_type(ty)
+        };
+        let mut writes = vec![
+            write(0, vk::DescriptorType::UNIFORM_BUFFER).buffer_info(&frame_info),
+            write(1, vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC).buffer_info(&point_info),
+            write(2, vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC).buffer_info(&dir_info),
+            write(3, vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC).buffer_info(&spot_info),
+            write(4, vk::DescriptorType::UNIFORM_BUFFER).buffer_info(&mat_info),
+        ];
+        let range_info = |r: &BufferRange| {
+            [vk::DescriptorBufferInfo {
+                buffer: r.buffer,
+                offset: r.offset,
+                range: r.range,
+            }]
+        };
+        let image_info = |v: vk::ImageView, layout: vk::ImageLayout| {
+            [vk::DescriptorImageInfo {
+                sampler: vk::Sampler::null(),
+                image_view: v,
+                image_layout: layout,
+            }]
+        };
+        let g2;
+        let (i0, i1, i2);
+        let (t0, t1);
+        let tm;
+        if let Some(v) = &slot.material_view {
+            tm = [v.raw()];
+            writes.push(write(9, vk::DescriptorType::UNIFORM_TEXEL_BUFFER).texel_buffer_view(&tm));
+        }
+        match inputs.gbuffer {
+            GBufferInput::Buffers { position, normal } => {
+                t0 = [position];
+                writes.push(write(5, vk::DescriptorType::UNIFORM_TEXEL_BUFFER).texel_buffer_view(&t0));
+                if let Some(n) = normal {
+                    t1 = [n];
+                    writes.push(write(6, vk::DescriptorType::UNIFORM_TEXEL_BUFFER).texel_buffer_view(&t1));
+                }
+            }
+            GBufferInput::Images {
+                position,
+                normal,
+                material,
+            } => {
+                let l = vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL;
+                i0 = image_info(position, l);
+                i1 = image_info(normal, l);
+                i2 = image_info(material, l);
+                writes.push(write(5, vk::DescriptorType::COMBINED_IMAGE_SAMPLER).image_info(&i0));
+                writes.push(write(6, vk::DescriptorType::COMBINED_IMAGE_SAMPLER).image_info(&i1));
+                writes.push(write(7, vk::DescriptorType::COMBINED_IMAGE_SAMPLER).image_info(&i2));
+            }
+        }
+        let out_img;
+        match inputs.output {
+            OutputTarget::Buffer(r) => {
+                g2 = range_info(&r);
+                writes.push(write(8, vk::DescriptorType::STORAGE_BUFFER).buffer_info(&g2));
+            }
+            OutputTarget::Image(v) => {
+                out_img = image_info(v, vk::ImageLayout::GENERAL);
+                writes.push(write(8, vk::DescriptorType::STORAGE_IMAGE).image_info(&out_img));
+            }
+        }
+        // SAFETY: every write targets the freshly allocated set with infos that live until the call.
+        unsafe { device.raw().update_descriptor_sets(&writes, &[]) };
+
+        let raw = device.raw();
+        if let Some((stage, access)) = inputs.wait {
+            let barrier = [vk::MemoryBarrier::default()
+                .src_access_mask(access)
+                .dst_access_mask(vk::AccessFlags::SHADER_READ)];
+            // SAFETY: `cmd` is recording (caller contract); a global memory barrier.
+            unsafe {
+                raw.cmd_pipeline_barrier(
+                    cmd,
+                    stage,
+                    vk::PipelineStageFlags::COMPUTE_SHADER,
+                    vk::DependencyFlags::empty(),
+                    &barrier,
+                    &[],
+                    &[],
+                )
+            };
+        }
+        let slices = dispatch_slices(inputs, device.info().limits.max_workgroups);
+        for (ci, pipeline) in pipelines.iter().enumerate() {
+            if ci > 0 {
+                let barrier = [vk::MemoryBarrier::default()
+                    .src_access_mask(vk::AccessFlags::SHADER_WRITE)
+                    .dst_access_mask(vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE)];
+                // SAFETY: as above; orders the previous chunk's writes before this chunk's accumulation.
+                unsafe {
+                    raw.cmd_pipeline_barrier(
+                        cmd,
+                        vk::PipelineStageFlags::COMPUTE_SHADER,
+                        vk::PipelineStageFlags::COMPUTE_SHADER,
+                        vk::DependencyFlags::empty(),
+                        &barrier,
+                        &[],
+                        &[],
+                    )
+                };
+            }
+            // SAFETY: pipeline of this device, compatible with the layout the set uses.
+            unsafe { raw.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, *pipeline) };
+            let ci64 = ci as u64;
+            let offsets = [
+                (ci64 * packed.point_stride) as u32,
+                (ci64 * packed.dir_stride) as u32,
+                (ci64 * packed.spot_stride) as u32,
+            ];
+            // SAFETY: the set matches the layout; the dynamic offsets stay within the light buffers
+            // (pack_lights sized them for every chunk).
+            unsafe {
+                raw.cmd_bind_descriptor_sets(
+                    cmd,
+                    vk::PipelineBindPoint::COMPUTE,
+                    self.kernels.layout,
+                    0,
+                    &[set],
+                    &offsets,
+                )
+            };
+            for s in &slices {
+                let push = s.push(scene.materials.len() as u32 - 1);
+                // SAFETY: 32 bytes within the layout's push-constant range.
+                unsafe {
+                    raw.cmd_push_constants(
+                        cmd,
+                        self.kernels.layout,
+                        vk::ShaderStageFlags::COMPUTE,
+                        0,
+                        bytemuck::cast_slice(&push),
+                    )
+                };
+                // SAFETY: counts are within maxComputeWorkGroupCount (dispatch_slices guarantees it).
+                unsafe { raw.cmd_dispatch(cmd, s.groups[0], s.groups[1], 1) };
+                info.dispatches += 1;
+            }
+        }
+        Ok(info)
+    }
+
+    fn check_bindings(&self, inputs: &FrameInputs<'_>) -> Result<()> {
+        let ok_in = matches!(
+            (self.desc.input, &inputs.gbuffer),
+            (InputKind::Buffers(_), GBufferInput::Buffers { .. }) | (InputKind::Images, GBufferInput::Images { .. })
+        );
+        let ok_out = matches!(
+            (self.desc.output, &inputs.output),
+            (OutputKind::Buffer, OutputTarget::Buffer(_)) | (OutputKind::Image, OutputTarget::Image(_))
+        );
+        if !ok_in || !ok_out {
+            return Err(Error::Usage(format!(
+                "the frame's G-buffer/output kinds do not match the pass ({:?} -> {:?})",
+                self.desc.input, self.desc.output
+            )));
+        }
+        if let (InputKind::Buffers(e), GBufferInput::Buffers { normal, .. }) = (self.desc.input, &inputs.gbuffer) {
+            if (e == BufferEncoding::DepthOct) != normal.is_none() {
+                return Err(Error::Usage(format!(
+                    "the {} encoding {} a normal buffer",
+                    e.name(),
+                    if e == BufferEncoding::DepthOct { "takes no" } else { "needs" }
+                )));
+            }
+            if e == BufferEncoding::DepthOct && inputs.inv_view_proj.is_none() {
+                return Err(Error::Usage("the depth encoding needs inv_view_proj".into()));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One dispatch over a sub-rectangle of the region.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Slice {
+    pub extent: [u32; 2],
+    pub origin: [u32; 2],
+    pub base_index: u32,
+    pub row_stride: u32,
+    pub groups: [u32; 2],
+}
+
+impl Slice {
+    fn push(&self, material_max: u32) -> [u32; 8] {
+        [
+            self.extent[0],
+            self.extent[1],
+            self.origin[0],
+            self.origin[1],
+            self.row_stride,
+            self.base_index,
+            material_max,
+            0,
+        ]
+    }
+}
+
+/// Splits the region into dispatches of at most `max_groups` 8x8 workgroups per dimension.
+pub(crate) fn dispatch_slices(inputs: &FrameInputs<'_>, max_groups: [u32; 3]) -> Vec<Slice> {
+    let max_w = max_groups[0].max(1) as u64 * 8;
+    let max_h = max_groups[1].max(1) as u64 * 8;
+    let [w, h] = inputs.extent;
+    let mut out = Vec::new();
+    let mut y = 0u64;
+    while y < h as u64 {
+        let sh = (h as u64 - y).min(max_h);
+        let mut x = 0u64;
+        while x < w as u64 {
+            let sw = (w as u64 - x).min(max_w);
+            out.push(Slice {
+                extent: [sw as u32, sh as u32],
+                origin: [inputs.origin[0] + x as u32, inputs.origin[1] + y as u32],
+                base_index: inputs.base_index + (y as u32) * inputs.row_stride + x as u32,
+                row_stride: inputs.row_stride,
+                groups: [sw.div_ceil(8) as u32, sh.div_ceil(8) as u32],
+            });
+            x += sw;
+        }
+        y += sh;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slices_respect_the_workgroup_limit() {
+        let scene = Scene::default();
+        let r = BufferRange {
+            buffer: vk::Buffer::null(),
+            offset: 0,
+            range: 16,
+        };
+        let v = vk::BufferView::null();
+        let inputs = FrameInputs::buffers(0, &scene, [600_000, 3], v, Some(v), r);
+        let s = dispatch_slices(&inputs, [65535, 65535, 65535]);
+        assert_eq!(s.len(), 2);
+        assert_eq!(s[0].groups[0], 65535);
+        assert_eq!(s[1].origin[0], 65535 * 8);
+        assert_eq!(s[1].base_index, 65535 * 8);
+        assert_eq!(s[0].extent[0] + s[1].extent[0], 600_000);
+        let s = dispatch_slices(&inputs, [4, 1, 1]);
+        assert!(s.iter().all(|s| s.groups[0] <= 4 && s.groups[1] <= 1));
+        let covered: u64 = s.iter().map(|s| s.extent[0] as u64 * s.extent[1] as u64).sum();
+        assert_eq!(covered, 1_800_000);
+    }
+}

@@ -1,0 +1,352 @@
+//! Which kernel a scene gets (pure logic, no device): precision, specular evaluation, the terms and
+//! light types the scene uses, and how its lights are split into chunks.
+
+use std::ops::Range;
+
+use crate::gpu::SpecData;
+use crate::model::{Light, Scene, SpecularModel};
+
+/// Point lights one dispatch evaluates (the kernel's unrolled `MAX_POINT`).
+pub const MAX_POINT_PER_CHUNK: usize = 64;
+/// Directional lights per dispatch (`MAX_DIR`).
+pub const MAX_DIR_PER_CHUNK: usize = 16;
+/// Spot lights per dispatch (`MAX_SPOT`).
+pub const MAX_SPOT_PER_CHUNK: usize = 16;
+
+/// Arithmetic precision of the lighting kernel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Precision {
+    /// Per-light shading math in 16-bit floats (geometry and sums in f32). Needs `shaderFloat16`.
+    F16,
+    /// 32-bit floats throughout (the default).
+    F32,
+    /// 64-bit floats throughout, with vkphong's own f64 exp2/log2. Needs `shaderFloat64`.
+    F64,
+}
+
+impl Precision {
+    /// Name used on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F16 => "f16",
+            Precision::F32 => "f32",
+            Precision::F64 => "f64",
+        }
+    }
+
+    /// Parses [`Precision::name`].
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "f16" => Some(Precision::F16),
+            "f32" => Some(Precision::F32),
+            "f64" => Some(Precision::F64),
+            _ => None,
+        }
+    }
+}
+
+/// How the specular power x^alpha is evaluated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum SpecularAccuracy {
+    /// The driver's pow(max(R.V, 0), alpha). Its error grows with alpha (lavapipe: ~alpha * 1e-7).
+    Fast,
+    /// exp2(alpha * log2(1 - t)) with t = |L - Rv|^2 / 2 computed without cancellation and vkphong's
+    /// own log2/exp2: a few ulp at any alpha. The default.
+    Accurate,
+    /// Schlick's rational approximation x / (alpha - alpha x + x): no exp or log at all.
+    Schlick,
+}
+
+impl SpecularAccuracy {
+    /// Name used on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            SpecularAccuracy::Fast => "fast",
+            SpecularAccuracy::Accurate => "accurate",
+            SpecularAccuracy::Schlick => "schlick",
+        }
+    }
+
+    /// Parses [`SpecularAccuracy::name`].
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "fast" => Some(SpecularAccuracy::Fast),
+            "accurate" => Some(SpecularAccuracy::Accurate),
+            "schlick" => Some(SpecularAccuracy::Schlick),
+            _ => None,
+        }
+    }
+
+    fn spec_value(self) -> u32 {
+        match self {
+            SpecularAccuracy::Fast => 0,
+            SpecularAccuracy::Accurate => 1,
+            SpecularAccuracy::Schlick => 2,
+        }
+    }
+}
+
+/// The lights of one dispatch: index ranges into the scene's point, directional and spot lists.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Chunk {
+    /// Point lights.
+    pub points: Range<usize>,
+    /// Directional lights.
+    pub dirs: Range<usize>,
+    /// Spot lights.
+    pub spots: Range<usize>,
+}
+
+/// How a scene's lights are split into dispatches.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ChunkPlan {
+    /// One entry per dispatch; never empty (a scene with no lights still needs the ambient pass).
+    pub chunks: Vec<Chunk>,
+}
+
+fn split(n: usize, parts: usize, i: usize) -> Range<usize> {
+    // Balanced split: the first n % parts parts get one extra element.
+    let base = n / parts;
+    let extra = n % parts;
+    let start = i * base + i.min(extra);
+    let len = base + usize::from(i < extra);
+    start..start + len
+}
+
+impl ChunkPlan {
+    /// Plans dispatches for `points`, `dirs` and `spots` lights: as few chunks as the per-dispatch
+    /// maxima allow, with each type spread evenly over them (so at most two distinct counts per type,
+    /// hence few distinct pipelines).
+    pub fn new(points: usize, dirs: usize, spots: usize) -> Self {
+        let n = points
+            .div_ceil(MAX_POINT_PER_CHUNK)
+            .max(dirs.div_ceil(MAX_DIR_PER_CHUNK))
+            .max(spots.div_ceil(MAX_SPOT_PER_CHUNK))
+            .max(1);
+        ChunkPlan {
+            chunks: (0..n)
+                .map(|i| Chunk {
+                    points: split(points, n, i),
+                    dirs: split(dirs, n, i),
+                    spots: split(spots, n, i),
+                })
+                .collect(),
+        }
+    }
+
+    /// Plans for a scene.
+    pub fn for_scene(scene: &Scene) -> Self {
+        let c = scene.light_counts();
+        Self::new(c.point, c.directional, c.spot)
+    }
+}
+
+/// What a scene uses, which decides the specialisation constants.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct SceneTerms {
+    /// Some material has ks != 0 and some light has a non-zero specular colour.
+    pub specular: bool,
+    /// Blinn-Phong.
+    pub blinn: bool,
+    /// Every point and spot light has a = b = 0: att = 1/c, no distance needed.
+    pub constant_attenuation: bool,
+    /// The material table has one entry: no per-pixel material fetch.
+    pub single_material: bool,
+}
+
+impl SceneTerms {
+    /// Analyses a scene.
+    pub fn of(scene: &Scene) -> Self {
+        let any_ks = scene.materials.iter().any(|m| m.ks.max_element() > 0.0);
+        let any_is = scene.lights.iter().any(|l| match l {
+            Light::Point(p) => p.specular.max_element() > 0.0,
+            Light::Directional(d) => d.specular.max_element() > 0.0,
+            Light::Spot(s) => s.specular.max_element() > 0.0,
+            Light::Ambient(_) => false,
+        });
+        let constant_attenuation = scene.lights.iter().all(|l| match l {
+            Light::Point(p) => p.attenuation.is_constant(),
+            Light::Spot(s) => s.attenuation.is_constant(),
+            _ => true,
+        });
+        SceneTerms {
+            specular: any_ks && any_is,
+            blinn: scene.specular == SpecularModel::BlinnPhong,
+            constant_attenuation,
+            single_material: scene.materials.len() == 1,
+        }
+    }
+
+    /// The terms of the general kernel: everything on.
+    pub fn general() -> Self {
+        SceneTerms {
+            specular: true,
+            blinn: false,
+            constant_attenuation: false,
+            single_material: false,
+        }
+    }
+}
+
+/// The specialisation constants of one dispatch (mirrors `glsl/shade.comp`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct KernelSpec {
+    /// Point lights in the chunk.
+    pub points: u32,
+    /// Directional lights.
+    pub dirs: u32,
+    /// Spot lights.
+    pub spots: u32,
+    /// Scene terms.
+    pub terms: SceneTerms,
+    /// Add to the output (every chunk after the first).
+    pub accumulate: bool,
+    /// Specular evaluation.
+    pub accuracy: SpecularAccuracy,
+}
+
+impl KernelSpec {
+    /// The spec constant values.
+    pub fn data(&self) -> SpecData {
+        SpecData::default()
+            .set(0, self.points)
+            .set(1, self.dirs)
+            .set(2, self.spots)
+            .set_bool(3, self.terms.specular)
+            .set_bool(4, self.terms.blinn)
+            .set(5, if self.terms.constant_attenuation { 1 } else { 2 })
+            .set_bool(6, self.terms.single_material)
+            .set_bool(7, self.accumulate)
+            .set_bool(8, !self.accumulate)
+            .set(9, self.accuracy.spec_value())
+    }
+
+    /// The specs of every chunk of `plan`.
+    pub fn for_plan(plan: &ChunkPlan, terms: SceneTerms, accuracy: SpecularAccuracy) -> Vec<KernelSpec> {
+        plan.chunks
+            .iter()
+            .enumerate()
+            .map(|(i, c)| KernelSpec {
+                points: c.points.len() as u32,
+                dirs: c.dirs.len() as u32,
+                spots: c.spots.len() as u32,
+                terms,
+                accumulate: i > 0,
+                accuracy,
+            })
+            .collect()
+    }
+}
+
+/// A human-readable account of the kernel a scene gets (`vkphong shade --explain`).
+pub fn explain(scene: &Scene, terms: SceneTerms, precision: Precision, accuracy: SpecularAccuracy) -> String {
+    let c = scene.light_counts();
+    let plan = ChunkPlan::for_scene(scene);
+    let mut out = String::new();
+    let mut line = |s: String| {
+        out.push_str(&s);
+        out.push('\n');
+    };
+    line(format!(
+        "precision: {} ({})",
+        precision.name(),
+        match precision {
+            Precision::F16 => "per-light shading math in f16, geometry and sums in f32",
+            Precision::F32 => "f32 throughout",
+            Precision::F64 => "f64 throughout with vkphong's own exp2/log2",
+        }
+    ));
+    line(format!(
+        "specular: {} {}",
+        scene.specular.name(),
+        if terms.specular {
+            format!("evaluated {} ({})", accuracy.name(), match accuracy {
+                SpecularAccuracy::Fast => "driver pow",
+                SpecularAccuracy::Accurate => "cancellation-free 1 - R.V, own exp2/log2",
+                SpecularAccuracy::Schlick => "Schlick's rational approximation",
+            })
+        } else {
+            "removed: no material has ks > 0 together with a light of non-zero specular colour".to_string()
+        }
+    ));
+    line(format!(
+        "lights: {} point, {} directional, {} spot, {} ambient (ambient folded into ka*ia on the host)",
+        c.point, c.directional, c.spot, c.ambient
+    ));
+    if c.point + c.spot == 0 {
+        line("attenuation: removed (no point or spot lights)".into());
+    } else if terms.constant_attenuation {
+        line("attenuation: constant (every a = b = 0): att = 1/c from the host, no distance".into());
+    } else {
+        line("attenuation: full 1/((a d + b) d + c)".into());
+    }
+    if c.directional == 0 {
+        line("directional loop: removed (no directional lights)".into());
+    }
+    if c.spot == 0 {
+        line("spot cone: removed (no spot lights)".into());
+    }
+    line(format!(
+        "materials: {}",
+        if terms.single_material {
+            "one material: no per-pixel material fetch".to_string()
+        } else {
+            format!("{} materials fetched per pixel", scene.materials.len())
+        }
+    ));
+    line(format!(
+        "dispatches: {} (at most {} point, {} directional, {} spot lights each, unrolled)",
+        plan.chunks.len(),
+        MAX_POINT_PER_CHUNK,
+        MAX_DIR_PER_CHUNK,
+        MAX_SPOT_PER_CHUNK
+    ));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Attenuation, Material, PointLight, Space};
+    use glam::DVec3;
+
+    #[test]
+    fn plans_balance_chunks() {
+        let p = ChunkPlan::new(65, 1, 0);
+        assert_eq!(p.chunks.len(), 2);
+        assert_eq!(p.chunks[0].points, 0..33);
+        assert_eq!(p.chunks[1].points, 33..65);
+        assert_eq!(p.chunks[0].dirs, 0..1);
+        assert_eq!(p.chunks[1].dirs, 1..1);
+        let p = ChunkPlan::new(0, 0, 0);
+        assert_eq!(p.chunks.len(), 1);
+        let p = ChunkPlan::new(1024, 40, 3);
+        assert_eq!(p.chunks.len(), 16);
+        assert!(p.chunks.iter().all(|c| c.points.len() == 64));
+        let total: usize = p.chunks.iter().map(|c| c.dirs.len()).sum();
+        assert_eq!(total, 40);
+    }
+
+    #[test]
+    fn terms_follow_the_scene() {
+        let mut s = Scene::default();
+        s.lights.push(Light::Point(PointLight {
+            position: DVec3::ONE,
+            diffuse: DVec3::ONE,
+            specular: DVec3::ZERO,
+            attenuation: Attenuation { a: 0.0, b: 0.0, c: 2.0 },
+            space: Space::World,
+        }));
+        let t = SceneTerms::of(&s);
+        assert!(!t.specular, "no light has a specular colour");
+        assert!(t.constant_attenuation);
+        assert!(t.single_material);
+        s.materials.push(Material::default());
+        if let Light::Point(p) = &mut s.lights[0] {
+            p.specular = DVec3::ONE;
+            p.attenuation = Attenuation::INVERSE_SQUARE;
+        }
+        let t = SceneTerms::of(&s);
+        assert!(t.specular && !t.constant_attenuation && !t.single_material);
+    }
+}
