@@ -43,15 +43,8 @@ fn variants() -> Vec<Variant> {
             }
         }
     }
-    for (name, file) in [
-        ("copy", "copy.comp"),
-        ("baseline", "baseline.comp"),
-    ] {
-        out.push(Variant {
-            name: name.to_string(),
-            file,
-            defines: Vec::new(),
-        });
+    for (name, file) in [("copy", "copy.comp"), ("baseline", "baseline.comp")] {
+        out.push(Variant { name: name.to_string(), file, defines: Vec::new() });
     }
     out
 }
@@ -84,11 +77,7 @@ impl IncludeHandler for Includer {
         ];
         for path in candidates {
             if let Ok(data) = std::fs::read_to_string(&path) {
-                let name = path
-                    .strip_prefix(&self.root)
-                    .unwrap_or(&path)
-                    .to_string_lossy()
-                    .into_owned();
+                let name = path.strip_prefix(&self.root).unwrap_or(&path).to_string_lossy().into_owned();
                 self.seen.insert(path);
                 return Some(IncludeResult { name, data });
             }
@@ -114,10 +103,7 @@ fn format_log(log: &str, file: &str) -> String {
         if line.is_empty() {
             continue;
         }
-        let body = line
-            .strip_prefix("ERROR: ")
-            .or_else(|| line.strip_prefix("WARNING: "))
-            .unwrap_or(line);
+        let body = line.strip_prefix("ERROR: ").or_else(|| line.strip_prefix("WARNING: ")).unwrap_or(line);
         let body = match body.strip_prefix("0:") {
             Some(rest) => format!("glsl/{file}:{rest}"),
             None if body.contains(".glsl:") => format!("glsl/{body}"),
@@ -138,10 +124,7 @@ fn main() {
     let compiler = Compiler::acquire().expect("glslang failed to initialise");
     let options = CompilerOptions {
         source_language: SourceLanguage::GLSL,
-        target: Target::Vulkan {
-            version: VulkanVersion::Vulkan1_2,
-            spirv_version: SpirvVersion::SPIRV1_5,
-        },
+        target: Target::Vulkan { version: VulkanVersion::Vulkan1_2, spirv_version: SpirvVersion::SPIRV1_5 },
         version_profile: None,
         messages: ShaderMessage::DEFAULT | ShaderMessage::VULKAN_RULES | ShaderMessage::SPV_RULES,
     };
@@ -164,15 +147,9 @@ fn main() {
             }
         };
         let source = ShaderSource::from(text);
-        let defines: Vec<(&str, Option<&str>)> = variant
-            .defines
-            .iter()
-            .map(|(k, v)| (k.as_str(), Some(v.as_str())))
-            .collect();
-        let mut includer = Includer {
-            root: root.clone(),
-            seen: BTreeSet::new(),
-        };
+        let defines: Vec<(&str, Option<&str>)> =
+            variant.defines.iter().map(|(k, v)| (k.as_str(), Some(v.as_str()))).collect();
+        let mut includer = Includer { root: root.clone(), seen: BTreeSet::new() };
         let result = (|| {
             let input = ShaderInput::new(
                 &source,
@@ -182,12 +159,10 @@ fn main() {
                 Some(&mut includer),
             )
             .map_err(|e| format!("{e}"))?;
-            let shader = compiler
-                .create_shader(input)
-                .map_err(|e| match e {
-                    glslang::error::GlslangError::ParseError(log) => format_log(&log.log, variant.file),
-                    other => format!("{other}"),
-                })?;
+            let shader = compiler.create_shader(input).map_err(|e| match e {
+                glslang::error::GlslangError::ParseError(log) => format_log(&log.log, variant.file),
+                other => format!("{other}"),
+            })?;
             shader.compile().map_err(|e| format!("{e}"))
         })();
         tracked.extend(includer.seen.iter().cloned());

@@ -4,11 +4,22 @@ fn main() -> anyhow::Result<()> {
     let lights: usize = std::env::args().nth(2).map(|s| s.parse().unwrap()).unwrap_or(8);
     let g = synthetic::gbuffer(w, h);
     let scene = synthetic::scene(lights, 1, w as f64 / h as f64);
-    let mut engine = Engine::new(&DeviceOptions { validation: Some(true), synchronization_validation: true, ..Default::default() })?;
+    let mut engine = Engine::new(&DeviceOptions {
+        validation: Some(true),
+        synchronization_validation: true,
+        ..Default::default()
+    })?;
     println!("device: {}", engine.device().info().name);
     let t = std::time::Instant::now();
     let out = engine.shade(&g, &scene, &ShadeOptions::default())?;
-    println!("shade: {:?} timings {:?} bands {} chunks {} dispatches {}", t.elapsed(), out.timings, out.bands, out.chunks, out.dispatches);
+    println!(
+        "shade: {:?} timings {:?} bands {} chunks {} dispatches {}",
+        t.elapsed(),
+        out.timings,
+        out.bands,
+        out.chunks,
+        out.dispatches
+    );
     let r = reference::shade(&g, &scene);
     let s = metrics::compare(&out.pixels, &r);
     println!("{s:#?}");

@@ -12,7 +12,9 @@ use serde::Serialize;
 use crate::engine::{Engine, ShadeOptions};
 use crate::error::{Error, Result, VkContext};
 use crate::gbuffer::GBuffer;
-use crate::gpu::{Buffer, Commands, ComputePipeline, Device, Location, ShaderModule, SpecData, TexelView, Timestamps};
+use crate::gpu::{
+    Buffer, Commands, ComputePipeline, Device, Location, ShaderModule, SpecData, TexelView, Timestamps,
+};
 use crate::model::{Light, Scene};
 use crate::shade::layout::{self, BufferEncoding};
 
@@ -103,11 +105,7 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
     let g = crate::synthetic::gbuffer(w, h);
     let repeat = cfg.repeat.max(1);
     let device = engine.device().clone();
-    let mut simple = if cfg.baseline || cfg.roofline {
-        Some(SimpleKernels::new(&device, &g)?)
-    } else {
-        None
-    };
+    let mut simple = if cfg.baseline || cfg.roofline { Some(SimpleKernels::new(&device, &g)?) } else { None };
     let mut rows = Vec::new();
     for &n in &cfg.lights {
         let scene = crate::synthetic::scene(n, cfg.directional, w as f64 / h as f64);
@@ -247,38 +245,26 @@ impl Simple {
             .collect();
         // SAFETY: valid device and create info.
         let set_layout = unsafe {
-            device
-                .raw()
-                .create_descriptor_set_layout(&vk::DescriptorSetLayoutCreateInfo::default().bindings(&b), None)
+            device.raw().create_descriptor_set_layout(
+                &vk::DescriptorSetLayoutCreateInfo::default().bindings(&b),
+                None,
+            )
         }
         .vk_context("vkCreateDescriptorSetLayout")?;
-        let push = [vk::PushConstantRange::default()
-            .stage_flags(vk::ShaderStageFlags::COMPUTE)
-            .size(32)];
+        let push = [vk::PushConstantRange::default().stage_flags(vk::ShaderStageFlags::COMPUTE).size(32)];
         let sl = [set_layout];
         // SAFETY: valid device and set layout.
         let layout = unsafe {
             device.raw().create_pipeline_layout(
-                &vk::PipelineLayoutCreateInfo::default()
-                    .set_layouts(&sl)
-                    .push_constant_ranges(&push),
+                &vk::PipelineLayoutCreateInfo::default().set_layouts(&sl).push_constant_ranges(&push),
                 None,
             )
         }
         .vk_context("vkCreatePipelineLayout")?;
         let sizes = [
-            vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::STORAGE_BUFFER,
-                descriptor_count: 8,
-            },
-            vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::UNIFORM_BUFFER,
-                descriptor_count: 2,
-            },
-            vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER,
-                descriptor_count: 2,
-            },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::STORAGE_BUFFER, descriptor_count: 8 },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_BUFFER, descriptor_count: 2 },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER, descriptor_count: 2 },
         ];
         // SAFETY: valid device.
         let pool = unsafe {
@@ -290,14 +276,7 @@ impl Simple {
         .vk_context("vkCreateDescriptorPool")?;
         let module = ShaderModule::new(device, name, spirv)?;
         let pipeline = ComputePipeline::new(device, name, &module, layout, &SpecData::default(), None)?;
-        Ok(Simple {
-            pipeline,
-            _module: module,
-            layout,
-            set_layout,
-            pool,
-            device: device.clone(),
-        })
+        Ok(Simple { pipeline, _module: module, layout, set_layout, pool, device: device.clone() })
     }
 }
 
@@ -311,15 +290,18 @@ impl SimpleKernels {
         let (pos, nrm) = layout::encode_gbuffer(g, 0..g.height, BufferEncoding::F32, None);
         let usage = vk::BufferUsageFlags::STORAGE_BUFFER;
         let in_usage = usage | vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER;
-        let mut position = Buffer::new(device, "bench positions", pos.len() as u64, in_usage, Location::Upload)?;
+        let mut position =
+            Buffer::new(device, "bench positions", pos.len() as u64, in_usage, Location::Upload)?;
         position.write(0, &pos)?;
         let mut normal = Buffer::new(device, "bench normals", nrm.len() as u64, in_usage, Location::Upload)?;
         normal.write(0, &nrm)?;
         let f = vk::Format::R32G32B32A32_SFLOAT;
-        let pos_view = TexelView::new(device, "bench position texels", position.raw(), f, 0, pos.len() as u64)?;
+        let pos_view =
+            TexelView::new(device, "bench position texels", position.raw(), f, 0, pos.len() as u64)?;
         let nrm_view = TexelView::new(device, "bench normal texels", normal.raw(), f, 0, nrm.len() as u64)?;
         let output = Buffer::new(device, "bench output", g.len() as u64 * 16, usage, Location::Readback)?;
-        let frame = Buffer::new(device, "bench frame", 96, vk::BufferUsageFlags::UNIFORM_BUFFER, Location::Upload)?;
+        let frame =
+            Buffer::new(device, "bench frame", 96, vk::BufferUsageFlags::UNIFORM_BUFFER, Location::Upload)?;
         let materials = Buffer::new(device, "bench materials", 48 * 1024, usage, Location::Upload)?;
         Ok(SimpleKernels {
             timestamps: Timestamps::new(device, 2)?,
@@ -350,16 +332,13 @@ impl SimpleKernels {
         let sl = [k.set_layout];
         // SAFETY: the pool was reset.
         let set = unsafe {
-            d.allocate_descriptor_sets(&vk::DescriptorSetAllocateInfo::default().descriptor_pool(k.pool).set_layouts(&sl))
+            d.allocate_descriptor_sets(
+                &vk::DescriptorSetAllocateInfo::default().descriptor_pool(k.pool).set_layouts(&sl),
+            )
         }
         .vk_context("vkAllocateDescriptorSets")?[0];
-        let info = |b: &Buffer| {
-            [vk::DescriptorBufferInfo {
-                buffer: b.raw(),
-                offset: 0,
-                range: vk::WHOLE_SIZE,
-            }]
-        };
+        let info =
+            |b: &Buffer| [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range: vk::WHOLE_SIZE }];
         let (fi, mi, pi, ni, oi) = (
             info(&self.frame),
             info(&self.materials),
@@ -368,7 +347,9 @@ impl SimpleKernels {
             info(&self.output),
         );
         let li = self.lights.as_ref().map(info);
-        let w = |b: u32, t: vk::DescriptorType| vk::WriteDescriptorSet::default().dst_set(set).dst_binding(b).descriptor_type(t);
+        let w = |b: u32, t: vk::DescriptorType| {
+            vk::WriteDescriptorSet::default().dst_set(set).dst_binding(b).descriptor_type(t)
+        };
         let s = vk::DescriptorType::STORAGE_BUFFER;
         let (pv, nv) = ([self.pos_view.raw()], [self.nrm_view.raw()]);
         let t = vk::DescriptorType::UNIFORM_TEXEL_BUFFER;
@@ -401,7 +382,9 @@ impl SimpleKernels {
         // SAFETY: as above.
         unsafe { d.cmd_bind_descriptor_sets(cmd, vk::PipelineBindPoint::COMPUTE, k.layout, 0, &[set], &[]) };
         // SAFETY: 32 bytes of push constants.
-        unsafe { d.cmd_push_constants(cmd, k.layout, vk::ShaderStageFlags::COMPUTE, 0, bytemuck::cast_slice(&push)) };
+        unsafe {
+            d.cmd_push_constants(cmd, k.layout, vk::ShaderStageFlags::COMPUTE, 0, bytemuck::cast_slice(&push))
+        };
         // SAFETY: the synthetic sizes stay within the workgroup limits.
         unsafe { d.cmd_dispatch(cmd, ew.div_ceil(8), eh.div_ceil(8), 1) };
         if let Some(ts) = &self.timestamps {
@@ -424,13 +407,9 @@ impl SimpleKernels {
         for l in &scene.lights {
             let (pos, kind, d, s, a) = match l {
                 Light::Point(p) => (p.position, 0.0, p.diffuse, p.specular, p.attenuation),
-                Light::Directional(dl) => (
-                    -dl.direction.normalize(),
-                    1.0,
-                    dl.diffuse,
-                    dl.specular,
-                    crate::model::Attenuation::NONE,
-                ),
+                Light::Directional(dl) => {
+                    (-dl.direction.normalize(), 1.0, dl.diffuse, dl.specular, crate::model::Attenuation::NONE)
+                }
                 _ => continue,
             };
             data.extend([pos.x, pos.y, pos.z, kind].map(|v| v as f32));
@@ -451,11 +430,15 @@ impl SimpleKernels {
         self.lights = Some(lights);
         self.light_count = count;
         self.material_max = scene.materials.len() as u32 - 1;
-        self.materials
-            .write(0, &layout::pack_materials(&scene, crate::shade::Precision::F32))?;
+        self.materials.write(0, &layout::pack_materials(&scene, crate::shade::Precision::F32))?;
         self.frame.write(
             0,
-            &layout::pack_frame(scene.eye, None, (self.extent[0], self.extent[1]), crate::shade::Precision::F32),
+            &layout::pack_frame(
+                scene.eye,
+                None,
+                (self.extent[0], self.extent[1]),
+                crate::shade::Precision::F32,
+            ),
         )?;
         Ok(())
     }

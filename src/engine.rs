@@ -14,8 +14,8 @@ use crate::gpu::{Buffer, Commands, Device, DeviceOptions, Location, TexelView, T
 use crate::model::Scene;
 use crate::shade::layout::{self, BufferEncoding};
 use crate::shade::{
-    BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc, OutputKind, OutputTarget,
-    Precision, SpecularAccuracy,
+    BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc, OutputKind,
+    OutputTarget, Precision, SpecularAccuracy,
 };
 
 /// Options of one [`Engine::shade`] call.
@@ -125,12 +125,7 @@ pub(crate) fn plan_bands(width: u32, height: u32, max_pixels: u64) -> Vec<Band> 
         let mut y = 0;
         while y < height {
             let r = rows.min(height - y);
-            out.push(Band {
-                x0: 0,
-                y0: y,
-                cols: width,
-                rows: r,
-            });
+            out.push(Band { x0: 0, y0: y, cols: width, rows: r });
             y += r;
         }
     } else {
@@ -139,12 +134,7 @@ pub(crate) fn plan_bands(width: u32, height: u32, max_pixels: u64) -> Vec<Band> 
             let mut x = 0;
             while x < width {
                 let c = cols.min(width - x);
-                out.push(Band {
-                    x0: x,
-                    y0: y,
-                    cols: c,
-                    rows: 1,
-                });
+                out.push(Band { x0: x, y0: y, cols: c, rows: 1 });
                 x += c;
             }
         }
@@ -208,9 +198,7 @@ impl Engine {
             let pass = LightingPass::new(&self.device, desc)?;
             self.passes.insert(desc, pass);
         }
-        self.passes
-            .get_mut(&desc)
-            .ok_or_else(|| Error::Usage("lighting pass cache".into()))
+        self.passes.get_mut(&desc).ok_or_else(|| Error::Usage("lighting pass cache".into()))
     }
 
     /// The pass description `shade` uses for `opts`.
@@ -234,11 +222,7 @@ impl Engine {
         let limits = &self.device.info().limits;
         let per_binding = (limits.max_storage_range / 16).max(1);
         let per_memory = (256u64 << 20) / (opts.encoding.bytes_per_pixel() + 16);
-        opts.max_band_pixels
-            .unwrap_or(u64::MAX)
-            .min(per_binding)
-            .min(per_memory)
-            .max(1)
+        opts.max_band_pixels.unwrap_or(u64::MAX).min(per_binding).min(per_memory).max(1)
     }
 
     fn ensure_buffers(&mut self, encoding: BufferEncoding, pixels: u64) -> Result<()> {
@@ -292,23 +276,17 @@ impl Engine {
             )
         };
         let (pf, nf) = encoding.formats();
-        let pos_view = TexelView::new(d, "vkphong gbuffer position texels", position.raw(), pf, 0, pixels * sp)?;
+        let pos_view =
+            TexelView::new(d, "vkphong gbuffer position texels", position.raw(), pf, 0, pixels * sp)?;
         let nrm_view = match nf {
-            Some(f) => Some(TexelView::new(d, "vkphong gbuffer normal texels", normal.raw(), f, 0, pixels * sn)?),
+            Some(f) => {
+                Some(TexelView::new(d, "vkphong gbuffer normal texels", normal.raw(), f, 0, pixels * sn)?)
+            }
             None => None,
         };
         self.buffers = Some((
             encoding,
-            BandBuffers {
-                pos_view,
-                nrm_view,
-                position,
-                normal,
-                output,
-                staging,
-                readback,
-                pixels,
-            },
+            BandBuffers { pos_view, nrm_view, position, normal, output, staging, readback, pixels },
         ));
         Ok(())
     }
@@ -326,7 +304,9 @@ impl Engine {
         let compile_ms = if compiled > 0 { t_compile.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
 
         let view_proj = match opts.encoding {
-            BufferEncoding::DepthOct => Some(opts.view_proj.unwrap_or_else(|| framing_view_proj(g, scene.resolved().eye))),
+            BufferEncoding::DepthOct => {
+                Some(opts.view_proj.unwrap_or_else(|| framing_view_proj(g, scene.resolved().eye)))
+            }
             _ => None,
         };
         let inv_view_proj = view_proj.map(|m| m.inverse());
@@ -335,39 +315,54 @@ impl Engine {
         self.ensure_buffers(opts.encoding, max_band)?;
 
         let mut pixels = vec![[0.0f32; 4]; g.len()];
-        let mut timings = Timings {
-            compile_ms,
-            ..Default::default()
-        };
+        let mut timings = Timings { compile_ms, ..Default::default() };
         let (mut chunks, mut dispatches) = (0, 0);
         let (sp, sn) = opts.encoding.strides();
         for band in &bands {
             let n = band.cols as u64 * band.rows as u64;
             // Upload.
             let t_up = Instant::now();
-            let sub = if band.cols == g.width {
-                None
-            } else {
-                Some(sub_gbuffer(g, band))
+            let sub = if band.cols == g.width { None } else { Some(sub_gbuffer(g, band)) };
+            let (src, first) = match &sub {
+                Some(s) => (s, 0),
+                None => (g, band.y0 as usize * g.width as usize),
             };
-            let (src, rows) = match &sub {
-                Some(s) => (s, 0..1),
-                None => (g, band.y0..band.y0 + band.rows),
-            };
-            let (pos_bytes, nrm_bytes) = layout::encode_gbuffer(src, rows, opts.encoding, view_proj);
             let Some((_, bufs)) = self.buffers.as_mut() else {
                 return Err(Error::Usage("band buffers missing".into()));
             };
+            let (pb, nb) = ((n * sp) as usize, (n * sn) as usize);
             match bufs.staging.as_mut() {
                 None => {
-                    bufs.position.write(0, &pos_bytes)?;
-                    if sn > 0 {
-                        bufs.normal.write(0, &nrm_bytes)?;
-                    }
+                    let pos = bufs
+                        .position
+                        .mapped_mut()
+                        .ok_or_else(|| Error::Usage("position buffer not mapped".into()))?;
+                    let pos = &mut pos[..pb];
+                    let mut empty: [u8; 0] = [];
+                    let nrm: &mut [u8] = if sn > 0 {
+                        let m = bufs
+                            .normal
+                            .mapped_mut()
+                            .ok_or_else(|| Error::Usage("normal buffer not mapped".into()))?;
+                        &mut m[..nb]
+                    } else {
+                        &mut empty
+                    };
+                    layout::encode_into(src, first, n as usize, opts.encoding, view_proj, pos, nrm);
                 }
                 Some(st) => {
-                    st.write(0, &pos_bytes)?;
-                    st.write(pos_bytes.len() as u64, &nrm_bytes)?;
+                    let m =
+                        st.mapped_mut().ok_or_else(|| Error::Usage("staging buffer not mapped".into()))?;
+                    let (pos, rest) = m.split_at_mut(pb);
+                    layout::encode_into(
+                        src,
+                        first,
+                        n as usize,
+                        opts.encoding,
+                        view_proj,
+                        pos,
+                        &mut rest[..nb],
+                    );
                 }
             }
             timings.upload_ms += t_up.elapsed().as_secs_f64() * 1e3;
@@ -376,26 +371,14 @@ impl Engine {
             let raw = self.device.raw();
             let pos_view = bufs.pos_view.raw();
             let nrm_view = bufs.nrm_view.as_ref().map(|v| v.raw());
-            let out_range = BufferRange {
-                buffer: bufs.output.raw(),
-                offset: 0,
-                range: n * 16,
-            };
+            let out_range = BufferRange { buffer: bufs.output.raw(), offset: 0, range: n * 16 };
             let mut wait = None;
             if let Some(st) = &bufs.staging {
-                let c0 = [vk::BufferCopy {
-                    src_offset: 0,
-                    dst_offset: 0,
-                    size: n * sp,
-                }];
+                let c0 = [vk::BufferCopy { src_offset: 0, dst_offset: 0, size: n * sp }];
                 // SAFETY: `cmd` is recording; both buffers are large enough for the band.
                 unsafe { raw.cmd_copy_buffer(cmd, st.raw(), bufs.position.raw(), &c0) };
                 if sn > 0 {
-                    let c1 = [vk::BufferCopy {
-                        src_offset: n * sp,
-                        dst_offset: 0,
-                        size: n * sn,
-                    }];
+                    let c1 = [vk::BufferCopy { src_offset: n * sp, dst_offset: 0, size: n * sn }];
                     // SAFETY: as above.
                     unsafe { raw.cmd_copy_buffer(cmd, st.raw(), bufs.normal.raw(), &c1) };
                 }
@@ -408,10 +391,7 @@ impl Engine {
             let inputs = FrameInputs {
                 frame: 0,
                 scene,
-                gbuffer: GBufferInput::Buffers {
-                    position: pos_view,
-                    normal: nrm_view,
-                },
+                gbuffer: GBufferInput::Buffers { position: pos_view, normal: nrm_view },
                 output: OutputTarget::Buffer(out_range),
                 extent: [band.cols, band.rows],
                 origin: [band.x0, band.y0],
@@ -421,10 +401,8 @@ impl Engine {
                 inv_view_proj,
                 wait,
             };
-            let pass = self
-                .passes
-                .get_mut(&desc)
-                .ok_or_else(|| Error::Usage("lighting pass missing".into()))?;
+            let pass =
+                self.passes.get_mut(&desc).ok_or_else(|| Error::Usage("lighting pass missing".into()))?;
             let info = pass.record(cmd, &inputs)?;
             chunks = info.chunks;
             dispatches += info.dispatches;
@@ -450,11 +428,7 @@ impl Engine {
             };
             if let Some(rb) = &bufs.readback {
                 host_barrier(vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_READ);
-                let c = [vk::BufferCopy {
-                    src_offset: 0,
-                    dst_offset: 0,
-                    size: n * 16,
-                }];
+                let c = [vk::BufferCopy { src_offset: 0, dst_offset: 0, size: n * 16 }];
                 // SAFETY: both buffers hold the band's output.
                 unsafe { raw.cmd_copy_buffer(cmd, bufs.output.raw(), rb.raw(), &c) };
                 let b = [vk::MemoryBarrier::default()
@@ -487,9 +461,8 @@ impl Engine {
                 return Err(Error::Usage("band buffers missing".into()));
             };
             let src = bufs.readback.as_ref().unwrap_or(&bufs.output);
-            let bytes = src
-                .mapped()
-                .ok_or_else(|| Error::Usage("the output buffer is not host visible".into()))?;
+            let bytes =
+                src.mapped().ok_or_else(|| Error::Usage("the output buffer is not host visible".into()))?;
             let texels: &[[f32; 4]] = bytemuck::cast_slice(&bytes[..(n * 16) as usize]);
             for r in 0..band.rows {
                 let dst = (band.y0 + r) as usize * g.width as usize + band.x0 as usize;

@@ -19,7 +19,6 @@ pub enum Error {
         /// The file.
         path: PathBuf,
         /// What the OS said.
-        #[source]
         source: std::io::Error,
     },
 
@@ -101,27 +100,19 @@ pub enum Error {
 impl Error {
     /// Bad input in `file` at `field`.
     pub fn input(file: impl Into<String>, field: impl Into<String>, message: impl Into<String>) -> Self {
-        Error::Input {
-            file: file.into(),
-            field: field.into(),
-            message: message.into(),
-        }
+        Error::Input { file: file.into(), field: field.into(), message: message.into() }
     }
 
     /// Maps a failed Vulkan call onto the matching variant.
     pub fn vk(what: impl Into<String>, result: vk::Result) -> Self {
         let what = what.into();
         match result {
-            vk::Result::ERROR_OUT_OF_DEVICE_MEMORY => Error::OutOfMemory {
-                kind: "device",
-                what,
-                detail: String::new(),
-            },
-            vk::Result::ERROR_OUT_OF_HOST_MEMORY => Error::OutOfMemory {
-                kind: "host",
-                what,
-                detail: String::new(),
-            },
+            vk::Result::ERROR_OUT_OF_DEVICE_MEMORY => {
+                Error::OutOfMemory { kind: "device", what, detail: String::new() }
+            }
+            vk::Result::ERROR_OUT_OF_HOST_MEMORY => {
+                Error::OutOfMemory { kind: "host", what, detail: String::new() }
+            }
             vk::Result::ERROR_DEVICE_LOST => Error::DeviceLost(what),
             _ => Error::Vulkan { what, result },
         }
@@ -129,10 +120,7 @@ impl Error {
 
     /// An I/O failure on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io {
-            path: path.into(),
-            source,
-        }
+        Error::Io { path: path.into(), source }
     }
 }
 

@@ -97,11 +97,7 @@ impl GBuffer {
 
     /// Number of background pixels.
     pub fn background_count(&self) -> usize {
-        self.position
-            .iter()
-            .zip(&self.normal)
-            .filter(|(p, n)| is_background(**p, **n))
-            .count()
+        self.position.iter().zip(&self.normal).filter(|(p, n)| is_background(**p, **n)).count()
     }
 
     /// The axis-aligned bounds of the covered pixels' positions, or `None` if every pixel is

@@ -1,7 +1,7 @@
 //! vkphong: a Vulkan compute-shader Phong shading engine for deferred renderers.
 #![warn(missing_docs)]
 #![warn(unsafe_op_in_unsafe_fn)]
-#![deny(clippy::unwrap_used)]
+#![cfg_attr(not(test), deny(clippy::unwrap_used))]
 
 pub mod bench;
 pub mod engine;

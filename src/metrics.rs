@@ -46,20 +46,13 @@ pub fn ulp_f32(x: f64) -> f64 {
 /// Linear value to the 8-bit sRGB level PNG output uses (clamped to [0, 1]).
 pub fn srgb8(linear: f64) -> u8 {
     let x = if linear.is_nan() { 0.0 } else { linear.clamp(0.0, 1.0) };
-    let s = if x <= 0.003_130_8 {
-        12.92 * x
-    } else {
-        1.055 * x.powf(1.0 / 2.4) - 0.055
-    };
+    let s = if x <= 0.003_130_8 { 12.92 * x } else { 1.055 * x.powf(1.0 / 2.4) - 0.055 };
     (s * 255.0 + 0.5).floor().clamp(0.0, 255.0) as u8
 }
 
 /// Compares `test` (f32 RGBA, as the GPU produces it) against `reference` (f64 RGBA).
 pub fn compare(test: &[[f32; 4]], reference: &[[f64; 4]]) -> ErrorStats {
-    let mut s = ErrorStats {
-        pixels: test.len().min(reference.len()) as u64,
-        ..Default::default()
-    };
+    let mut s = ErrorStats { pixels: test.len().min(reference.len()) as u64, ..Default::default() };
     let mut sum_sq = 0.0;
     let mut channels = 0u64;
     let mut srgb_diff = 0u64;
@@ -94,11 +87,7 @@ pub fn compare(test: &[[f32; 4]], reference: &[[f64; 4]]) -> ErrorStats {
     }
     if channels > 0 {
         s.rmse = (sum_sq / channels as f64).sqrt();
-        s.psnr_db = if s.rmse > 0.0 {
-            20.0 * (peak / s.rmse).log10()
-        } else {
-            f64::INFINITY
-        };
+        s.psnr_db = if s.rmse > 0.0 { 20.0 * (peak / s.rmse).log10() } else { f64::INFINITY };
     }
     if s.covered > 0 {
         s.srgb8_diff_share = srgb_diff as f64 / s.covered as f64;

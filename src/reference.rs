@@ -32,17 +32,19 @@ fn power(x: f64, alpha: f64) -> f64 {
     }
 }
 
-/// The contribution of one light with unit direction `l` (towards the light) and attenuation `att`.
-fn light_term(
+/// The surface point as the lights see it: unit normal and unit direction to the eye (or 0).
+#[derive(Clone, Copy)]
+struct Surface<'a> {
     model: SpecularModel,
-    m: &Material,
+    m: &'a Material,
     n: DVec3,
     v: DVec3,
-    l: DVec3,
-    att: f64,
-    id: DVec3,
-    is: DVec3,
-) -> DVec3 {
+}
+
+/// The contribution of one light with unit direction `l` (towards the light), attenuation `att` and
+/// diffuse and specular intensities `id`, `is`.
+fn light_term(s: &Surface<'_>, l: DVec3, att: f64, id: DVec3, is: DVec3) -> DVec3 {
+    let Surface { model, m, n, v } = *s;
     let n_dot_l = n.dot(l);
     let diffuse = m.kd * n_dot_l.max(0.0) * id;
     let spec = if n_dot_l > 0.0 {
@@ -66,8 +68,8 @@ fn light_term(
 /// Shades one surface point. `scene` must already be resolved to world space ([`Scene::resolved`]).
 /// Returns linear RGB.
 pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -> DVec3 {
-    let n = normalize0(n_raw);
-    let v = normalize0(scene.eye - p);
+    let s =
+        Surface { model: scene.specular, m: material, n: normalize0(n_raw), v: normalize0(scene.eye - p) };
     let mut color = material.ka * scene.ambient_intensity();
     for light in &scene.lights {
         match light {
@@ -78,11 +80,11 @@ pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -
                     continue; // L = 0: no diffuse, and no specular since N.L = 0
                 }
                 let att = pl.attenuation.at(d);
-                color += light_term(scene.specular, material, n, v, to_light / d, att, pl.diffuse, pl.specular);
+                color += light_term(&s, to_light / d, att, pl.diffuse, pl.specular);
             }
             Light::Directional(dl) => {
                 let l = -dl.direction.normalize();
-                color += light_term(scene.specular, material, n, v, l, 1.0, dl.diffuse, dl.specular);
+                color += light_term(&s, l, 1.0, dl.diffuse, dl.specular);
             }
             Light::Spot(sl) => {
                 let to_light = sl.position - p;
@@ -93,7 +95,7 @@ pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -
                 let l = to_light / d;
                 let cos_angle = (-l).dot(sl.direction.normalize());
                 let att = sl.attenuation.at(d) * sl.falloff(cos_angle);
-                color += light_term(scene.specular, material, n, v, l, att, sl.diffuse, sl.specular);
+                color += light_term(&s, l, att, sl.diffuse, sl.specular);
             }
             Light::Ambient(_) => {} // part of ia
         }

@@ -4,7 +4,7 @@
 use glam::DVec3;
 
 use crate::gbuffer::GBuffer;
-use crate::model::{Attenuation, DirectionalLight, Light, Material, PointLight, Scene, SpecularModel, Space};
+use crate::model::{Attenuation, DirectionalLight, Light, Material, PointLight, Scene, Space, SpecularModel};
 
 /// A small deterministic generator (SplitMix64), so results never depend on a random crate.
 #[derive(Clone, Debug)]
@@ -114,11 +114,7 @@ pub fn scene(points: usize, directional: usize, aspect: f64) -> Scene {
             position: DVec3::new(x, y, height(x, y).0 + rng.range(1.0, 4.0)),
             diffuse: color,
             specular: color,
-            attenuation: Attenuation {
-                a: 0.05,
-                b: 0.1,
-                c: 1.0,
-            },
+            attenuation: Attenuation { a: 0.05, b: 0.1, c: 1.0 },
             space: Space::World,
         }));
     }

@@ -35,18 +35,14 @@ float log2_1m_f32(float t) {
     int e = (bits - 0x3f3504f3) >> 23;
     float m = intBitsToFloat(bits - (e << 23));
     float f = e == 0 ? -t : m - 1.0; // exact: Sterbenz
-    // ln(1 + f) = f * P(f) on f in [-0.2929, 0.4142]: near-minimax degree-9 fit of ln(1+f)/f, relative
-    // error 4.1e-9 before rounding. No division, and exact-relative near f = 0.
-    float p = fma(f, -7.621063666200077e-2, 1.2904632896839138e-1);
-    p = fma(f, p, -1.3243469603470825e-1);
-    p = fma(f, p, 1.418184017838319e-1);
-    p = fma(f, p, -1.6609012409239693e-1);
-    p = fma(f, p, 2.0001968205922188e-1);
-    p = fma(f, p, -2.5001586561408756e-1);
-    p = fma(f, p, 3.3333325999138985e-1);
-    p = fma(f, p, -4.9999988289699204e-1);
-    p = fma(f, p, 9.99999999958889e-1);
-    float ln_m = f * p;
+    // ln(1 + f) = 2 atanh(u), u = f / (2 + f), |u| <= 0.1716.
+    float u = f / (2.0 + f);
+    float s = u * u;
+    float q = fma(s, 1.0 / 9.0, 1.0 / 7.0);
+    q = fma(s, q, 1.0 / 5.0);
+    q = fma(s, q, 1.0 / 3.0);
+    q = fma(s, q, 1.0);
+    float ln_m = 2.0 * u * q;
     return fma(ln_m, 1.4426950408889634, float(e));
 }
 

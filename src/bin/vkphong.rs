@@ -192,10 +192,7 @@ struct BenchArgs {
 }
 
 fn device_options(d: &DeviceArgs) -> DeviceOptions {
-    DeviceOptions {
-        selector: d.device.clone(),
-        ..Default::default()
-    }
+    DeviceOptions { selector: d.device.clone(), ..Default::default() }
 }
 
 fn load_inputs(gbuffer: &Path, scene: &Path) -> Result<(GBuffer, Scene)> {
@@ -219,10 +216,7 @@ fn out_format(path: &Path) -> Result<OutFormat> {
 }
 
 fn reference_pixels(g: &GBuffer, scene: &Scene) -> Vec<[f32; 4]> {
-    vkphong::reference::shade(g, scene)
-        .into_iter()
-        .map(|p| p.map(|v| v as f32))
-        .collect()
+    vkphong::reference::shade(g, scene).into_iter().map(|p| p.map(|v| v as f32)).collect()
 }
 
 fn cmd_shade(a: &ShadeArgs) -> Result<()> {
@@ -316,9 +310,8 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
 }
 
 fn parse_size(s: &str) -> Result<[u32; 2]> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .with_context(|| format!("--size: expected WIDTHxHEIGHT, got {s:?}"))?;
+    let (w, h) =
+        s.split_once(['x', 'X']).with_context(|| format!("--size: expected WIDTHxHEIGHT, got {s:?}"))?;
     let w: u32 = w.trim().parse().with_context(|| format!("--size: bad width {w:?}"))?;
     let h: u32 = h.trim().parse().with_context(|| format!("--size: bad height {h:?}"))?;
     vkphong::gbuffer::check_size(w, h, "--size")?;
@@ -359,7 +352,18 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     );
     println!(
         "{:>7} {:>4} {:>10} {:>9} {:>9} {:>9} {:>7} {:>9} {:>11} {:>9} {:>8} {:>8}",
-        "points", "dirs", "kernel ms", "upload", "readback", "total", "xfer%", "Mpix/s", "Mevals/s", "base ms", "speedup", "/copy"
+        "points",
+        "dirs",
+        "kernel ms",
+        "upload",
+        "readback",
+        "total",
+        "xfer%",
+        "Mpix/s",
+        "Mevals/s",
+        "base ms",
+        "speedup",
+        "/copy"
     );
     for r in &report.rows {
         let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));

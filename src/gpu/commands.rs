@@ -21,7 +21,8 @@ impl Commands {
             .queue_family_index(device.queue_family())
             .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
         // SAFETY: valid device and create info.
-        let pool = unsafe { device.raw().create_command_pool(&info, None) }.vk_context("vkCreateCommandPool")?;
+        let pool =
+            unsafe { device.raw().create_command_pool(&info, None) }.vk_context("vkCreateCommandPool")?;
         let alloc = vk::CommandBufferAllocateInfo::default()
             .command_pool(pool)
             .level(vk::CommandBufferLevel::PRIMARY)
@@ -37,25 +38,18 @@ impl Commands {
         };
         device.set_name(pool, name);
         device.set_name(cmd, name);
-        Ok(Commands {
-            cmd,
-            pool,
-            device: device.clone(),
-        })
+        Ok(Commands { cmd, pool, device: device.clone() })
     }
 
     /// Resets the command buffer and begins one-time recording.
     pub fn begin(&mut self) -> Result<vk::CommandBuffer> {
         // SAFETY: the previous submission was waited on (submit_and_wait), so the buffer is not pending.
-        unsafe {
-            self.device
-                .raw()
-                .reset_command_buffer(self.cmd, vk::CommandBufferResetFlags::empty())
-        }
-        .vk_context("vkResetCommandBuffer")?;
+        unsafe { self.device.raw().reset_command_buffer(self.cmd, vk::CommandBufferResetFlags::empty()) }
+            .vk_context("vkResetCommandBuffer")?;
         let info = vk::CommandBufferBeginInfo::default().flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT);
         // SAFETY: the buffer is in the initial state after the reset.
-        unsafe { self.device.raw().begin_command_buffer(self.cmd, &info) }.vk_context("vkBeginCommandBuffer")?;
+        unsafe { self.device.raw().begin_command_buffer(self.cmd, &info) }
+            .vk_context("vkBeginCommandBuffer")?;
         Ok(self.cmd)
     }
 
@@ -88,17 +82,11 @@ impl Timestamps {
         if !device.info().limits.timestamps {
             return Ok(None);
         }
-        let info = vk::QueryPoolCreateInfo::default()
-            .query_type(vk::QueryType::TIMESTAMP)
-            .query_count(count);
+        let info = vk::QueryPoolCreateInfo::default().query_type(vk::QueryType::TIMESTAMP).query_count(count);
         // SAFETY: valid device and create info.
         let pool = unsafe { device.raw().create_query_pool(&info, None) }.vk_context("vkCreateQueryPool")?;
         device.set_name(pool, "vkphong timestamps");
-        Ok(Some(Timestamps {
-            pool,
-            count,
-            device: device.clone(),
-        }))
+        Ok(Some(Timestamps { pool, count, device: device.clone() }))
     }
 
     /// Records a reset of every query.
@@ -111,9 +99,12 @@ impl Timestamps {
     pub fn write(&self, cmd: vk::CommandBuffer, index: u32) {
         // SAFETY: `cmd` is recording; `index` < count (checked by the callers' fixed layout).
         unsafe {
-            self.device
-                .raw()
-                .cmd_write_timestamp(cmd, vk::PipelineStageFlags::BOTTOM_OF_PIPE, self.pool, index)
+            self.device.raw().cmd_write_timestamp(
+                cmd,
+                vk::PipelineStageFlags::BOTTOM_OF_PIPE,
+                self.pool,
+                index,
+            )
         };
     }
 

@@ -141,14 +141,8 @@ pub fn required_device_features() -> RequiredDeviceFeatures {
     RequiredDeviceFeatures {
         api_version: vk::API_VERSION_1_2,
         extensions: Vec::new(),
-        for_f16: EnabledFeatures {
-            shader_float16: true,
-            shader_float64: false,
-        },
-        for_f64: EnabledFeatures {
-            shader_float16: false,
-            shader_float64: true,
-        },
+        for_f16: EnabledFeatures { shader_float16: true, shader_float64: false },
+        for_f64: EnabledFeatures { shader_float16: false, shader_float64: true },
     }
 }
 
@@ -204,11 +198,8 @@ unsafe extern "system" fn debug_callback(
         // SAFETY: p_message is a NUL-terminated string owned by the layer for the call.
         unsafe { CStr::from_ptr(data.p_message) }.to_string_lossy().into_owned()
     };
-    let level = if severity.contains(vk::DebugUtilsMessageSeverityFlagsEXT::ERROR) {
-        "error"
-    } else {
-        "warning"
-    };
+    let level =
+        if severity.contains(vk::DebugUtilsMessageSeverityFlagsEXT::ERROR) { "error" } else { "warning" };
     let msg = format!("validation {level}: {text}");
     eprintln!("vkphong: {msg}");
     // SAFETY: `user` is the ValidationLog pointer registered with the messenger; the Device keeps the
@@ -261,12 +252,7 @@ fn load_entry() -> Result<ash::Entry> {
 }
 
 fn version_string(v: u32) -> String {
-    format!(
-        "{}.{}.{}",
-        vk::api_version_major(v),
-        vk::api_version_minor(v),
-        vk::api_version_patch(v)
-    )
+    format!("{}.{}.{}", vk::api_version_major(v), vk::api_version_minor(v), vk::api_version_patch(v))
 }
 
 fn cstr_field(bytes: &[std::ffi::c_char]) -> String {
@@ -313,10 +299,7 @@ fn describe(
     // SAFETY: as above.
     unsafe { instance.get_physical_device_features2(pd, &mut f2) };
     let shader_float64 = f2.features.shader_float64 == vk::TRUE;
-    let supported = EnabledFeatures {
-        shader_float16: f12.shader_float16 == vk::TRUE,
-        shader_float64,
-    };
+    let supported = EnabledFeatures { shader_float16: f12.shader_float16 == vk::TRUE, shader_float64 };
     // SAFETY: as above.
     let mem = unsafe { instance.get_physical_device_memory_properties(pd) };
     let mut device_heap = 0;
@@ -325,7 +308,9 @@ fn describe(
         if t.property_flags.contains(vk::MemoryPropertyFlags::DEVICE_LOCAL) {
             let heap = mem.memory_heaps[t.heap_index as usize].size;
             device_heap = device_heap.max(heap);
-            if t.property_flags.contains(vk::MemoryPropertyFlags::HOST_VISIBLE | vk::MemoryPropertyFlags::HOST_COHERENT) {
+            if t.property_flags
+                .contains(vk::MemoryPropertyFlags::HOST_VISIBLE | vk::MemoryPropertyFlags::HOST_COHERENT)
+            {
                 unified = true;
             }
         }
@@ -384,13 +369,19 @@ fn enumerate(instance: &ash::Instance) -> Result<Vec<(vk::PhysicalDevice, Device
     Ok(out)
 }
 
-fn create_instance(entry: &ash::Entry, validation: bool, sync_validation: bool) -> Result<(ash::Instance, bool)> {
+fn create_instance(
+    entry: &ash::Entry,
+    validation: bool,
+    sync_validation: bool,
+) -> Result<(ash::Instance, bool)> {
     // SAFETY: plain queries of the loader.
     let layers = unsafe { entry.enumerate_instance_layer_properties() }.unwrap_or_default();
     if validation && !layers.iter().any(|l| l.layer_name_as_c_str() == Ok(VALIDATION_LAYER)) {
         return Err(Error::MissingFeature {
             device: "the Vulkan loader".into(),
-            feature: "the validation layer VK_LAYER_KHRONOS_validation (apt-get install vulkan-validationlayers)".into(),
+            feature:
+                "the validation layer VK_LAYER_KHRONOS_validation (apt-get install vulkan-validationlayers)"
+                    .into(),
         });
     }
     // SAFETY: as above.
@@ -425,7 +416,9 @@ fn create_instance(entry: &ash::Entry, validation: bool, sync_validation: bool) 
     }
     // SAFETY: every pointer in `info` refers to locals that outlive the call.
     let instance = unsafe { entry.create_instance(&info, None) }.map_err(|r| match r {
-        vk::Result::ERROR_INCOMPATIBLE_DRIVER => Error::NoDevice(" (no Vulkan 1.2 driver is installed)".into()),
+        vk::Result::ERROR_INCOMPATIBLE_DRIVER => {
+            Error::NoDevice(" (no Vulkan 1.2 driver is installed)".into())
+        }
         r => Error::vk("vkCreateInstance", r),
     })?;
     Ok((instance, debug_utils))
@@ -439,10 +432,9 @@ fn select<'a>(
         return Err(Error::NoDevice(String::new()));
     }
     match selector.map(str::trim).filter(|s| !s.is_empty()) {
-        None => Ok(candidates
-            .iter()
-            .min_by_key(|(_, info, _)| (info.kind, info.index))
-            .unwrap_or(&candidates[0])),
+        None => {
+            Ok(candidates.iter().min_by_key(|(_, info, _)| (info.kind, info.index)).unwrap_or(&candidates[0]))
+        }
         Some(sel) => {
             if let Ok(i) = sel.parse::<usize>() {
                 return candidates.iter().find(|c| c.1.index == i).ok_or_else(|| {
@@ -463,7 +455,8 @@ impl Device {
     pub fn new(options: &DeviceOptions) -> Result<Arc<Device>> {
         let validation = options.validation.unwrap_or_else(|| env_flag("VKPHONG_VALIDATION"));
         let entry = load_entry()?;
-        let (instance, debug_utils_ext) = create_instance(&entry, validation, options.synchronization_validation)?;
+        let (instance, debug_utils_ext) =
+            create_instance(&entry, validation, options.synchronization_validation)?;
         // From here on, the instance must be destroyed on error.
         match Self::with_instance(entry, instance.clone(), debug_utils_ext, validation, options) {
             Ok(d) => Ok(d),
@@ -488,7 +481,8 @@ impl Device {
                 let loader = ash::ext::debug_utils::Instance::new(&entry, &instance);
                 let info = vk::DebugUtilsMessengerCreateInfoEXT::default()
                     .message_severity(
-                        vk::DebugUtilsMessageSeverityFlagsEXT::WARNING | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+                        vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
+                            | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
                     )
                     .message_type(
                         vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
@@ -532,9 +526,8 @@ impl Device {
         let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(enabled.shader_float16);
         let core = vk::PhysicalDeviceFeatures::default().shader_float64(enabled.shader_float64);
         let priorities = [1.0f32];
-        let queue_info = [vk::DeviceQueueCreateInfo::default()
-            .queue_family_index(family)
-            .queue_priorities(&priorities)];
+        let queue_info =
+            [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
         let device_info = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queue_info)
             .enabled_features(&core)
@@ -575,11 +568,7 @@ impl Device {
             allocator: ManuallyDrop::new(Arc::new(Mutex::new(allocator))),
             raw,
             debug_utils,
-            owned: Some(Owned {
-                queue: Mutex::new(queue),
-                messenger,
-                _entry: entry,
-            }),
+            owned: Some(Owned { queue: Mutex::new(queue), messenger, _entry: entry }),
             instance,
             physical: pd,
             queue_family: family,
@@ -610,16 +599,13 @@ impl Device {
         let props = unsafe { instance.get_physical_device_properties(physical) };
         let name = cstr_field(&props.device_name);
         if props.api_version < vk::API_VERSION_1_2 {
-            return Err(Error::MissingFeature {
-                device: name,
-                feature: "Vulkan 1.2".into(),
-            });
+            return Err(Error::MissingFeature { device: name, feature: "Vulkan 1.2".into() });
         }
         // SAFETY: as above.
         let families = unsafe { instance.get_physical_device_queue_family_properties(physical) };
-        let family = families.get(queue_family as usize).ok_or_else(|| {
-            Error::Usage(format!("queue family {queue_family} does not exist on {name}"))
-        })?;
+        let family = families
+            .get(queue_family as usize)
+            .ok_or_else(|| Error::Usage(format!("queue family {queue_family} does not exist on {name}")))?;
         if !family.queue_flags.contains(vk::QueueFlags::COMPUTE) {
             return Err(Error::MissingFeature {
                 device: name,
@@ -729,35 +715,32 @@ impl Device {
     pub fn set_name<H: vk::Handle>(&self, handle: H, name: &str) {
         let Some(du) = &self.debug_utils else { return };
         let Ok(cname) = CString::new(name) else { return };
-        let info = vk::DebugUtilsObjectNameInfoEXT::default()
-            .object_handle(handle)
-            .object_name(&cname);
+        let info = vk::DebugUtilsObjectNameInfoEXT::default().object_handle(handle).object_name(&cname);
         // SAFETY: `handle` is a live object of this device; naming has no other effect.
         let _ = unsafe { du.set_debug_utils_object_name(&info) };
     }
 
     /// Submits `cmd` on vkphong's own queue and waits for it (self-contained path only).
     pub fn submit_and_wait(&self, cmd: vk::CommandBuffer, what: &str) -> Result<()> {
-        let owned = self
-            .owned
-            .as_ref()
-            .ok_or_else(|| Error::Usage("a host device: vkphong does not submit to the host's queues".into()))?;
+        let owned = self.owned.as_ref().ok_or_else(|| {
+            Error::Usage("a host device: vkphong does not submit to the host's queues".into())
+        })?;
         // SAFETY: a plain fence create.
         let fence = unsafe { self.raw.create_fence(&vk::FenceCreateInfo::default(), None) }
             .vk_context("vkCreateFence")?;
         let cmds = [cmd];
         let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
         let result = (|| {
-            let queue = owned
-                .queue
-                .lock()
-                .map_err(|_| Error::Usage("the queue mutex was poisoned".into()))?;
+            let queue =
+                owned.queue.lock().map_err(|_| Error::Usage("the queue mutex was poisoned".into()))?;
             // SAFETY: `cmd` is a recorded primary command buffer of this device; the queue is
             // externally synchronised by the mutex.
-            unsafe { self.raw.queue_submit(*queue, &submit, fence) }.vk_context(&format!("vkQueueSubmit ({what})"))?;
+            unsafe { self.raw.queue_submit(*queue, &submit, fence) }
+                .vk_context(&format!("vkQueueSubmit ({what})"))?;
             drop(queue);
             // SAFETY: the fence was just submitted.
-            unsafe { self.raw.wait_for_fences(&[fence], true, u64::MAX) }.vk_context(&format!("waiting for {what}"))
+            unsafe { self.raw.wait_for_fences(&[fence], true, u64::MAX) }
+                .vk_context(&format!("waiting for {what}"))
         })();
         // SAFETY: the fence is signalled (or the submit failed); no pending use remains.
         unsafe { self.raw.destroy_fence(fence, None) };

@@ -68,10 +68,8 @@ impl Buffer {
         location: Location,
     ) -> Result<Self> {
         let size = size.max(16);
-        let info = vk::BufferCreateInfo::default()
-            .size(size)
-            .usage(usage)
-            .sharing_mode(vk::SharingMode::EXCLUSIVE);
+        let info =
+            vk::BufferCreateInfo::default().size(size).usage(usage).sharing_mode(vk::SharingMode::EXCLUSIVE);
         // SAFETY: valid device and create info.
         let raw = unsafe { device.raw().create_buffer(&info, None) }
             .map_err(|r| Error::vk(format!("creating buffer {name} ({size} bytes)"), r))?;
@@ -101,12 +99,7 @@ impl Buffer {
         };
         // SAFETY: the allocation satisfies the buffer's requirements and is not bound elsewhere.
         let bound = unsafe { device.raw().bind_buffer_memory(raw, allocation.memory(), allocation.offset()) };
-        let buffer = Buffer {
-            allocation: Some(allocation),
-            raw,
-            size,
-            device: device.clone(),
-        };
+        let buffer = Buffer { allocation: Some(allocation), raw, size, device: device.clone() };
         bound.vk_context("vkBindBufferMemory")?;
         device.set_name(raw, name);
         Ok(buffer)
@@ -139,10 +132,9 @@ impl Buffer {
             .mapped_mut()
             .ok_or_else(|| Error::Usage("write to a buffer that is not host visible".into()))?;
         let start = offset as usize;
-        let end = start
-            .checked_add(data.len())
-            .filter(|&e| e as u64 <= size)
-            .ok_or_else(|| Error::Usage(format!("write of {} bytes at {offset} past a {size}-byte buffer", data.len())))?;
+        let end = start.checked_add(data.len()).filter(|&e| e as u64 <= size).ok_or_else(|| {
+            Error::Usage(format!("write of {} bytes at {offset} past a {size}-byte buffer", data.len()))
+        })?;
         dst[start..end].copy_from_slice(data);
         Ok(())
     }
@@ -184,11 +176,7 @@ impl Image {
         let info = vk::ImageCreateInfo::default()
             .image_type(vk::ImageType::TYPE_2D)
             .format(format)
-            .extent(vk::Extent3D {
-                width: extent.width,
-                height: extent.height,
-                depth: 1,
-            })
+            .extent(vk::Extent3D { width: extent.width, height: extent.height, depth: 1 })
             .mip_levels(1)
             .array_layers(1)
             .samples(vk::SampleCountFlags::TYPE_1)
@@ -197,8 +185,9 @@ impl Image {
             .sharing_mode(vk::SharingMode::EXCLUSIVE)
             .initial_layout(vk::ImageLayout::UNDEFINED);
         // SAFETY: valid device and create info.
-        let raw = unsafe { device.raw().create_image(&info, None) }
-            .map_err(|r| Error::vk(format!("creating image {name} ({}x{})", extent.width, extent.height), r))?;
+        let raw = unsafe { device.raw().create_image(&info, None) }.map_err(|r| {
+            Error::vk(format!("creating image {name} ({}x{})", extent.width, extent.height), r)
+        })?;
         // SAFETY: `raw` was just created on this device.
         let requirements = unsafe { device.raw().get_image_memory_requirements(raw) };
         let allocation = device
@@ -233,7 +222,8 @@ impl Image {
         };
         if let Some(a) = image.allocation.as_ref() {
             // SAFETY: the allocation satisfies the image's requirements and is not bound elsewhere.
-            unsafe { device.raw().bind_image_memory(raw, a.memory(), a.offset()) }.vk_context("vkBindImageMemory")?;
+            unsafe { device.raw().bind_image_memory(raw, a.memory(), a.offset()) }
+                .vk_context("vkBindImageMemory")?;
         }
         let view_info = vk::ImageViewCreateInfo::default()
             .image(raw)
@@ -247,7 +237,8 @@ impl Image {
                 layer_count: 1,
             });
         // SAFETY: the image is bound to memory; the view covers its only subresource.
-        image.view = unsafe { device.raw().create_image_view(&view_info, None) }.vk_context("vkCreateImageView")?;
+        image.view =
+            unsafe { device.raw().create_image_view(&view_info, None) }.vk_context("vkCreateImageView")?;
         device.set_name(raw, name);
         device.set_name(image.view, name);
         Ok(image)
@@ -299,20 +290,21 @@ pub struct TexelView {
 impl TexelView {
     /// Creates a view of `range` bytes of `buffer` at `offset`, interpreted as `format`. The buffer
     /// needs `UNIFORM_TEXEL_BUFFER` usage.
-    pub fn new(device: &Arc<Device>, name: &str, buffer: vk::Buffer, format: vk::Format, offset: u64, range: u64) -> Result<Self> {
-        let info = vk::BufferViewCreateInfo::default()
-            .buffer(buffer)
-            .format(format)
-            .offset(offset)
-            .range(range);
+    pub fn new(
+        device: &Arc<Device>,
+        name: &str,
+        buffer: vk::Buffer,
+        format: vk::Format,
+        offset: u64,
+        range: u64,
+    ) -> Result<Self> {
+        let info =
+            vk::BufferViewCreateInfo::default().buffer(buffer).format(format).offset(offset).range(range);
         // SAFETY: `buffer` is a live buffer of this device with texel-buffer usage (caller contract).
         let raw = unsafe { device.raw().create_buffer_view(&info, None) }
             .map_err(|r| Error::vk(format!("creating texel view {name}"), r))?;
         device.set_name(raw, name);
-        Ok(TexelView {
-            raw,
-            device: device.clone(),
-        })
+        Ok(TexelView { raw, device: device.clone() })
     }
 
     /// The handle.

@@ -24,10 +24,7 @@ impl ShaderModule {
         let raw = unsafe { device.raw().create_shader_module(&info, None) }
             .map_err(|r| Error::vk(format!("creating shader module {name}"), r))?;
         device.set_name(raw, name);
-        Ok(ShaderModule {
-            raw,
-            device: device.clone(),
-        })
+        Ok(ShaderModule { raw, device: device.clone() })
     }
 
     /// The handle.
@@ -98,13 +95,11 @@ impl PipelineCache {
             .then(cache_dir)
             .flatten()
             .map(|d| d.join(format!("pipelines-{:04x}-{:04x}-{uuid}.bin", props.vendor_id, props.device_id)));
-        let mut initial = path
-            .as_ref()
-            .and_then(|p| std::fs::read(p).ok())
-            .unwrap_or_default();
+        let mut initial = path.as_ref().and_then(|p| std::fs::read(p).ok()).unwrap_or_default();
         // Header (Vulkan spec, "Pipeline Cache Header"): length, version, vendor, device, uuid.
         let header_ok = initial.len() >= 32 && {
-            let u32_at = |o: usize| u32::from_le_bytes([initial[o], initial[o + 1], initial[o + 2], initial[o + 3]]);
+            let u32_at =
+                |o: usize| u32::from_le_bytes([initial[o], initial[o + 1], initial[o + 2], initial[o + 3]]);
             u32_at(4) == 1
                 && u32_at(8) == props.vendor_id
                 && u32_at(12) == props.device_id
@@ -115,12 +110,9 @@ impl PipelineCache {
         }
         let info = vk::PipelineCacheCreateInfo::default().initial_data(&initial);
         // SAFETY: the initial data was checked against this device's cache header.
-        let raw = unsafe { device.raw().create_pipeline_cache(&info, None) }.vk_context("vkCreatePipelineCache")?;
-        Ok(PipelineCache {
-            raw,
-            path,
-            device: device.clone(),
-        })
+        let raw =
+            unsafe { device.raw().create_pipeline_cache(&info, None) }.vk_context("vkCreatePipelineCache")?;
+        Ok(PipelineCache { raw, path, device: device.clone() })
     }
 
     /// The handle.
@@ -190,10 +182,7 @@ impl ComputePipeline {
         let raw = unsafe { device.raw().create_compute_pipelines(cache, &info, None) }
             .map_err(|(_, r)| Error::vk(format!("creating compute pipeline {name}"), r))?[0];
         device.set_name(raw, name);
-        Ok(ComputePipeline {
-            raw,
-            device: device.clone(),
-        })
+        Ok(ComputePipeline { raw, device: device.clone() })
     }
 
     /// The handle.

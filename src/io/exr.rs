@@ -46,10 +46,7 @@ fn find_vector(names: &[String], short: &str, blender: &str) -> Option<[String; 
         return Some(direct);
     }
     let suffix = format!(".{blender}.X");
-    let mut prefixes: Vec<&str> = names
-        .iter()
-        .filter_map(|n| n.strip_suffix(&suffix))
-        .collect();
+    let mut prefixes: Vec<&str> = names.iter().filter_map(|n| n.strip_suffix(&suffix)).collect();
     prefixes.sort_unstable();
     for p in prefixes {
         let full = ["X", "Y", "Z"].map(|a| format!("{p}.{blender}.{a}"));
@@ -114,14 +111,17 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
             channels.insert(name, (size, &ch.sample_data));
         }
     }
-    let pos = find_vector(&names, "P", "Position")
-        .ok_or_else(|| bad(path, "P", "missing channels P.X, P.Y, P.Z (or Blender's <layer>.Position.X/Y/Z)"))?;
-    let nrm = find_vector(&names, "N", "Normal")
-        .ok_or_else(|| bad(path, "N", "missing channels N.X, N.Y, N.Z (or Blender's <layer>.Normal.X/Y/Z)"))?;
+    let pos = find_vector(&names, "P", "Position").ok_or_else(|| {
+        bad(path, "P", "missing channels P.X, P.Y, P.Z (or Blender's <layer>.Position.X/Y/Z)")
+    })?;
+    let nrm = find_vector(&names, "N", "Normal").ok_or_else(|| {
+        bad(path, "N", "missing channels N.X, N.Y, N.Z (or Blender's <layer>.Normal.X/Y/Z)")
+    })?;
     let mat_name = if names.iter().any(|n| n == "M") {
         Some("M".to_string())
     } else {
-        let mut c: Vec<&String> = names.iter().filter(|n| n.ends_with("IndexMA.X") || n.as_str() == "IndexMA").collect();
+        let mut c: Vec<&String> =
+            names.iter().filter(|n| n.ends_with("IndexMA.X") || n.as_str() == "IndexMA").collect();
         c.sort();
         c.first().map(|s| s.to_string())
     };
@@ -170,7 +170,11 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
             }
             let (x, y) = (i % w, i / w);
             if !v.is_finite() || v < 0.0 {
-                return Err(bad(path, m, format!("pixel ({x}, {y}) has material index {v}: must be a non-negative integer")));
+                return Err(bad(
+                    path,
+                    m,
+                    format!("pixel ({x}, {y}) has material index {v}: must be a non-negative integer"),
+                ));
             }
             if v.fract() != 0.0 {
                 return Err(bad(path, m, format!("pixel ({x}, {y}) has fractional material index {v}")));
@@ -181,13 +185,7 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
             material[i] = v as u32;
         }
     }
-    Ok(GBuffer {
-        width: w as u32,
-        height: h as u32,
-        position,
-        normal,
-        material,
-    })
+    Ok(GBuffer { width: w as u32, height: h as u32, position, normal, material })
 }
 
 /// Encodes a G-buffer as EXR bytes in vkphong's channel layout (`P.*`, `N.*`, `M`).
@@ -205,10 +203,7 @@ pub fn encode_gbuffer(g: &GBuffer) -> Result<Vec<u8>> {
     ]);
     let image = Image::from_channels((g.width as usize, g.height as usize), AnyChannels::sort(list));
     let mut out = Cursor::new(Vec::new());
-    image
-        .write()
-        .to_buffered(&mut out)
-        .map_err(|e| VkError::Usage(format!("encoding EXR: {e}")))?;
+    image.write().to_buffered(&mut out).map_err(|e| VkError::Usage(format!("encoding EXR: {e}")))?;
     Ok(out.into_inner())
 }
 
@@ -232,10 +227,7 @@ pub fn write_rgba(path: &Path, width: u32, height: u32, pixels: &[[f32; 4]]) -> 
     ]);
     let image = Image::from_channels((width as usize, height as usize), AnyChannels::sort(list));
     let mut out = Cursor::new(Vec::new());
-    image
-        .write()
-        .to_buffered(&mut out)
-        .map_err(|e| VkError::Usage(format!("encoding EXR: {e}")))?;
+    image.write().to_buffered(&mut out).map_err(|e| VkError::Usage(format!("encoding EXR: {e}")))?;
     super::write_atomic(path, &out.into_inner())
 }
 

@@ -63,9 +63,7 @@ pub fn parse_scene_value(value: &Value, file: &str) -> Result<Scene> {
         Some(_) => return Err(Error::input(file, "specular", "expected a string")),
     };
 
-    let materials_value = root
-        .get("materials")
-        .ok_or_else(|| Error::input(file, "materials", "missing"))?;
+    let materials_value = root.get("materials").ok_or_else(|| Error::input(file, "materials", "missing"))?;
     let materials_array = p.array(materials_value, "materials")?;
     let mut materials = Vec::with_capacity(materials_array.len().min(super::MAX_MATERIALS + 1));
     for (i, m) in materials_array.iter().enumerate() {
@@ -89,14 +87,7 @@ pub fn parse_scene_value(value: &Value, file: &str) -> Result<Scene> {
         }
     }
 
-    let scene = Scene {
-        eye,
-        ambient,
-        specular,
-        materials,
-        lights,
-        view_to_world: camera,
-    };
+    let scene = Scene { eye, ambient, specular, materials, lights, view_to_world: camera };
     scene.validate(file)?;
     Ok(scene)
 }
@@ -119,22 +110,19 @@ impl Parser<'_> {
     }
 
     fn object<'v>(&self, v: &'v Value, path: &str) -> Result<&'v Map<String, Value>> {
-        v.as_object()
-            .ok_or_else(|| self.err(path, format!("expected an object, got {}", kind(v))))
+        v.as_object().ok_or_else(|| self.err(path, format!("expected an object, got {}", kind(v))))
     }
 
     fn array<'v>(&self, v: &'v Value, path: &str) -> Result<&'v Vec<Value>> {
-        v.as_array()
-            .ok_or_else(|| self.err(path, format!("expected an array, got {}", kind(v))))
+        v.as_array().ok_or_else(|| self.err(path, format!("expected an array, got {}", kind(v))))
     }
 
     fn allowed(&self, m: &Map<String, Value>, path: &str, keys: &[&str]) -> Result<()> {
         for k in m.keys() {
             if !keys.contains(&k.as_str()) {
-                return Err(self.err(
-                    join(path, k),
-                    format!("unknown field (expected one of: {})", keys.join(", ")),
-                ));
+                return Err(
+                    self.err(join(path, k), format!("unknown field (expected one of: {})", keys.join(", ")))
+                );
             }
         }
         Ok(())
@@ -152,7 +140,12 @@ impl Parser<'_> {
         }
     }
 
-    fn numbers<const N: usize>(&self, m: &Map<String, Value>, path: &str, key: &str) -> Result<Option<[f64; N]>> {
+    fn numbers<const N: usize>(
+        &self,
+        m: &Map<String, Value>,
+        path: &str,
+        key: &str,
+    ) -> Result<Option<[f64; N]>> {
         let Some(v) = m.get(key) else { return Ok(None) };
         let field = join(path, key);
         let arr = v
@@ -163,10 +156,9 @@ impl Parser<'_> {
         }
         let mut out = [0.0; N];
         for (i, x) in arr.iter().enumerate() {
-            out[i] = x
-                .as_f64()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| self.err(format!("{field}[{i}]"), format!("expected a finite number, got {}", kind(x))))?;
+            out[i] = x.as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
+                self.err(format!("{field}[{i}]"), format!("expected a finite number, got {}", kind(x)))
+            })?;
         }
         Ok(Some(out))
     }
@@ -176,8 +168,7 @@ impl Parser<'_> {
     }
 
     fn required_vec3(&self, m: &Map<String, Value>, path: &str, key: &str) -> Result<DVec3> {
-        self.vec3(m, path, key)?
-            .ok_or_else(|| self.err(join(path, key), "missing"))
+        self.vec3(m, path, key)?.ok_or_else(|| self.err(join(path, key), "missing"))
     }
 
     fn string<'v>(&self, m: &'v Map<String, Value>, path: &str, key: &str) -> Result<Option<&'v str>> {
@@ -237,9 +228,7 @@ impl Parser<'_> {
 
     fn light(&self, v: &Value, path: &str) -> Result<Light> {
         let m = self.object(v, path)?;
-        let ty = self
-            .string(m, path, "type")?
-            .ok_or_else(|| self.err(join(path, "type"), "missing"))?;
+        let ty = self.string(m, path, "type")?.ok_or_else(|| self.err(join(path, "type"), "missing"))?;
         let colors = |m: &Map<String, Value>| -> Result<(DVec3, DVec3)> {
             let diffuse = self.required_vec3(m, path, "diffuse")?;
             let specular = self.vec3(m, path, "specular")?.unwrap_or(diffuse);

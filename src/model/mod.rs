@@ -251,8 +251,7 @@ impl Scene {
 
     /// The camera-to-world transform used for view-space lights.
     pub fn view_transform(&self) -> DMat4 {
-        self.view_to_world
-            .unwrap_or_else(|| DMat4::from_translation(self.eye))
+        self.view_to_world.unwrap_or_else(|| DMat4::from_translation(self.eye))
     }
 
     /// A copy with every view-space light moved into world space.
@@ -380,18 +379,10 @@ fn check_coord(file: &str, field: &str, v: DVec3) -> Result<()> {
 
 fn check_color(file: &str, field: &str, v: DVec3) -> Result<()> {
     if !v.is_finite() || v.min_element() < 0.0 {
-        return Err(Error::input(
-            file,
-            field,
-            format!("a colour must be finite and non-negative, got {v}"),
-        ));
+        return Err(Error::input(file, field, format!("a colour must be finite and non-negative, got {v}")));
     }
     if v.max_element() > f32::MAX as f64 {
-        return Err(Error::input(
-            file,
-            field,
-            format!("a colour must be below 3.4e38 (f32 range), got {v}"),
-        ));
+        return Err(Error::input(file, field, format!("a colour must be below 3.4e38 (f32 range), got {v}")));
     }
     Ok(())
 }
@@ -438,10 +429,7 @@ mod tests {
 
     #[test]
     fn ambient_intensity_sums_scene_and_lights() {
-        let mut s = Scene {
-            ambient: DVec3::splat(0.05),
-            ..Scene::default()
-        };
+        let mut s = Scene { ambient: DVec3::splat(0.05), ..Scene::default() };
         s.lights.push(Light::Ambient(DVec3::new(0.01, 0.02, 0.03)));
         s.lights.push(Light::Ambient(DVec3::new(0.1, 0.0, 0.0)));
         let ia = s.ambient_intensity();
@@ -461,10 +449,7 @@ mod tests {
 
     #[test]
     fn view_lights_move_with_the_camera() {
-        let mut s = Scene {
-            eye: DVec3::new(5.0, 0.0, 0.0),
-            ..Scene::default()
-        };
+        let mut s = Scene { eye: DVec3::new(5.0, 0.0, 0.0), ..Scene::default() };
         s.lights.push(Light::Point(PointLight {
             position: DVec3::new(0.0, 1.0, 0.0),
             diffuse: DVec3::ONE,

@@ -74,10 +74,7 @@ struct Writer {
 
 impl Writer {
     fn new(p: Precision) -> Self {
-        Writer {
-            f64: p == Precision::F64,
-            bytes: Vec::new(),
-        }
+        Writer { f64: p == Precision::F64, bytes: Vec::new() }
     }
     fn vec4(&mut self, v: [f64; 4]) {
         for x in v {
@@ -110,11 +107,7 @@ pub struct SortedLights<'a> {
 
 /// Splits the lights by type.
 pub fn sort_lights(scene: &Scene) -> SortedLights<'_> {
-    let mut s = SortedLights {
-        points: Vec::new(),
-        dirs: Vec::new(),
-        spots: Vec::new(),
-    };
+    let mut s = SortedLights { points: Vec::new(), dirs: Vec::new(), spots: Vec::new() };
     for l in &scene.lights {
         match l {
             Light::Point(p) => s.points.push(p),
@@ -246,12 +239,8 @@ pub enum BufferEncoding {
 
 impl BufferEncoding {
     /// Every encoding.
-    pub const ALL: [BufferEncoding; 4] = [
-        BufferEncoding::F32,
-        BufferEncoding::F16Normal,
-        BufferEncoding::OctNormal,
-        BufferEncoding::DepthOct,
-    ];
+    pub const ALL: [BufferEncoding; 4] =
+        [BufferEncoding::F32, BufferEncoding::F16Normal, BufferEncoding::OctNormal, BufferEncoding::DepthOct];
 
     /// Bytes per pixel of each binding (position binding 5, normal binding 6; 0 = unused).
     pub fn strides(self) -> (u64, u64) {
@@ -306,8 +295,9 @@ impl BufferEncoding {
     }
 }
 
-/// Octahedral encoding of a normal into 2 x 16-bit snorm (x in the low half). Zero or non-finite
-/// normals give the background code.
+/// Octahedral encoding of a normal into 2 x 16-bit snorm (x in the low half). Of the four neighbouring
+/// quantisations it keeps the one whose decoded direction is closest (the "precise" variant of Cigolle
+/// et al.). Zero or non-finite normals give the background code.
 pub fn oct_encode(n: [f32; 3]) -> u32 {
     let [x, y, z] = n.map(|v| v as f64);
     let l1 = x.abs() + y.abs() + z.abs();
@@ -320,8 +310,23 @@ pub fn oct_encode(n: [f32; 3]) -> u32 {
         u = (1.0 - ov.abs()) * if ou >= 0.0 { 1.0 } else { -1.0 };
         v = (1.0 - ou.abs()) * if ov >= 0.0 { 1.0 } else { -1.0 };
     }
-    let q = |t: f64| ((t.clamp(-1.0, 1.0) * 32767.0).round() as i16) as u16 as u32;
-    q(u) | (q(v) << 16)
+    let len = (x * x + y * y + z * z).sqrt();
+    let target = [x / len, y / len, z / len];
+    let pack = |qu: f64, qv: f64| ((qu as i16) as u16 as u32) | (((qv as i16) as u16 as u32) << 16);
+    let (su, sv) = (u.clamp(-1.0, 1.0) * 32767.0, v.clamp(-1.0, 1.0) * 32767.0);
+    let mut best = (f64::NEG_INFINITY, pack(su.round(), sv.round()));
+    for qu in [su.floor(), su.ceil()] {
+        for qv in [sv.floor(), sv.ceil()] {
+            let code = pack(qu.clamp(-32767.0, 32767.0), qv.clamp(-32767.0, 32767.0));
+            let d = oct_decode(code);
+            let dl = d.iter().map(|c| (*c as f64).powi(2)).sum::<f64>().sqrt();
+            let dot = (0..3).map(|k| d[k] as f64 * target[k]).sum::<f64>() / dl;
+            if dot > best.0 {
+                best = (dot, code);
+            }
+        }
+    }
+    best.1
 }
 
 /// The octahedral code that marks a background pixel.
@@ -347,55 +352,98 @@ pub fn encode_gbuffer(
     view_proj: Option<DMat4>,
 ) -> (Vec<u8>, Vec<u8>) {
     let (sp, sn) = encoding.strides();
-    let w = g.width as usize;
-    let first = rows.start as usize * w;
-    let count = (rows.end - rows.start) as usize * w;
-    let mut pos = Vec::with_capacity(count * sp as usize);
-    let mut nrm = Vec::with_capacity(count * sn as usize);
+    let count = (rows.end - rows.start) as usize * g.width as usize;
+    let mut pos = vec![0u8; count * sp as usize];
+    let mut nrm = vec![0u8; count * sn as usize];
+    encode_into(g, rows.start as usize * g.width as usize, count, encoding, view_proj, &mut pos, &mut nrm);
+    (pos, nrm)
+}
+
+/// Encodes `count` pixels starting at pixel `first` into `pos` and `nrm` (sized by
+/// [`BufferEncoding::strides`]), using every core. Used to write straight into mapped device memory.
+pub fn encode_into(
+    g: &GBuffer,
+    first: usize,
+    count: usize,
+    encoding: BufferEncoding,
+    view_proj: Option<DMat4>,
+    pos: &mut [u8],
+    nrm: &mut [u8],
+) {
+    let (sp, sn) = encoding.strides();
+    let (sp, sn) = (sp as usize, sn as usize);
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).clamp(1, 8);
+    let per = count.div_ceil(threads).max(1);
     let vp = view_proj.unwrap_or(DMat4::IDENTITY);
-    for i in first..first + count {
-        let p = g.position[i];
-        let n = g.normal[i];
-        let m = g.material[i];
+    std::thread::scope(|scope| {
+        let mut pos_rest = &mut pos[..count * sp];
+        let mut nrm_rest = &mut nrm[..count * sn];
+        let mut start = 0;
+        while start < count {
+            let n = per.min(count - start);
+            let (p_chunk, p_tail) = std::mem::take(&mut pos_rest).split_at_mut(n * sp);
+            let (n_chunk, n_tail) = std::mem::take(&mut nrm_rest).split_at_mut(n * sn);
+            pos_rest = p_tail;
+            nrm_rest = n_tail;
+            let base = first + start;
+            scope.spawn(move || encode_range(g, base, n, encoding, &vp, p_chunk, n_chunk));
+            start += n;
+        }
+    });
+}
+
+fn put4(dst: &mut [u8], v: [u32; 4]) {
+    for (k, x) in v.iter().enumerate() {
+        dst[k * 4..k * 4 + 4].copy_from_slice(&x.to_le_bytes());
+    }
+}
+
+fn encode_range(
+    g: &GBuffer,
+    first: usize,
+    n: usize,
+    encoding: BufferEncoding,
+    vp: &DMat4,
+    pos: &mut [u8],
+    nrm: &mut [u8],
+) {
+    let (sp, sn) = encoding.strides();
+    let (sp, sn) = (sp as usize, sn as usize);
+    for j in 0..n {
+        let i = first + j;
+        let (p, nv, m) = (g.position[i], g.normal[i], g.material[i]);
+        let pd = &mut pos[j * sp..(j + 1) * sp];
         match encoding {
             BufferEncoding::DepthOct => {
-                let background = is_background(p, n);
+                let background = is_background(p, nv);
                 let depth = if background {
                     1.0f32
                 } else {
-                    let c = vp * glam::DVec4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
+                    let c = *vp * glam::DVec4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
                     (c.z / c.w) as f32
                 };
-                let code = if background { OCT_BACKGROUND } else { oct_encode(n) };
-                for x in [depth.to_bits(), code, m, 0] {
-                    pos.extend_from_slice(&x.to_le_bytes());
-                }
+                let code = if background { OCT_BACKGROUND } else { oct_encode(nv) };
+                put4(pd, [depth.to_bits(), code, m, 0]);
             }
             _ => {
-                for x in [p[0], p[1], p[2], m as f32] {
-                    pos.extend_from_slice(&x.to_le_bytes());
-                }
+                put4(pd, [p[0].to_bits(), p[1].to_bits(), p[2].to_bits(), (m as f32).to_bits()]);
+                let nd = &mut nrm[j * sn..(j + 1) * sn];
                 match encoding {
-                    BufferEncoding::F32 => {
-                        for x in [n[0], n[1], n[2], 0.0] {
-                            nrm.extend_from_slice(&x.to_le_bytes());
-                        }
-                    }
+                    BufferEncoding::F32 => put4(nd, [nv[0].to_bits(), nv[1].to_bits(), nv[2].to_bits(), 0]),
                     BufferEncoding::F16Normal => {
                         let h = |v: f32| f32_to_f16(v) as u32;
-                        nrm.extend_from_slice(&(h(n[0]) | (h(n[1]) << 16)).to_le_bytes());
-                        nrm.extend_from_slice(&h(n[2]).to_le_bytes());
+                        nd[0..4].copy_from_slice(&(h(nv[0]) | (h(nv[1]) << 16)).to_le_bytes());
+                        nd[4..8].copy_from_slice(&h(nv[2]).to_le_bytes());
                     }
                     BufferEncoding::OctNormal => {
-                        let code = if is_background(p, n) { OCT_BACKGROUND } else { oct_encode(n) };
-                        nrm.extend_from_slice(&code.to_le_bytes());
+                        let code = if is_background(p, nv) { OCT_BACKGROUND } else { oct_encode(nv) };
+                        nd.copy_from_slice(&code.to_le_bytes());
                     }
                     BufferEncoding::DepthOct => {}
                 }
             }
         }
     }
-    (pos, nrm)
 }
 
 /// IEEE half from f32, round to nearest even; overflow goes to infinity, NaN stays NaN.
@@ -492,10 +540,11 @@ mod tests {
             let n = [(r * t.cos()) as f32, (r * t.sin()) as f32, z as f32];
             let d = oct_decode(oct_encode(n));
             let dl = (d.iter().map(|v| (*v as f64).powi(2)).sum::<f64>()).sqrt();
-            let dot = n.iter().zip(d).map(|(a, b)| *a as f64 * b as f64).sum::<f64>() / dl;
+            let nl = (n.iter().map(|v| (*v as f64).powi(2)).sum::<f64>()).sqrt();
+            let dot = n.iter().zip(d).map(|(a, b)| *a as f64 * b as f64).sum::<f64>() / (dl * nl);
             worst = worst.max(dot.clamp(-1.0, 1.0).acos());
         }
-        assert!(worst < 1e-4, "worst angular error {worst} rad");
+        assert!(worst < 6e-5, "worst angular error {worst} rad");
         assert_eq!(oct_encode([0.0; 3]), OCT_BACKGROUND);
     }
 }

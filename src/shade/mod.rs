@@ -6,8 +6,8 @@ mod variant;
 
 pub use layout::BufferEncoding;
 pub use pass::{
-    BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc, OutputKind, OutputTarget,
-    RecordInfo,
+    BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc, OutputKind,
+    OutputTarget, RecordInfo,
 };
 pub use variant::{
     explain, Chunk, ChunkPlan, KernelSpec, Precision, SceneTerms, SpecularAccuracy, MAX_DIR_PER_CHUNK,

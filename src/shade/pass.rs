@@ -12,7 +12,9 @@ use glam::DMat4;
 use super::layout::{self, BufferEncoding};
 use super::variant::{ChunkPlan, KernelSpec, Precision, SceneTerms, SpecularAccuracy};
 use crate::error::{Error, Result, VkContext};
-use crate::gpu::{Buffer, ComputePipeline, Device, EnabledFeatures, Location, PipelineCache, ShaderModule, TexelView};
+use crate::gpu::{
+    Buffer, ComputePipeline, Device, EnabledFeatures, Location, PipelineCache, ShaderModule, TexelView,
+};
 use crate::model::Scene;
 
 /// Where the lighting pass reads the G-buffer from.
@@ -259,7 +261,8 @@ impl Kernels {
             InputKind::Images => {
                 for b in 5..8 {
                     bindings.push(
-                        storage_binding(b, vk::DescriptorType::COMBINED_IMAGE_SAMPLER).immutable_samplers(&samplers),
+                        storage_binding(b, vk::DescriptorType::COMBINED_IMAGE_SAMPLER)
+                            .immutable_samplers(&samplers),
                     );
                 }
             }
@@ -286,13 +289,11 @@ impl Kernels {
                 return Err(Error::vk("vkCreateDescriptorSetLayout", r));
             }
         };
-        let push = [vk::PushConstantRange::default()
-            .stage_flags(vk::ShaderStageFlags::COMPUTE)
-            .size(PUSH_BYTES)];
+        let push =
+            [vk::PushConstantRange::default().stage_flags(vk::ShaderStageFlags::COMPUTE).size(PUSH_BYTES)];
         let set_layouts = [set_layout];
-        let pl_info = vk::PipelineLayoutCreateInfo::default()
-            .set_layouts(&set_layouts)
-            .push_constant_ranges(&push);
+        let pl_info =
+            vk::PipelineLayoutCreateInfo::default().set_layouts(&set_layouts).push_constant_ranges(&push);
         // SAFETY: valid device and set layout.
         let layout = match unsafe { device.raw().create_pipeline_layout(&pl_info, None) } {
             Ok(l) => l,
@@ -347,7 +348,14 @@ impl Kernels {
             spec.spots,
             if spec.accumulate { " acc" } else { "" }
         );
-        let p = ComputePipeline::new(&self.device, &name, &self.module, self.layout, &spec.data(), Some(&self.cache))?;
+        let p = ComputePipeline::new(
+            &self.device,
+            &name,
+            &self.module,
+            self.layout,
+            &spec.data(),
+            Some(&self.cache),
+        )?;
         let raw = p.raw();
         self.pipelines.insert(*spec, p);
         *compiled += 1;
@@ -382,33 +390,16 @@ impl FrameSlot {
     fn new(device: &Arc<Device>, p: Precision, index: usize) -> Result<Self> {
         let align = device.info().limits.uniform_align;
         let sizes = [
-            vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::UNIFORM_BUFFER,
-                descriptor_count: 2,
-            },
-            vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC,
-                descriptor_count: 3,
-            },
-            vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::STORAGE_BUFFER,
-                descriptor_count: 3,
-            },
-            vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::COMBINED_IMAGE_SAMPLER,
-                descriptor_count: 3,
-            },
-            vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::STORAGE_IMAGE,
-                descriptor_count: 1,
-            },
-            vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER,
-                descriptor_count: 3,
-            },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_BUFFER, descriptor_count: 2 },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC, descriptor_count: 3 },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::STORAGE_BUFFER, descriptor_count: 3 },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::COMBINED_IMAGE_SAMPLER, descriptor_count: 3 },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::STORAGE_IMAGE, descriptor_count: 1 },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER, descriptor_count: 3 },
         ];
         let info = vk::DescriptorPoolCreateInfo::default().max_sets(1).pool_sizes(&sizes);
-        let frame = uniform_buffer(device, &format!("vkphong frame {index}"), layout::frame_block_bytes(p) as u64)?;
+        let frame =
+            uniform_buffer(device, &format!("vkphong frame {index}"), layout::frame_block_bytes(p) as u64)?;
         let points = uniform_buffer(
             device,
             &format!("vkphong point lights {index}"),
@@ -445,18 +436,10 @@ impl FrameSlot {
             )?)
         };
         // SAFETY: valid device and create info.
-        let pool = unsafe { device.raw().create_descriptor_pool(&info, None) }.vk_context("vkCreateDescriptorPool")?;
+        let pool = unsafe { device.raw().create_descriptor_pool(&info, None) }
+            .vk_context("vkCreateDescriptorPool")?;
         device.set_name(pool, &format!("vkphong descriptors {index}"));
-        Ok(FrameSlot {
-            frame,
-            points,
-            dirs,
-            spots,
-            material_view,
-            materials,
-            pool,
-            device: device.clone(),
-        })
+        Ok(FrameSlot { frame, points, dirs, spots, material_view, materials, pool, device: device.clone() })
     }
 
     /// Grows a light buffer to hold `bytes`, replacing it (the slot is not in use while recording).
@@ -487,26 +470,15 @@ impl LightingPass {
             return Err(Error::Usage("frames_in_flight must be at least 1".into()));
         }
         device.require(match desc.precision {
-            Precision::F16 => EnabledFeatures {
-                shader_float16: true,
-                shader_float64: false,
-            },
-            Precision::F64 => EnabledFeatures {
-                shader_float16: false,
-                shader_float64: true,
-            },
+            Precision::F16 => EnabledFeatures { shader_float16: true, shader_float64: false },
+            Precision::F64 => EnabledFeatures { shader_float16: false, shader_float64: true },
             Precision::F32 => EnabledFeatures::default(),
         })?;
         let kernels = Kernels::new(device, &desc)?;
         let frames = (0..desc.frames_in_flight)
             .map(|i| FrameSlot::new(device, desc.precision, i))
             .collect::<Result<Vec<_>>>()?;
-        Ok(LightingPass {
-            frames,
-            kernels,
-            desc,
-            device: device.clone(),
-        })
+        Ok(LightingPass { frames, kernels, desc, device: device.clone() })
     }
 
     /// How the pass was built.
@@ -520,11 +492,7 @@ impl LightingPass {
     }
 
     fn specs(&self, scene: &Scene) -> (ChunkPlan, Vec<KernelSpec>) {
-        let terms = if self.desc.specialize {
-            SceneTerms::of(scene)
-        } else {
-            SceneTerms::general()
-        };
+        let terms = if self.desc.specialize { SceneTerms::of(scene) } else { SceneTerms::general() };
         let plan = ChunkPlan::for_scene(scene);
         let specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy);
         (plan, specs)
@@ -574,14 +542,9 @@ impl LightingPass {
             });
         }
         let (plan, specs) = self.specs(&scene);
-        let mut info = RecordInfo {
-            chunks: plan.chunks.len(),
-            ..Default::default()
-        };
-        let pipelines = specs
-            .iter()
-            .map(|s| self.kernels.pipeline(s, &mut info.compiled))
-            .collect::<Result<Vec<_>>>()?;
+        let mut info = RecordInfo { chunks: plan.chunks.len(), ..Default::default() };
+        let pipelines =
+            specs.iter().map(|s| self.kernels.pipeline(s, &mut info.compiled)).collect::<Result<Vec<_>>>()?;
 
         // Uniform data of this frame slot.
         let device = self.device.clone();
@@ -589,14 +552,37 @@ impl LightingPass {
         let packed = layout::pack_lights(&scene, &plan, p, align);
         let slot = &mut self.frames[inputs.frame];
         let f = inputs.frame;
-        FrameSlot::ensure(&device, &mut slot.points, packed.points.len() as u64, &format!("vkphong point lights {f}"))?;
-        FrameSlot::ensure(&device, &mut slot.dirs, packed.dirs.len() as u64, &format!("vkphong directional lights {f}"))?;
-        FrameSlot::ensure(&device, &mut slot.spots, packed.spots.len() as u64, &format!("vkphong spot lights {f}"))?;
+        FrameSlot::ensure(
+            &device,
+            &mut slot.points,
+            packed.points.len() as u64,
+            &format!("vkphong point lights {f}"),
+        )?;
+        FrameSlot::ensure(
+            &device,
+            &mut slot.dirs,
+            packed.dirs.len() as u64,
+            &format!("vkphong directional lights {f}"),
+        )?;
+        FrameSlot::ensure(
+            &device,
+            &mut slot.spots,
+            packed.spots.len() as u64,
+            &format!("vkphong spot lights {f}"),
+        )?;
         slot.points.write(0, &packed.points)?;
         slot.dirs.write(0, &packed.dirs)?;
         slot.spots.write(0, &packed.spots)?;
         slot.materials.write(0, &layout::pack_materials(&scene, p))?;
-        slot.frame.write(0, &layout::pack_frame(scene.eye, inputs.inv_view_proj, (inputs.full_extent[0], inputs.full_extent[1]), p))?;
+        slot.frame.write(
+            0,
+            &layout::pack_frame(
+                scene.eye,
+                inputs.inv_view_proj,
+                (inputs.full_extent[0], inputs.full_extent[1]),
+                p,
+            ),
+        )?;
 
         // Descriptor set.
         // SAFETY: the caller guarantees this slot's previous work finished, so no set of the pool is in
@@ -604,28 +590,19 @@ impl LightingPass {
         unsafe { device.raw().reset_descriptor_pool(slot.pool, vk::DescriptorPoolResetFlags::empty()) }
             .vk_context("vkResetDescriptorPool")?;
         let set_layouts = [self.kernels.set_layout];
-        let alloc = vk::DescriptorSetAllocateInfo::default()
-            .descriptor_pool(slot.pool)
-            .set_layouts(&set_layouts);
+        let alloc =
+            vk::DescriptorSetAllocateInfo::default().descriptor_pool(slot.pool).set_layouts(&set_layouts);
         // SAFETY: the pool was reset and holds room for one set of this layout.
-        let set = unsafe { device.raw().allocate_descriptor_sets(&alloc) }.vk_context("vkAllocateDescriptorSets")?[0];
-        let ubo = |b: &Buffer, range: u64| {
-            [vk::DescriptorBufferInfo {
-                buffer: b.raw(),
-                offset: 0,
-                range,
-            }]
-        };
+        let set = unsafe { device.raw().allocate_descriptor_sets(&alloc) }
+            .vk_context("vkAllocateDescriptorSets")?[0];
+        let ubo = |b: &Buffer, range: u64| [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range }];
         let frame_info = ubo(&slot.frame, layout::frame_block_bytes(p) as u64);
         let point_info = ubo(&slot.points, layout::point_block_bytes(p) as u64);
         let dir_info = ubo(&slot.dirs, layout::dir_block_bytes(p) as u64);
         let spot_info = ubo(&slot.spots, layout::spot_block_bytes(p) as u64);
         let mat_info = ubo(&slot.materials, layout::material_block_bytes(p) as u64);
         let write = |binding: u32, ty: vk::DescriptorType| {
-            vk::WriteDescriptorSet::default()
-                .dst_set(set)
-                .dst_binding(binding)
-                .descriptor_type(ty)
+            vk::WriteDescriptorSet::default().dst_set(set).dst_binding(binding).descriptor_type(ty)
         };
         let mut writes = vec![
             write(0, vk::DescriptorType::UNIFORM_BUFFER).buffer_info(&frame_info),
@@ -635,18 +612,10 @@ impl LightingPass {
             write(4, vk::DescriptorType::UNIFORM_BUFFER).buffer_info(&mat_info),
         ];
         let range_info = |r: &BufferRange| {
-            [vk::DescriptorBufferInfo {
-                buffer: r.buffer,
-                offset: r.offset,
-                range: r.range,
-            }]
+            [vk::DescriptorBufferInfo { buffer: r.buffer, offset: r.offset, range: r.range }]
         };
         let image_info = |v: vk::ImageView, layout: vk::ImageLayout| {
-            [vk::DescriptorImageInfo {
-                sampler: vk::Sampler::null(),
-                image_view: v,
-                image_layout: layout,
-            }]
+            [vk::DescriptorImageInfo { sampler: vk::Sampler::null(), image_view: v, image_layout: layout }]
         };
         let g2;
         let (i0, i1, i2);
@@ -665,11 +634,7 @@ impl LightingPass {
                     writes.push(write(6, vk::DescriptorType::UNIFORM_TEXEL_BUFFER).texel_buffer_view(&t1));
                 }
             }
-            GBufferInput::Images {
-                position,
-                normal,
-                material,
-            } => {
+            GBufferInput::Images { position, normal, material } => {
                 let l = vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL;
                 i0 = image_info(position, l);
                 i1 = image_info(normal, l);
@@ -773,7 +738,8 @@ impl LightingPass {
     fn check_bindings(&self, inputs: &FrameInputs<'_>) -> Result<()> {
         let ok_in = matches!(
             (self.desc.input, &inputs.gbuffer),
-            (InputKind::Buffers(_), GBufferInput::Buffers { .. }) | (InputKind::Images, GBufferInput::Images { .. })
+            (InputKind::Buffers(_), GBufferInput::Buffers { .. })
+                | (InputKind::Images, GBufferInput::Images { .. })
         );
         let ok_out = matches!(
             (self.desc.output, &inputs.output),
@@ -785,7 +751,9 @@ impl LightingPass {
                 self.desc.input, self.desc.output
             )));
         }
-        if let (InputKind::Buffers(e), GBufferInput::Buffers { normal, .. }) = (self.desc.input, &inputs.gbuffer) {
+        if let (InputKind::Buffers(e), GBufferInput::Buffers { normal, .. }) =
+            (self.desc.input, &inputs.gbuffer)
+        {
             if (e == BufferEncoding::DepthOct) != normal.is_none() {
                 return Err(Error::Usage(format!(
                     "the {} encoding {} a normal buffer",
@@ -859,11 +827,7 @@ mod tests {
     #[test]
     fn slices_respect_the_workgroup_limit() {
         let scene = Scene::default();
-        let r = BufferRange {
-            buffer: vk::Buffer::null(),
-            offset: 0,
-            range: 16,
-        };
+        let r = BufferRange { buffer: vk::Buffer::null(), offset: 0, range: 16 };
         let v = vk::BufferView::null();
         let inputs = FrameInputs::buffers(0, &scene, [600_000, 3], v, Some(v), r);
         let s = dispatch_slices(&inputs, [65535, 65535, 65535]);

@@ -179,12 +179,7 @@ impl SceneTerms {
 
     /// The terms of the general kernel: everything on.
     pub fn general() -> Self {
-        SceneTerms {
-            specular: true,
-            blinn: false,
-            constant_attenuation: false,
-            single_material: false,
-        }
+        SceneTerms { specular: true, blinn: false, constant_attenuation: false, single_material: false }
     }
 }
 
@@ -260,11 +255,15 @@ pub fn explain(scene: &Scene, terms: SceneTerms, precision: Precision, accuracy:
         "specular: {} {}",
         scene.specular.name(),
         if terms.specular {
-            format!("evaluated {} ({})", accuracy.name(), match accuracy {
-                SpecularAccuracy::Fast => "driver pow",
-                SpecularAccuracy::Accurate => "cancellation-free 1 - R.V, own exp2/log2",
-                SpecularAccuracy::Schlick => "Schlick's rational approximation",
-            })
+            format!(
+                "evaluated {} ({})",
+                accuracy.name(),
+                match accuracy {
+                    SpecularAccuracy::Fast => "driver pow",
+                    SpecularAccuracy::Accurate => "cancellation-free 1 - R.V, own exp2/log2",
+                    SpecularAccuracy::Schlick => "Schlick's rational approximation",
+                }
+            )
         } else {
             "removed: no material has ks > 0 together with a light of non-zero specular colour".to_string()
         }

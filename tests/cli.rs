@@ -1,0 +1,448 @@
+//! The `vkphong` command line as a user runs it: shade and validate round trips, Blender pass names and
+//! every kind of bad input (one clear line naming file and field, a non-zero exit, no output file).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use ::exr::prelude::*;
+use vkphong::gbuffer::GBuffer;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_vkphong"));
+    c.env("VKPHONG_VALIDATION", "1");
+    c
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("cli").join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("tmp dir");
+    d
+}
+
+const SCENE: &str = r#"{"eye": [0, -15, 12], "ambient": [0.05, 0.05, 0.05], "specular": "phong",
+ "materials": [{"ka": [0.1,0.1,0.1], "kd": [0.6,0.6,0.6], "ks": [0.3,0.3,0.3], "shininess": 32},
+               {"ka": [0.1,0.0,0.0], "kd": [0.8,0.2,0.1], "ks": [0.5,0.5,0.5], "shininess": 96}],
+ "lights": [{"type": "point", "position": [1,2,3], "diffuse": [1,0,0], "specular": [1,1,1], "attenuation": [0.02, 0.1, 1.0]},
+            {"type": "directional", "direction": [0.3,0.5,-1], "diffuse": [0.3,0.3,0.3], "specular": [0.2,0.2,0.2]},
+            {"type": "ambient", "color": [0.02,0.02,0.02]}]}"#;
+
+fn gbuffer() -> GBuffer {
+    let mut g = vkphong::synthetic::gbuffer(64, 36);
+    for m in g.material.iter_mut() {
+        *m %= 2;
+    }
+    g
+}
+
+fn write_inputs(dir: &Path) -> (PathBuf, PathBuf) {
+    let gp = dir.join("g.exr");
+    let sp = dir.join("scene.json");
+    vkphong::io::exr::write_gbuffer(&gp, &gbuffer()).expect("write gbuffer");
+    std::fs::write(&sp, SCENE).expect("write scene");
+    (gp, sp)
+}
+
+fn run(args: &[&std::ffi::OsStr]) -> Output {
+    bin().args(args).output().expect("run vkphong")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Skips (with a message) when there is no Vulkan device and VKPHONG_REQUIRE_GPU is not set.
+fn have_gpu(test: &str) -> bool {
+    common::device(test).is_some()
+}
+
+#[test]
+fn shade_exr_round_trip_matches_the_reference() {
+    if !have_gpu("cli_exr") {
+        return;
+    }
+    let d = tmp("exr");
+    let (gp, sp) = write_inputs(&d);
+    let out = d.join("out.exr");
+    let o = run(&[
+        "shade".as_ref(),
+        "--gbuffer".as_ref(),
+        gp.as_os_str(),
+        "--scene".as_ref(),
+        sp.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("background pixels"), "{stdout}");
+    assert!(!stderr(&o).contains("validation"), "validation messages: {}", stderr(&o));
+    let (w, h, px) = vkphong::io::exr::read_rgba(&out).expect("read output");
+    assert_eq!((w, h), (64, 36));
+    let scene = vkphong::model::parse_scene(SCENE, "s").expect("scene");
+    let reference = vkphong::reference::shade(&gbuffer(), &scene);
+    common::check_image("cli_exr", w, h, &px, &reference, 1.0 / 65536.0);
+}
+
+#[test]
+fn shade_png_and_cpu_backend() {
+    if !have_gpu("cli_png") {
+        return;
+    }
+    let d = tmp("png");
+    let (gp, sp) = write_inputs(&d);
+    let gpu = d.join("gpu.png");
+    let cpu = d.join("cpu.png");
+    for (out, backend) in [(&gpu, "gpu"), (&cpu, "cpu")] {
+        let o = run(&[
+            "shade".as_ref(),
+            "--gbuffer".as_ref(),
+            gp.as_os_str(),
+            "--scene".as_ref(),
+            sp.as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+            "--backend".as_ref(),
+            backend.as_ref(),
+        ]);
+        assert!(o.status.success(), "{backend}: {}", stderr(&o));
+    }
+    let (w, h, a) = vkphong::io::png::read(&gpu).expect("gpu png");
+    let (_, _, b) = vkphong::io::png::read(&cpu).expect("cpu png");
+    assert_eq!((w, h), (64, 36));
+    let differing = a.chunks(4).zip(b.chunks(4)).filter(|(x, y)| x != y).count();
+    let max = a.iter().zip(&b).map(|(x, y)| (*x as i32 - *y as i32).abs()).max().unwrap_or(0);
+    assert!(max <= 1, "8-bit difference of {max}");
+    assert!(differing as f64 <= 0.001 * (w * h) as f64 + 1.0, "{differing} pixels differ");
+    // Background (top rows) is transparent; covered pixels opaque.
+    assert_eq!(a[3], 0);
+    assert_eq!(a[a.len() - 1], 255);
+    // --encoding linear gives darker mid-tones than sRGB.
+    let lin = d.join("lin.png");
+    let o = run(&[
+        "shade".as_ref(),
+        "--gbuffer".as_ref(),
+        gp.as_os_str(),
+        "--scene".as_ref(),
+        sp.as_os_str(),
+        "-o".as_ref(),
+        lin.as_os_str(),
+        "--backend".as_ref(),
+        "cpu".as_ref(),
+        "--encoding".as_ref(),
+        "linear".as_ref(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (_, _, l) = vkphong::io::png::read(&lin).expect("linear png");
+    let sum = |v: &[u8]| v.iter().map(|&x| x as u64).sum::<u64>();
+    assert!(sum(&l) < sum(&b));
+}
+
+#[test]
+fn validate_passes_and_prints_json() {
+    if !have_gpu("cli_validate") {
+        return;
+    }
+    let d = tmp("validate");
+    let (gp, sp) = write_inputs(&d);
+    let o =
+        run(&["validate".as_ref(), "--gbuffer".as_ref(), gp.as_os_str(), "--scene".as_ref(), sp.as_os_str()]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains("max error / max(|ref|, 1)") && out.contains("PASS"), "{out}");
+    let o = run(&[
+        "validate".as_ref(),
+        "--gbuffer".as_ref(),
+        gp.as_os_str(),
+        "--scene".as_ref(),
+        sp.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["pass"], true);
+    assert!(v["stats"]["max_rel"].as_f64().expect("max_rel") <= 1.0 / 65536.0);
+    assert_eq!(v["stats"]["non_finite"], 0);
+    // An impossible tolerance fails with exit code 1.
+    let o = run(&[
+        "validate".as_ref(),
+        "--gbuffer".as_ref(),
+        gp.as_os_str(),
+        "--scene".as_ref(),
+        sp.as_os_str(),
+        "--tolerance".as_ref(),
+        "0".as_ref(),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stdout));
+}
+
+/// One EXR layer to write: optional name, size and named f32 channels.
+type TestLayer<'a> = (Option<&'a str>, (usize, usize), Vec<(&'a str, Vec<f32>)>);
+
+fn write_exr(path: &Path, layers: Vec<TestLayer<'_>>) {
+    let layers: Vec<Layer<AnyChannels<FlatSamples>>> = layers
+        .into_iter()
+        .map(|(name, size, chans)| {
+            let list = chans.into_iter().map(|(n, v)| AnyChannel::new(n, FlatSamples::F32(v))).collect();
+            let attrs = LayerAttributes { layer_name: name.map(Text::from), ..Default::default() };
+            Layer::new(size, attrs, Encoding::FAST_LOSSLESS, AnyChannels::sort(list))
+        })
+        .collect();
+    Image::from_layers(ImageAttributes::new(IntegerBounds::from_dimensions((4, 4))), layers)
+        .write()
+        .to_file(path)
+        .expect("write exr");
+}
+
+fn plain_channels(g: &GBuffer, m: Vec<f32>) -> Vec<(&'static str, Vec<f32>)> {
+    let c = |v: &[[f32; 3]], k: usize| v.iter().map(|p| p[k]).collect::<Vec<f32>>();
+    vec![
+        ("P.X", c(&g.position, 0)),
+        ("P.Y", c(&g.position, 1)),
+        ("P.Z", c(&g.position, 2)),
+        ("N.X", c(&g.normal, 0)),
+        ("N.Y", c(&g.normal, 1)),
+        ("N.Z", c(&g.normal, 2)),
+        ("M", m),
+    ]
+}
+
+fn small() -> GBuffer {
+    let mut g = vkphong::synthetic::gbuffer(4, 4);
+    g.material.iter_mut().for_each(|m| *m = 0);
+    for i in 0..4 {
+        g.normal[i] = [0.0, 0.0, 1.0];
+        g.position[i] = [i as f32, 0.0, 0.0];
+    }
+    g
+}
+
+#[test]
+fn blender_pass_names_shade_like_the_plain_names() {
+    if !have_gpu("cli_blender") {
+        return;
+    }
+    let d = tmp("blender");
+    let g = small();
+    let c = |v: &[[f32; 3]], k: usize| v.iter().map(|p| p[k]).collect::<Vec<f32>>();
+    let blender = d.join("blender.exr");
+    write_exr(
+        &blender,
+        vec![(
+            None,
+            (4, 4),
+            vec![
+                ("ViewLayer.Combined.R", vec![0.5; 16]),
+                ("ViewLayer.Position.X", c(&g.position, 0)),
+                ("ViewLayer.Position.Y", c(&g.position, 1)),
+                ("ViewLayer.Position.Z", c(&g.position, 2)),
+                ("ViewLayer.Normal.X", c(&g.normal, 0)),
+                ("ViewLayer.Normal.Y", c(&g.normal, 1)),
+                ("ViewLayer.Normal.Z", c(&g.normal, 2)),
+                ("ViewLayer.IndexMA.X", vec![1.0; 16]),
+            ],
+        )],
+    );
+    let read = vkphong::io::exr::read_gbuffer(&blender).expect("read blender names");
+    assert_eq!(read.position, g.position);
+    assert_eq!(read.normal, g.normal);
+    assert!(read.material.iter().all(|&m| m == 1));
+    let plain = d.join("plain.exr");
+    write_exr(&plain, vec![(None, (4, 4), plain_channels(&g, vec![1.0; 16]))]);
+    let sp = d.join("scene.json");
+    std::fs::write(&sp, SCENE).expect("scene");
+    let (a, b) = (d.join("a.exr"), d.join("b.exr"));
+    for (inp, out) in [(&blender, &a), (&plain, &b)] {
+        let o = run(&[
+            "shade".as_ref(),
+            "--gbuffer".as_ref(),
+            inp.as_os_str(),
+            "--scene".as_ref(),
+            sp.as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let (_, _, pa) = vkphong::io::exr::read_rgba(&a).expect("a");
+    let (_, _, pb) = vkphong::io::exr::read_rgba(&b).expect("b");
+    assert_eq!(pa, pb);
+}
+
+/// Runs `shade` and expects failure with one stderr line containing every needle, and no output file.
+fn expect_bad(name: &str, gbuffer: &Path, scene: &Path, needles: &[&str]) {
+    let out = gbuffer.with_file_name(format!("{name}-out.png"));
+    let o = run(&[
+        "shade".as_ref(),
+        "--gbuffer".as_ref(),
+        gbuffer.as_os_str(),
+        "--scene".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--backend".as_ref(),
+        "cpu".as_ref(),
+    ]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{name}: expected failure, got success");
+    assert_eq!(err.trim().lines().count(), 1, "{name}: expected one line, got:\n{err}");
+    for n in needles {
+        assert!(err.contains(n), "{name}: {err:?} does not mention {n:?}");
+    }
+    assert!(!err.contains("panicked"), "{name}: {err}");
+    assert!(!out.exists(), "{name}: an output file was left behind");
+    let leftovers: Vec<_> = std::fs::read_dir(out.parent().expect("dir"))
+        .expect("dir")
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp-"))
+        .collect();
+    assert!(leftovers.is_empty(), "{name}: temporary files left: {leftovers:?}");
+}
+
+#[test]
+fn bad_gbuffer_files_are_reported() {
+    let d = tmp("bad-gbuffer");
+    let (gp, sp) = write_inputs(&d);
+    expect_bad("missing", &d.join("nope.exr"), &sp, &["nope.exr"]);
+    let junk = d.join("junk.exr");
+    std::fs::write(&junk, b"this is not an exr file at all").expect("junk");
+    expect_bad("malformed", &junk, &sp, &["junk.exr", "OpenEXR"]);
+    let bytes = std::fs::read(&gp).expect("g");
+    let cut = d.join("cut.exr");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("cut");
+    expect_bad("truncated", &cut, &sp, &["cut.exr"]);
+    let g = small();
+    let no_n = d.join("no-normals.exr");
+    let mut chans = plain_channels(&g, vec![0.0; 16]);
+    chans.retain(|(n, _)| !n.starts_with('N'));
+    write_exr(&no_n, vec![(None, (4, 4), chans)]);
+    expect_bad("missing channels", &no_n, &sp, &["no-normals.exr", "N.X"]);
+    let mism = d.join("mismatch.exr");
+    let c = |v: &[[f32; 3]], k: usize| v.iter().map(|p| p[k]).collect::<Vec<f32>>();
+    write_exr(
+        &mism,
+        vec![
+            (
+                Some("a"),
+                (4, 4),
+                vec![
+                    ("ViewLayer.Position.X", c(&g.position, 0)),
+                    ("ViewLayer.Position.Y", c(&g.position, 1)),
+                    ("ViewLayer.Position.Z", c(&g.position, 2)),
+                ],
+            ),
+            (
+                Some("b"),
+                (2, 2),
+                vec![
+                    ("ViewLayer.Normal.X", vec![0.0; 4]),
+                    ("ViewLayer.Normal.Y", vec![0.0; 4]),
+                    ("ViewLayer.Normal.Z", vec![1.0; 4]),
+                ],
+            ),
+        ],
+    );
+    expect_bad("mismatched sizes", &mism, &sp, &["mismatch.exr", "mismatched channel sizes"]);
+    for (name, value, needle) in [
+        ("negative", -1.0f32, "non-negative integer"),
+        ("fractional", 0.5, "fractional"),
+        ("past", 7.0, "past the scene's table"),
+    ] {
+        let p = d.join(format!("m-{name}.exr"));
+        let mut m = vec![0.0f32; 16];
+        m[5] = value;
+        write_exr(&p, vec![(None, (4, 4), plain_channels(&g, m))]);
+        expect_bad(name, &p, &sp, &[&format!("m-{name}.exr"), ": M: pixel (1, 1)", needle]);
+    }
+}
+
+#[test]
+fn bad_scene_files_are_reported() {
+    let d = tmp("bad-scene");
+    let (gp, _) = write_inputs(&d);
+    let cases: Vec<(&str, String, Vec<&str>)> = vec![
+        ("malformed", "{\"eye\": [0,0,".to_string(), vec!["truncated JSON"]),
+        (
+            "negative colour",
+            SCENE.replace("\"kd\": [0.6,0.6,0.6]", "\"kd\": [0.6,-0.6,0.6]"),
+            vec!["materials[0].kd", "non-negative"],
+        ),
+        (
+            "huge number",
+            SCENE.replace("\"kd\": [0.6,0.6,0.6]", "\"kd\": [0.6,1e999,0.6]"),
+            vec!["malformed JSON"],
+        ),
+        (
+            "negative shininess",
+            SCENE.replace("\"shininess\": 32", "\"shininess\": -2"),
+            vec!["materials[0].shininess"],
+        ),
+        (
+            "negative attenuation",
+            SCENE.replace("[0.02, 0.1, 1.0]", "[0.02, -0.1, 1.0]"),
+            vec!["lights[0].attenuation", "coefficient b"],
+        ),
+        (
+            "zero attenuation",
+            SCENE.replace("[0.02, 0.1, 1.0]", "[0, 0, 0]"),
+            vec!["lights[0].attenuation", "all be zero"],
+        ),
+        (
+            "zero direction",
+            SCENE.replace("[0.3,0.5,-1]", "[0,0,0]"),
+            vec!["lights[1].direction", "zero length"],
+        ),
+        (
+            "unknown type",
+            SCENE.replace("\"type\": \"directional\"", "\"type\": \"area\""),
+            vec!["lights[1].type", "unknown light type"],
+        ),
+        (
+            "unknown model",
+            SCENE.replace("\"specular\": \"phong\"", "\"specular\": \"ward\""),
+            vec!["specular", "unknown specular model"],
+        ),
+    ];
+    for (name, text, needles) in cases {
+        let sp = d.join(format!("{}.json", name.replace(' ', "-")));
+        std::fs::write(&sp, text).expect("scene");
+        let mut all = vec![sp.file_name().and_then(|n| n.to_str()).expect("name")];
+        all.extend(needles);
+        expect_bad(name, &gp, &sp, &all);
+    }
+    expect_bad("missing scene", &gp, &d.join("absent.json"), &["absent.json"]);
+}
+
+#[test]
+fn unsupported_output_extension_is_refused() {
+    let d = tmp("ext");
+    let (gp, sp) = write_inputs(&d);
+    let out = d.join("out.tiff");
+    let o = run(&[
+        "shade".as_ref(),
+        "--gbuffer".as_ref(),
+        gp.as_os_str(),
+        "--scene".as_ref(),
+        sp.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--backend".as_ref(),
+        "cpu".as_ref(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("unsupported extension"));
+    assert!(!out.exists());
+}
+
+#[test]
+fn devices_lists_lavapipe() {
+    if !have_gpu("cli_devices") {
+        return;
+    }
+    let o = run(&["devices".as_ref()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(s.starts_with("0: "), "{s}");
+}
