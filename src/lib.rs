@@ -9,6 +9,7 @@ pub mod error;
 pub mod gbuffer;
 pub mod gpu;
 pub mod io;
+pub mod mesh;
 pub mod metrics;
 pub mod model;
 pub mod reference;

@@ -4,6 +4,7 @@
 //! which is then renamed over it, so no output is ever left half-written.
 
 pub mod exr;
+pub mod gltf;
 pub mod png;
 
 use std::io::Write as _;
