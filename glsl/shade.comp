@@ -81,6 +81,9 @@ layout(set = 0, binding = 9) uniform samplerBuffer material_table;
 
 #if defined(OUT_IMG)
 layout(set = 0, binding = 8, rgba32f) uniform image2D out_image;
+#elif defined(PRECISION_F64)
+// The f64 variant keeps its result in f64 (32 bytes per pixel) so it can be checked to 1e-12.
+layout(std430, set = 0, binding = 8) buffer Out { dvec4 out_pixels[]; };
 #else
 layout(std430, set = 0, binding = 8) buffer Out { vec4 out_pixels[]; };
 #endif
@@ -169,7 +172,16 @@ void main() {
     if (AMBIENT) {
         color += avec3(mat.ambient.xyz);
     }
-    vec4 result = vec4(vec3(min(color, avec3(3.4028234663852886e38))), 1.0);
+    avec3 clamped = min(color, avec3(3.4028234663852886e38));
+#if defined(PRECISION_F64) && !defined(OUT_IMG)
+    dvec4 result = dvec4(clamped, 1.0LF);
+    #define OUT_MAX dvec3(3.4028234663852886e38LF)
+    #define OUT_ZERO dvec4(0.0LF)
+#else
+    vec4 result = vec4(vec3(clamped), 1.0);
+    #define OUT_MAX vec3(3.4028234663852886e38)
+    #define OUT_ZERO vec4(0.0)
+#endif
 
 #if defined(OUT_IMG)
     ivec2 xy = ivec2(pc.origin + local);
@@ -185,11 +197,10 @@ void main() {
     uint o = pc.base_index + local.y * pc.row_stride + local.x;
     if (ACCUMULATE) {
         if (inside && valid) {
-            vec4 prev = out_pixels[o];
-            out_pixels[o] = vec4(min(prev.rgb + result.rgb, vec3(3.4028234663852886e38)), 1.0);
+            out_pixels[o].rgb = min(out_pixels[o].rgb + result.rgb, OUT_MAX);
         }
     } else if (inside) {
-        out_pixels[o] = valid ? result : vec4(0.0);
+        out_pixels[o] = valid ? result : OUT_ZERO;
     }
 #endif
 }

@@ -74,6 +74,8 @@ pub struct Shaded {
     pub height: u32,
     /// Row-major linear RGB + coverage.
     pub pixels: Vec<[f32; 4]>,
+    /// The same in f64, for the f64 precision variant (which computes and stores in f64).
+    pub pixels_f64: Option<Vec<[f64; 4]>>,
     /// Timing breakdown.
     pub timings: Timings,
     /// Background pixels (coverage 0).
@@ -96,6 +98,7 @@ struct BandBuffers {
     staging: Option<Buffer>,
     readback: Option<Buffer>,
     pixels: u64,
+    out_stride: u64,
 }
 
 /// The self-contained engine: owns a device, a queue and lighting passes.
@@ -220,14 +223,15 @@ impl Engine {
 
     fn band_budget(&self, opts: &ShadeOptions) -> u64 {
         let limits = &self.device.info().limits;
-        let per_binding = (limits.max_storage_range / 16).max(1);
-        let per_memory = (256u64 << 20) / (opts.encoding.bytes_per_pixel() + 16);
+        let out_stride = if opts.precision == Precision::F64 { 32 } else { 16 };
+        let per_binding = (limits.max_storage_range / out_stride).max(1);
+        let per_memory = (256u64 << 20) / (opts.encoding.bytes_per_pixel() + out_stride);
         opts.max_band_pixels.unwrap_or(u64::MAX).min(per_binding).min(per_memory).max(1)
     }
 
-    fn ensure_buffers(&mut self, encoding: BufferEncoding, pixels: u64) -> Result<()> {
+    fn ensure_buffers(&mut self, encoding: BufferEncoding, pixels: u64, out_stride: u64) -> Result<()> {
         if let Some((e, b)) = &self.buffers {
-            if *e == encoding && b.pixels >= pixels {
+            if *e == encoding && b.pixels >= pixels && b.out_stride == out_stride {
                 return Ok(());
             }
         }
@@ -248,10 +252,11 @@ impl Engine {
         let d = &self.device;
         let position = Buffer::new(d, "vkphong gbuffer positions", pixels * sp, in_usage, dev_loc)?;
         let normal = Buffer::new(d, "vkphong gbuffer normals", (pixels * sn).max(16), in_usage, dev_loc)?;
+        let out_bytes = pixels * out_stride;
         let output = Buffer::new(
             d,
             "vkphong output",
-            pixels * 16,
+            out_bytes,
             out_usage,
             if unified { Location::Readback } else { Location::Device },
         )?;
@@ -269,7 +274,7 @@ impl Engine {
                 Some(Buffer::new(
                     d,
                     "vkphong readback",
-                    pixels * 16,
+                    out_bytes,
                     vk::BufferUsageFlags::TRANSFER_DST,
                     Location::Readback,
                 )?),
@@ -286,7 +291,17 @@ impl Engine {
         };
         self.buffers = Some((
             encoding,
-            BandBuffers { pos_view, nrm_view, position, normal, output, staging, readback, pixels },
+            BandBuffers {
+                pos_view,
+                nrm_view,
+                position,
+                normal,
+                output,
+                staging,
+                readback,
+                pixels,
+                out_stride,
+            },
         ));
         Ok(())
     }
@@ -312,9 +327,11 @@ impl Engine {
         let inv_view_proj = view_proj.map(|m| m.inverse());
         let bands = plan_bands(g.width, g.height, self.band_budget(opts));
         let max_band = bands.iter().map(|b| b.cols as u64 * b.rows as u64).max().unwrap_or(1);
-        self.ensure_buffers(opts.encoding, max_band)?;
+        let out_stride: u64 = if opts.precision == Precision::F64 { 32 } else { 16 };
+        self.ensure_buffers(opts.encoding, max_band, out_stride)?;
 
         let mut pixels = vec![[0.0f32; 4]; g.len()];
+        let mut pixels_f64 = (opts.precision == Precision::F64).then(|| vec![[0.0f64; 4]; g.len()]);
         let mut timings = Timings { compile_ms, ..Default::default() };
         let (mut chunks, mut dispatches) = (0, 0);
         let (sp, sn) = opts.encoding.strides();
@@ -371,7 +388,7 @@ impl Engine {
             let raw = self.device.raw();
             let pos_view = bufs.pos_view.raw();
             let nrm_view = bufs.nrm_view.as_ref().map(|v| v.raw());
-            let out_range = BufferRange { buffer: bufs.output.raw(), offset: 0, range: n * 16 };
+            let out_range = BufferRange { buffer: bufs.output.raw(), offset: 0, range: n * out_stride };
             let mut wait = None;
             if let Some(st) = &bufs.staging {
                 let c0 = [vk::BufferCopy { src_offset: 0, dst_offset: 0, size: n * sp }];
@@ -428,7 +445,7 @@ impl Engine {
             };
             if let Some(rb) = &bufs.readback {
                 host_barrier(vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_READ);
-                let c = [vk::BufferCopy { src_offset: 0, dst_offset: 0, size: n * 16 }];
+                let c = [vk::BufferCopy { src_offset: 0, dst_offset: 0, size: n * out_stride }];
                 // SAFETY: both buffers hold the band's output.
                 unsafe { raw.cmd_copy_buffer(cmd, bufs.output.raw(), rb.raw(), &c) };
                 let b = [vk::MemoryBarrier::default()
@@ -463,11 +480,24 @@ impl Engine {
             let src = bufs.readback.as_ref().unwrap_or(&bufs.output);
             let bytes =
                 src.mapped().ok_or_else(|| Error::Usage("the output buffer is not host visible".into()))?;
-            let texels: &[[f32; 4]] = bytemuck::cast_slice(&bytes[..(n * 16) as usize]);
+            let bytes = &bytes[..(n * out_stride) as usize];
             for r in 0..band.rows {
                 let dst = (band.y0 + r) as usize * g.width as usize + band.x0 as usize;
                 let s = (r * band.cols) as usize;
-                pixels[dst..dst + band.cols as usize].copy_from_slice(&texels[s..s + band.cols as usize]);
+                let cols = band.cols as usize;
+                match pixels_f64.as_mut() {
+                    Some(p64) => {
+                        let texels: &[[f64; 4]] = bytemuck::cast_slice(bytes);
+                        p64[dst..dst + cols].copy_from_slice(&texels[s..s + cols]);
+                        for (o, t) in pixels[dst..dst + cols].iter_mut().zip(&texels[s..s + cols]) {
+                            *o = t.map(|v| v as f32);
+                        }
+                    }
+                    None => {
+                        let texels: &[[f32; 4]] = bytemuck::cast_slice(bytes);
+                        pixels[dst..dst + cols].copy_from_slice(&texels[s..s + cols]);
+                    }
+                }
             }
             timings.readback_ms += t_rb.elapsed().as_secs_f64() * 1e3;
         }
@@ -477,6 +507,7 @@ impl Engine {
             width: g.width,
             height: g.height,
             pixels,
+            pixels_f64,
             timings,
             background,
             bands: bands.len(),
