@@ -38,8 +38,18 @@ fn variants() -> Vec<Variant> {
                 out.push(Variant {
                     name: format!("shade.{precision}.{input}.{output}"),
                     file: "shade.comp",
-                    defines,
+                    defines: defines.clone(),
                 });
+                // Error-bounded tiled light culling (f32 only).
+                if precision == "f32" {
+                    let mut d = defines;
+                    d.push(("CULL".to_string(), "1".to_string()));
+                    out.push(Variant {
+                        name: format!("shade.{precision}.{input}.{output}.cull"),
+                        file: "shade.comp",
+                        defines: d,
+                    });
+                }
             }
         }
     }

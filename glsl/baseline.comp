@@ -10,7 +10,9 @@ layout(push_constant) uniform Push {
     uint row_stride;
     uint base_index;
     uint material_max;
+    uint light_base;
     uint light_count;
+    uint pad0;
 } pc;
 
 struct Light {

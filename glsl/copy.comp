@@ -10,6 +10,8 @@ layout(push_constant) uniform Push {
     uint row_stride;
     uint base_index;
     uint material_max;
+    uint light_base;
+    uint light_count;
     uint pad0;
 } pc;
 

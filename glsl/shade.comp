@@ -13,7 +13,14 @@
 
 #include "precision.glsl"
 
+#if defined(CULL)
+// Tiled culling: one 16x16 tile per workgroup (see main()).
+layout(local_size_x = 16, local_size_y = 16, local_size_z = 1) in;
+#define TILE_THREADS 256u
+#define CULL_CAPACITY 1024u
+#else
 layout(local_size_x = 8, local_size_y = 8, local_size_z = 1) in;
+#endif
 
 // ---- specialisation constants (mirrored by src/shade/variant.rs) ------------------------------------
 layout(constant_id = 0) const int POINT_COUNT = 0;       // point lights in this chunk (<= MAX_POINT)
@@ -78,6 +85,24 @@ layout(set = 0, binding = 9) uniform samplerBuffer material_table;
 #include "gbuffer.glsl"
 #include "mathx.glsl"
 #include "phong.glsl"
+
+#if defined(CULL)
+// Every point light of the frame; position.w holds the squared cull radius (+inf: never culled).
+layout(std430, set = 0, binding = 10) readonly buffer CullLights { PointLight cull_lights[]; };
+shared uint tile_min[3];
+shared uint tile_max[3];
+shared uint tile_count;
+shared uint tile_list[CULL_CAPACITY];
+
+// Order-preserving map of floats to uints, for atomic min/max.
+uint float_key(float f) {
+    uint b = floatBitsToUint(f);
+    return (b & 0x80000000u) != 0u ? ~b : b | 0x80000000u;
+}
+float key_float(uint k) {
+    return uintBitsToFloat((k & 0x80000000u) != 0u ? k & 0x7fffffffu : ~k);
+}
+#endif
 
 #if defined(OUT_IMG)
 layout(set = 0, binding = 8, rgba32f) uniform image2D out_image;
@@ -160,7 +185,46 @@ void main() {
     Sums acc;
     acc.diffuse = avec3(0.0);
     acc.specular = avec3(0.0);
+#if defined(CULL)
+    // 1. The tile's world-space bounds: a workgroup reduction over its covered pixels.
+    if (gl_LocalInvocationIndex == 0u) {
+        for (int k = 0; k < 3; ++k) {
+            tile_min[k] = 0xffffffffu;
+            tile_max[k] = 0u;
+        }
+        tile_count = 0u;
+    }
+    barrier();
+    if (inside && valid) {
+        for (int k = 0; k < 3; ++k) {
+            atomicMin(tile_min[k], float_key(P32[k]));
+            atomicMax(tile_max[k], float_key(P32[k]));
+        }
+    }
+    barrier();
+    vec3 lo = vec3(key_float(tile_min[0]), key_float(tile_min[1]), key_float(tile_min[2]));
+    vec3 hi = vec3(key_float(tile_max[0]), key_float(tile_max[1]), key_float(tile_max[2]));
+    bool tile_empty = tile_min[0] > tile_max[0];
+    // 2. Keep the lights whose cull sphere reaches the tile's box (each invocation tests 1/256th).
+    for (uint i = gl_LocalInvocationIndex; i < pc.light_count; i += TILE_THREADS) {
+        vec4 c = cull_lights[pc.light_base + i].position;
+        vec3 d = c.xyz - clamp(c.xyz, lo, hi);
+        if (!tile_empty && dot(d, d) <= c.w) {
+            uint slot = atomicAdd(tile_count, 1u);
+            if (slot < CULL_CAPACITY) {
+                tile_list[slot] = pc.light_base + i;
+            }
+        }
+    }
+    barrier();
+    // 3. Every pixel sums the tile's lights.
+    uint n = min(tile_count, CULL_CAPACITY);
+    for (uint k = 0u; k < n; ++k) {
+        point_light(cull_lights[tile_list[k]], s, acc);
+    }
+#else
     UNROLL64(POINT, 0)
+#endif
     UNROLL16(DIR, 0)
     UNROLL16(SPOT, 0)
 

@@ -251,7 +251,7 @@ impl Simple {
             )
         }
         .vk_context("vkCreateDescriptorSetLayout")?;
-        let push = [vk::PushConstantRange::default().stage_flags(vk::ShaderStageFlags::COMPUTE).size(32)];
+        let push = [vk::PushConstantRange::default().stage_flags(vk::ShaderStageFlags::COMPUTE).size(40)];
         let sl = [set_layout];
         // SAFETY: valid device and set layout.
         let layout = unsafe {
@@ -376,7 +376,7 @@ impl SimpleKernels {
             ts.write(cmd, 0);
         }
         let [ew, eh] = self.extent;
-        let push = [ew, eh, 0, 0, ew, 0, material_max, light_count];
+        let push = [ew, eh, 0, 0, ew, 0, material_max, 0, light_count, 0];
         // SAFETY: `cmd` is recording; pipeline, layout and set belong together.
         unsafe { d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, k.pipeline.raw()) };
         // SAFETY: as above.

@@ -29,12 +29,15 @@ pub struct ShadeOptions {
     pub encoding: BufferEncoding,
     /// Specialise to the scene (false runs the general kernel).
     pub specialize: bool,
-    /// World-to-clip transform used to encode depth for [`BufferEncoding::DepthOct`] (its inverse
-    /// reconstructs positions). `None` picks one that frames the G-buffer from the eye.
+    /// The world-to-clip transform the G-buffer was rendered with: [`BufferEncoding::DepthOct`] stores
+    /// depth under it and reconstructs positions with its inverse, so it is required for that encoding
+    /// (pixel (x, y) must show the point that projects to NDC ((x + 0.5) / w * 2 - 1, (y + 0.5) / h * 2 - 1)).
     pub view_proj: Option<DMat4>,
     /// Most pixels shaded per band (upload, dispatch, readback); `None` picks one from the device's
     /// limits and a 256 MiB memory budget.
     pub max_band_pixels: Option<u64>,
+    /// Error-bounded light culling bound E; 0 (the default) evaluates every light at every pixel.
+    pub cull_epsilon: f64,
 }
 
 impl Default for ShadeOptions {
@@ -46,6 +49,7 @@ impl Default for ShadeOptions {
             specialize: true,
             view_proj: None,
             max_band_pixels: None,
+            cull_epsilon: 0.0,
         }
     }
 }
@@ -145,30 +149,6 @@ pub(crate) fn plan_bands(width: u32, height: u32, max_pixels: u64) -> Vec<Band> 
     out
 }
 
-/// A view-projection that frames the covered positions of `g` from `eye` (for depth encoding).
-pub fn framing_view_proj(g: &GBuffer, eye: glam::DVec3) -> DMat4 {
-    let (lo, hi) = g.bounds().unwrap_or(([-1.0; 3], [1.0; 3]));
-    let lo = glam::DVec3::from_array(lo.map(|v| v as f64));
-    let hi = glam::DVec3::from_array(hi.map(|v| v as f64));
-    let center = (lo + hi) * 0.5;
-    let radius = ((hi - lo).length() * 0.5).max(1e-6);
-    let mut dir = center - eye;
-    if dir.length_squared() == 0.0 {
-        dir = glam::DVec3::NEG_Z;
-    }
-    let dist = dir.length();
-    let up = if dir.normalize().cross(glam::DVec3::Z).length_squared() < 1e-12 {
-        glam::DVec3::Y
-    } else {
-        glam::DVec3::Z
-    };
-    let view = DMat4::look_at_rh(eye, eye + dir, up);
-    let near = (dist - radius).max(dist * 1e-3).max(1e-6);
-    let far = dist + radius * 1.01 + near;
-    let fov = (2.0 * (radius / dist.max(radius * 1.0001)).asin()).clamp(0.01, 3.0);
-    DMat4::perspective_rh(fov * 1.1, 1.0, near, far) * view
-}
-
 impl Engine {
     /// Creates a device with `options` and an engine on it.
     pub fn new(options: &DeviceOptions) -> Result<Self> {
@@ -213,6 +193,7 @@ impl Engine {
             output: OutputKind::Buffer,
             frames_in_flight: 1,
             specialize: opts.specialize,
+            cull: (opts.cull_epsilon > 0.0).then_some(crate::shade::Epsilon(opts.cull_epsilon)),
         }
     }
 
@@ -318,9 +299,12 @@ impl Engine {
         let compiled = self.pass(desc)?.prepare(scene)?;
         let compile_ms = if compiled > 0 { t_compile.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
 
-        let view_proj = match opts.encoding {
-            BufferEncoding::DepthOct => {
-                Some(opts.view_proj.unwrap_or_else(|| framing_view_proj(g, scene.resolved().eye)))
+        let view_proj = match (opts.encoding, opts.view_proj) {
+            (BufferEncoding::DepthOct, Some(m)) => Some(m),
+            (BufferEncoding::DepthOct, None) => {
+                return Err(Error::Usage(
+                    "the depth-oct encoding needs the view-projection the G-buffer was rendered with".into(),
+                ))
             }
             _ => None,
         };

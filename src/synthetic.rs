@@ -78,6 +78,22 @@ pub fn gbuffer(width: u32, height_px: u32) -> GBuffer {
     g
 }
 
+/// The world-to-clip transform under which [`gbuffer`] is an exact render: an orthographic camera
+/// looking straight down, pixel centres at NDC ((i + 0.5) / w * 2 - 1, (j + 0.5) / h * 2 - 1) and depth
+/// (2 - z) / 4. The depth G-buffer encoding reconstructs positions with its inverse. For
+/// [`scaled_gbuffer`] pass the same `scale`.
+pub fn view_proj(width: u32, height_px: u32, scale: f64) -> glam::DMat4 {
+    let half_x = HALF_X * scale;
+    let half_y = half_x * height_px.max(1) as f64 / width.max(1) as f64;
+    let z = 2.0 * scale;
+    glam::DMat4::from_cols(
+        glam::DVec4::new(1.0 / half_x, 0.0, 0.0, 0.0),
+        glam::DVec4::new(0.0, -1.0 / half_y, 0.0, 0.0),
+        glam::DVec4::new(0.0, 0.0, -0.5 / z, 0.0),
+        glam::DVec4::new(0.0, 0.0, 0.5, 1.0),
+    )
+}
+
 /// The four materials of the synthetic scene: shininess 8, 32, 64 and 128.
 pub fn materials() -> Vec<Material> {
     [
@@ -96,6 +112,54 @@ pub fn materials() -> Vec<Material> {
         shininess,
     })
     .collect()
+}
+
+/// A scene of `points` small, spread-out point lights (candle-like: 0.05 to 0.3 units above the
+/// ground, att = 1/(2500 d^2 + 1)) over the synthetic terrain scaled up `scale` times, plus a dim
+/// directional light. Error-bounded culling is measured on it: at E = 1/1024 each light's cull radius is
+/// about 1.2 units, so with `scale` = 10 (a 200 x 112 unit terrain) and 1024 lights the cull discs cover
+/// a fifth of the ground.
+pub fn spread_scene(points: usize, aspect: f64, scale: f64) -> Scene {
+    let half_x = HALF_X * scale;
+    let half_y = half_x / aspect.max(1e-3);
+    let mut rng = Rng::new(0xc0ffee + points as u64);
+    let mut lights = Vec::with_capacity(points + 2);
+    for _ in 0..points {
+        let x = rng.range(-half_x, half_x);
+        let y = rng.range(-half_y, half_y);
+        let color = DVec3::new(rng.range(1.5, 3.0), rng.range(1.5, 3.0), rng.range(1.5, 3.0));
+        lights.push(Light::Point(PointLight {
+            position: DVec3::new(x, y, height(x / scale, y / scale).0 * scale + rng.range(0.05, 0.3)),
+            diffuse: color,
+            specular: color,
+            attenuation: Attenuation { a: 2500.0, b: 0.0, c: 1.0 },
+            space: Space::World,
+        }));
+    }
+    lights.push(Light::Directional(DirectionalLight {
+        direction: DVec3::new(0.3, 0.5, -1.0),
+        diffuse: DVec3::splat(0.05),
+        specular: DVec3::splat(0.05),
+        space: Space::World,
+    }));
+    lights.push(Light::Ambient(DVec3::splat(0.02)));
+    Scene {
+        eye: DVec3::new(0.0, -15.0 * scale, 12.0 * scale),
+        ambient: DVec3::splat(0.02),
+        specular: SpecularModel::Phong,
+        materials: materials(),
+        lights,
+        view_to_world: None,
+    }
+}
+
+/// [`gbuffer`] with every position scaled by `scale` (the terrain of [`spread_scene`]).
+pub fn scaled_gbuffer(width: u32, height_px: u32, scale: f32) -> GBuffer {
+    let mut g = gbuffer(width, height_px);
+    for p in &mut g.position {
+        *p = p.map(|v| v * scale);
+    }
+    g
 }
 
 /// The synthetic scene with `points` point lights spread over the terrain (1 to 4 units above it)

@@ -18,6 +18,8 @@ layout(push_constant) uniform Push {
     uint row_stride;   // buffer elements per band row
     uint base_index;   // buffer element of the band's first pixel
     uint material_max; // material_count - 1: indices are clamped to the table
+    uint light_base;   // culling: first point light of this dispatch in the cull list
+    uint light_count;  // culling: point lights of this dispatch
     uint pad0;
 } pc;
 

@@ -186,6 +186,25 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
     }
 }
 
+/// Packs every point light for the culling kernel (std430, same struct as the uniform blocks) with
+/// the squared cull radius for `epsilon` in position.w (+inf: never culled). f32 only.
+pub fn pack_cull_lights(scene: &Scene, epsilon: f64) -> Vec<u8> {
+    let lights = sort_lights(scene);
+    let mut w = Writer::new(Precision::F32);
+    for l in &lights.points {
+        let a = l.attenuation;
+        let coef = super::variant::max_contribution(scene, l.diffuse, l.specular);
+        let r = super::variant::cull_radius(a, coef, epsilon);
+        let r2 = if r.is_finite() { (r * r).min(f32::MAX as f64) } else { f64::INFINITY };
+        w.v3(l.position, r2);
+        w.v3(l.diffuse, 0.0);
+        w.v3(l.specular, 0.0);
+        w.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
+    }
+    w.pad_to(64);
+    w.bytes
+}
+
 /// Packs the material table (ambient term ka * ia precomputed per material).
 pub fn pack_materials(scene: &Scene, p: Precision) -> Vec<u8> {
     let ia = scene.ambient_intensity();

@@ -10,6 +10,6 @@ pub use pass::{
     OutputTarget, RecordInfo,
 };
 pub use variant::{
-    explain, Chunk, ChunkPlan, KernelSpec, Precision, SceneTerms, SpecularAccuracy, MAX_DIR_PER_CHUNK,
-    MAX_POINT_PER_CHUNK, MAX_SPOT_PER_CHUNK,
+    cull_radius, explain, max_contribution, Chunk, ChunkPlan, Epsilon, KernelSpec, Precision, SceneTerms,
+    SpecularAccuracy, MAX_CULLED_PER_CHUNK, MAX_DIR_PER_CHUNK, MAX_POINT_PER_CHUNK, MAX_SPOT_PER_CHUNK,
 };

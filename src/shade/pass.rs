@@ -10,7 +10,7 @@ use ash::vk;
 use glam::DMat4;
 
 use super::layout::{self, BufferEncoding};
-use super::variant::{ChunkPlan, KernelSpec, Precision, SceneTerms, SpecularAccuracy};
+use super::variant::{ChunkPlan, Epsilon, KernelSpec, Precision, SceneTerms, SpecularAccuracy};
 use crate::error::{Error, Result, VkContext};
 use crate::gpu::{
     Buffer, ComputePipeline, Device, EnabledFeatures, Location, PipelineCache, ShaderModule, TexelView,
@@ -52,6 +52,10 @@ pub struct LightingPassDesc {
     /// Specialise the kernel to the scene's terms (true) or always run the general kernel (false, for
     /// comparisons).
     pub specialize: bool,
+    /// Error-bounded tiled light culling with this bound E (f32 only): point lights whose largest
+    /// possible contribution to a 16x16 tile falls below E are skipped there, so each pixel's added error
+    /// is at most E per culled light. `None` evaluates every light everywhere.
+    pub cull: Option<Epsilon>,
 }
 
 impl Default for LightingPassDesc {
@@ -63,6 +67,7 @@ impl Default for LightingPassDesc {
             output: OutputKind::Buffer,
             frames_in_flight: 2,
             specialize: true,
+            cull: None,
         }
     }
 }
@@ -175,7 +180,7 @@ pub struct RecordInfo {
     pub compiled: usize,
 }
 
-const PUSH_BYTES: u32 = 32;
+const PUSH_BYTES: u32 = 40;
 
 /// The compiled kernels of one (precision, input, output) combination.
 struct Kernels {
@@ -222,7 +227,17 @@ impl Kernels {
             OutputKind::Buffer => "buf",
             OutputKind::Image => "img",
         };
-        let name = format!("shade.{}.{input_tag}.{output_tag}", desc.precision.name());
+        if desc.cull.is_some() && desc.precision != Precision::F32 {
+            return Err(Error::Usage(format!(
+                "light culling is implemented for f32 precision only, not {}",
+                desc.precision.name()
+            )));
+        }
+        let name = format!(
+            "shade.{}.{input_tag}.{output_tag}{}",
+            desc.precision.name(),
+            if desc.cull.is_some() { ".cull" } else { "" }
+        );
         let spirv = crate::shaders::ALL
             .iter()
             .find(|(n, _)| *n == name)
@@ -269,6 +284,9 @@ impl Kernels {
         }
         if desc.precision != Precision::F64 {
             bindings.push(storage_binding(9, vk::DescriptorType::UNIFORM_TEXEL_BUFFER));
+        }
+        if desc.cull.is_some() {
+            bindings.push(storage_binding(10, vk::DescriptorType::STORAGE_BUFFER));
         }
         bindings.push(storage_binding(
             8,
@@ -365,6 +383,7 @@ impl Kernels {
 
 /// Per-frame-in-flight resources.
 struct FrameSlot {
+    cull_lights: Option<Buffer>,
     frame: Buffer,
     points: Buffer,
     dirs: Buffer,
@@ -392,7 +411,7 @@ impl FrameSlot {
         let sizes = [
             vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_BUFFER, descriptor_count: 2 },
             vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC, descriptor_count: 3 },
-            vk::DescriptorPoolSize { ty: vk::DescriptorType::STORAGE_BUFFER, descriptor_count: 3 },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::STORAGE_BUFFER, descriptor_count: 4 },
             vk::DescriptorPoolSize { ty: vk::DescriptorType::COMBINED_IMAGE_SAMPLER, descriptor_count: 3 },
             vk::DescriptorPoolSize { ty: vk::DescriptorType::STORAGE_IMAGE, descriptor_count: 1 },
             vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER, descriptor_count: 3 },
@@ -439,7 +458,17 @@ impl FrameSlot {
         let pool = unsafe { device.raw().create_descriptor_pool(&info, None) }
             .vk_context("vkCreateDescriptorPool")?;
         device.set_name(pool, &format!("vkphong descriptors {index}"));
-        Ok(FrameSlot { frame, points, dirs, spots, material_view, materials, pool, device: device.clone() })
+        Ok(FrameSlot {
+            cull_lights: None,
+            frame,
+            points,
+            dirs,
+            spots,
+            material_view,
+            materials,
+            pool,
+            device: device.clone(),
+        })
     }
 
     /// Grows a light buffer to hold `bytes`, replacing it (the slot is not in use while recording).
@@ -493,8 +522,14 @@ impl LightingPass {
 
     fn specs(&self, scene: &Scene) -> (ChunkPlan, Vec<KernelSpec>) {
         let terms = if self.desc.specialize { SceneTerms::of(scene) } else { SceneTerms::general() };
-        let plan = ChunkPlan::for_scene(scene);
-        let specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy);
+        let c = scene.light_counts();
+        let culled = self.desc.cull.is_some();
+        let plan = if culled {
+            ChunkPlan::culled(c.point, c.directional, c.spot)
+        } else {
+            ChunkPlan::new(c.point, c.directional, c.spot)
+        };
+        let specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy, culled);
         (plan, specs)
     }
 
@@ -574,6 +609,22 @@ impl LightingPass {
         slot.dirs.write(0, &packed.dirs)?;
         slot.spots.write(0, &packed.spots)?;
         slot.materials.write(0, &layout::pack_materials(&scene, p))?;
+        if let Some(eps) = self.desc.cull {
+            let bytes = layout::pack_cull_lights(&scene, eps.0);
+            let need = bytes.len() as u64;
+            if slot.cull_lights.as_ref().is_none_or(|b| b.size() < need) {
+                slot.cull_lights = Some(Buffer::new(
+                    &device,
+                    &format!("vkphong culled lights {f}"),
+                    need.next_power_of_two(),
+                    vk::BufferUsageFlags::STORAGE_BUFFER,
+                    Location::Upload,
+                )?);
+            }
+            if let Some(b) = slot.cull_lights.as_mut() {
+                b.write(0, &bytes)?;
+            }
+        }
         slot.frame.write(
             0,
             &layout::pack_frame(
@@ -624,6 +675,11 @@ impl LightingPass {
         if let Some(v) = &slot.material_view {
             tm = [v.raw()];
             writes.push(write(9, vk::DescriptorType::UNIFORM_TEXEL_BUFFER).texel_buffer_view(&tm));
+        }
+        let cl;
+        if let Some(b) = &slot.cull_lights {
+            cl = [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range: vk::WHOLE_SIZE }];
+            writes.push(write(10, vk::DescriptorType::STORAGE_BUFFER).buffer_info(&cl));
         }
         match inputs.gbuffer {
             GBufferInput::Buffers { position, normal } => {
@@ -676,7 +732,8 @@ impl LightingPass {
                 )
             };
         }
-        let slices = dispatch_slices(inputs, device.info().limits.max_workgroups);
+        let tile = if self.desc.cull.is_some() { 16 } else { 8 };
+        let slices = dispatch_slices(inputs, device.info().limits.max_workgroups, tile);
         for (ci, pipeline) in pipelines.iter().enumerate() {
             if ci > 0 {
                 let barrier = [vk::MemoryBarrier::default()
@@ -716,8 +773,8 @@ impl LightingPass {
                 )
             };
             for s in &slices {
-                let push = s.push(scene.materials.len() as u32 - 1);
-                // SAFETY: 32 bytes within the layout's push-constant range.
+                let push = s.push(scene.materials.len() as u32 - 1, plan.chunks[ci].points.clone());
+                // SAFETY: 40 bytes within the layout's push-constant range.
                 unsafe {
                     raw.cmd_push_constants(
                         cmd,
@@ -780,7 +837,7 @@ pub(crate) struct Slice {
 }
 
 impl Slice {
-    fn push(&self, material_max: u32) -> [u32; 8] {
+    fn push(&self, material_max: u32, lights: std::ops::Range<usize>) -> [u32; 10] {
         [
             self.extent[0],
             self.extent[1],
@@ -789,15 +846,19 @@ impl Slice {
             self.row_stride,
             self.base_index,
             material_max,
+            lights.start as u32,
+            lights.len() as u32,
             0,
         ]
     }
 }
 
-/// Splits the region into dispatches of at most `max_groups` 8x8 workgroups per dimension.
-pub(crate) fn dispatch_slices(inputs: &FrameInputs<'_>, max_groups: [u32; 3]) -> Vec<Slice> {
-    let max_w = max_groups[0].max(1) as u64 * 8;
-    let max_h = max_groups[1].max(1) as u64 * 8;
+/// Splits the region into dispatches of at most `max_groups` workgroups of `tile` x `tile` pixels per
+/// dimension.
+pub(crate) fn dispatch_slices(inputs: &FrameInputs<'_>, max_groups: [u32; 3], tile: u32) -> Vec<Slice> {
+    let t = tile as u64;
+    let max_w = max_groups[0].max(1) as u64 * t;
+    let max_h = max_groups[1].max(1) as u64 * t;
     let [w, h] = inputs.extent;
     let mut out = Vec::new();
     let mut y = 0u64;
@@ -811,7 +872,7 @@ pub(crate) fn dispatch_slices(inputs: &FrameInputs<'_>, max_groups: [u32; 3]) ->
                 origin: [inputs.origin[0] + x as u32, inputs.origin[1] + y as u32],
                 base_index: inputs.base_index + (y as u32) * inputs.row_stride + x as u32,
                 row_stride: inputs.row_stride,
-                groups: [sw.div_ceil(8) as u32, sh.div_ceil(8) as u32],
+                groups: [sw.div_ceil(t) as u32, sh.div_ceil(t) as u32],
             });
             x += sw;
         }
@@ -830,13 +891,13 @@ mod tests {
         let r = BufferRange { buffer: vk::Buffer::null(), offset: 0, range: 16 };
         let v = vk::BufferView::null();
         let inputs = FrameInputs::buffers(0, &scene, [600_000, 3], v, Some(v), r);
-        let s = dispatch_slices(&inputs, [65535, 65535, 65535]);
+        let s = dispatch_slices(&inputs, [65535, 65535, 65535], 8);
         assert_eq!(s.len(), 2);
         assert_eq!(s[0].groups[0], 65535);
         assert_eq!(s[1].origin[0], 65535 * 8);
         assert_eq!(s[1].base_index, 65535 * 8);
         assert_eq!(s[0].extent[0] + s[1].extent[0], 600_000);
-        let s = dispatch_slices(&inputs, [4, 1, 1]);
+        let s = dispatch_slices(&inputs, [4, 1, 1], 8);
         assert!(s.iter().all(|s| s.groups[0] <= 4 && s.groups[1] <= 1));
         let covered: u64 = s.iter().map(|s| s.extent[0] as u64 * s.extent[1] as u64).sum();
         assert_eq!(covered, 1_800_000);

@@ -139,6 +139,81 @@ impl ChunkPlan {
         let c = scene.light_counts();
         Self::new(c.point, c.directional, c.spot)
     }
+
+    /// Plans for the culling kernel: point lights go through the per-tile list, up to
+    /// [`MAX_CULLED_PER_CHUNK`] per dispatch; directional and spot lights are unrolled as usual.
+    pub fn culled(points: usize, dirs: usize, spots: usize) -> Self {
+        let n = points
+            .div_ceil(MAX_CULLED_PER_CHUNK)
+            .max(dirs.div_ceil(MAX_DIR_PER_CHUNK))
+            .max(spots.div_ceil(MAX_SPOT_PER_CHUNK))
+            .max(1);
+        ChunkPlan {
+            chunks: (0..n)
+                .map(|i| Chunk {
+                    points: split(points, n, i),
+                    dirs: split(dirs, n, i),
+                    spots: split(spots, n, i),
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Point lights one culled dispatch considers (the kernel's `CULL_CAPACITY`).
+pub const MAX_CULLED_PER_CHUNK: usize = 1024;
+
+/// The cull-error bound E of error-bounded light culling, compared and hashed by its bits.
+#[derive(Clone, Copy, Debug)]
+pub struct Epsilon(pub f64);
+
+impl PartialEq for Epsilon {
+    fn eq(&self, o: &Self) -> bool {
+        self.0.to_bits() == o.0.to_bits()
+    }
+}
+impl Eq for Epsilon {}
+impl std::hash::Hash for Epsilon {
+    fn hash<H: std::hash::Hasher>(&self, h: &mut H) {
+        self.0.to_bits().hash(h)
+    }
+}
+
+/// The largest per-channel contribution coefficient of a light over the material table:
+/// max over materials and channels of kd * id + ks * is. Any pixel's contribution from the light is at
+/// most this times att(d), since max(N.L, 0) <= 1 and spec <= 1.
+pub fn max_contribution(scene: &Scene, diffuse: glam::DVec3, specular: glam::DVec3) -> f64 {
+    scene.materials.iter().map(|m| (m.kd * diffuse + m.ks * specular).max_element()).fold(0.0, f64::max)
+}
+
+/// The cull radius of a point light: beyond it, att(d) * `coefficient` < `epsilon`, so no pixel farther
+/// away gets more than `epsilon` from the light in any channel. It is the positive root of
+/// a r^2 + b r + c = coefficient / epsilon; `f64::INFINITY` means never culled, 0 means culled wherever
+/// it is not inside the tile. Slightly enlarged (1e-5 relative) to absorb the f32 rounding of the test.
+pub fn cull_radius(att: crate::model::Attenuation, coefficient: f64, epsilon: f64) -> f64 {
+    if epsilon <= 0.0 || !epsilon.is_finite() {
+        return f64::INFINITY;
+    }
+    if coefficient <= 0.0 {
+        return 0.0;
+    }
+    let target = coefficient / epsilon; // att(r) = 1 / target
+    let rhs = target - att.c; // a r^2 + b r = rhs
+    let r = if rhs <= 0.0 {
+        0.0
+    } else if att.a > 0.0 {
+        // Stable form of (-b + sqrt(b^2 + 4 a rhs)) / (2 a).
+        2.0 * rhs / (att.b + (att.b * att.b + 4.0 * att.a * rhs).sqrt())
+    } else if att.b > 0.0 {
+        rhs / att.b
+    } else {
+        f64::INFINITY // constant attenuation above epsilon: never culled
+    };
+    if r.is_finite() {
+        r * (1.0 + 1e-5) + f64::MIN_POSITIVE
+    } else {
+        r
+    }
 }
 
 /// What a scene uses, which decides the specialisation constants.
@@ -217,12 +292,17 @@ impl KernelSpec {
     }
 
     /// The specs of every chunk of `plan`.
-    pub fn for_plan(plan: &ChunkPlan, terms: SceneTerms, accuracy: SpecularAccuracy) -> Vec<KernelSpec> {
+    pub fn for_plan(
+        plan: &ChunkPlan,
+        terms: SceneTerms,
+        accuracy: SpecularAccuracy,
+        culled: bool,
+    ) -> Vec<KernelSpec> {
         plan.chunks
             .iter()
             .enumerate()
             .map(|(i, c)| KernelSpec {
-                points: c.points.len() as u32,
+                points: if culled { 0 } else { c.points.len() as u32 },
                 dirs: c.dirs.len() as u32,
                 spots: c.spots.len() as u32,
                 terms,
@@ -324,6 +404,23 @@ mod tests {
         assert!(p.chunks.iter().all(|c| c.points.len() == 64));
         let total: usize = p.chunks.iter().map(|c| c.dirs.len()).sum();
         assert_eq!(total, 40);
+    }
+
+    #[test]
+    fn cull_radius_solves_the_attenuation_polynomial() {
+        let att = Attenuation { a: 0.05, b: 0.1, c: 1.0 };
+        let (coef, eps) = (0.8, 1.0 / 1024.0);
+        let r = cull_radius(att, coef, eps);
+        assert!((coef * att.at(r) - eps).abs() < 1e-7 * eps, "att(r) * coef = {}", coef * att.at(r));
+        assert!(coef * att.at(r * 1.001) < eps);
+        // Linear only, constant only, nothing to cull, no contribution at all.
+        let lin = Attenuation { a: 0.0, b: 2.0, c: 1.0 };
+        let r = cull_radius(lin, 1.0, 0.01);
+        assert!((lin.at(r) - 0.01).abs() < 1e-8);
+        assert_eq!(cull_radius(Attenuation { a: 0.0, b: 0.0, c: 1.0 }, 1.0, 0.5), f64::INFINITY);
+        assert_eq!(cull_radius(Attenuation { a: 0.0, b: 0.0, c: 4.0 }, 1.0, 0.5), 0.0);
+        assert_eq!(cull_radius(att, 0.0, 0.1), 0.0);
+        assert_eq!(cull_radius(att, 1.0, 0.0), f64::INFINITY);
     }
 
     #[test]

@@ -1,0 +1,223 @@
+//! The speed-against-accuracy variants on lavapipe, validation on: precision (f16, f32, f64), specular
+//! accuracy, G-buffer encodings, specialisation and error-bounded light culling, each against the f64
+//! reference with its documented bound.
+
+mod common;
+
+use common::*;
+use glam::DVec3;
+use vkphong::model::Light;
+use vkphong::shade::{cull_radius, max_contribution, BufferEncoding};
+use vkphong::{Precision, ShadeOptions, SpecularAccuracy};
+
+fn synthetic(w: u32, h: u32, lights: usize) -> (vkphong::GBuffer, vkphong::Scene) {
+    (vkphong::synthetic::gbuffer(w, h), vkphong::synthetic::scene(lights, 1, w as f64 / h as f64))
+}
+
+#[test]
+fn f64_is_within_1e_12_of_the_reference() {
+    let Some(mut e) = engine("f64") else { return };
+    let (g, scene) = synthetic(160, 90, 70); // two chunks
+    let opts = ShadeOptions { precision: Precision::F64, ..Default::default() };
+    let out = e.shade(&g, &scene, &opts).expect("shade f64");
+    let reference = vkphong::reference::shade(&g, &scene);
+    let p64 = out.pixels_f64.expect("f64 output");
+    let mut worst: f64 = 0.0;
+    for (a, b) in p64.iter().zip(&reference) {
+        assert_eq!(a[3], b[3], "coverage");
+        for c in 0..3 {
+            worst = worst.max((a[c] - b[c]).abs() / b[c].abs().max(1.0));
+        }
+    }
+    println!("f64: max error relative to max(|ref|, 1) = {worst:.3e} (bound 1e-12)");
+    assert!(worst <= 1e-12, "f64 error {worst:e}");
+    assert_no_validation_messages(e.device());
+}
+
+#[test]
+fn f16_is_finite_and_within_its_documented_bound() {
+    let Some(mut e) = engine("f16") else { return };
+    let (g, scene) = synthetic(160, 90, 16);
+    let opts = ShadeOptions { precision: Precision::F16, ..Default::default() };
+    // Documented f16 bound (docs/numerics.md): 1e-2 relative to max(|ref|, 1) on the synthetic scene.
+    shade_and_check(&mut e, "f16", &g, &scene, &opts, 1e-2);
+}
+
+#[test]
+fn accurate_specular_beats_the_fast_path_at_high_shininess() {
+    // One light at the mirror-adjacent directions of a plane, shininess 1e4: the specular term only.
+    let Some(mut e) = engine("specular_accuracy") else { return };
+    let (w, h) = (64u32, 64u32);
+    let mut g = vkphong::GBuffer::new(w, h).expect("size");
+    for j in 0..h {
+        for i in 0..w {
+            let k = (j * w + i) as usize;
+            g.position[k] = [(i as f32 - 32.0) * 1e-2, (j as f32 - 32.0) * 1e-2, 0.0];
+            g.normal[k] = [0.0, 0.0, 1.0];
+        }
+    }
+    let mut m = material(1e4);
+    m.kd = DVec3::ZERO;
+    m.ka = DVec3::ZERO;
+    m.ks = DVec3::ONE;
+    let s = scene(
+        m,
+        vec![directional(DVec3::new(-1.0, 0.0, -1.0), DVec3::ZERO, DVec3::ONE)],
+        DVec3::new(-10.0, 0.0, 10.0),
+    );
+    let reference = vkphong::reference::shade(&g, &s);
+    let mut errs = Vec::new();
+    for acc in [SpecularAccuracy::Fast, SpecularAccuracy::Accurate] {
+        let out = e.shade(&g, &s, &ShadeOptions { accuracy: acc, ..Default::default() }).expect("shade");
+        // Relative error of the specular term where it is not negligible.
+        let mut worst: f64 = 0.0;
+        for (a, b) in out.pixels.iter().zip(&reference) {
+            if b[0] > 1e-3 {
+                worst = worst.max((a[0] as f64 - b[0]).abs() / b[0]);
+            }
+        }
+        println!("{acc:?}: max relative error of the specular term at shininess 1e4: {worst:.3e}");
+        errs.push(worst);
+    }
+    assert!(errs[1] * 10.0 <= errs[0], "accurate {:e} is not 10x better than fast {:e}", errs[1], errs[0]);
+    assert!(errs[1] < 1e-4, "accurate error {:e}", errs[1]);
+    assert_no_validation_messages(e.device());
+}
+
+#[test]
+fn every_gbuffer_encoding_is_within_its_bound() {
+    let Some(mut e) = engine("encodings") else { return };
+    let (g, scene) = synthetic(160, 90, 8);
+    // Documented bounds (docs/numerics.md): exact for f32; the normal encodings lose 1e-3 (f16) and
+    // 2e-4 (octahedral) of the normal; depth loses position precision with distance from the eye.
+    for (enc, tol) in [
+        (BufferEncoding::F32, 1.0 / 65536.0),
+        (BufferEncoding::F16Normal, 3e-3),
+        (BufferEncoding::OctNormal, 1e-3),
+        (BufferEncoding::DepthOct, 2e-3),
+    ] {
+        let opts = ShadeOptions {
+            encoding: enc,
+            view_proj: Some(vkphong::synthetic::view_proj(160, 90, 1.0)),
+            ..Default::default()
+        };
+        shade_and_check(&mut e, enc.name(), &g, &scene, &opts, tol);
+    }
+}
+
+#[test]
+fn specialised_and_general_kernels_agree() {
+    let Some(mut e) = engine("specialisation") else { return };
+    let g = vkphong::synthetic::gbuffer(96, 54);
+    let mut scene = vkphong::synthetic::scene(0, 3, 96.0 / 54.0);
+    for m in &mut scene.materials {
+        m.ks = DVec3::ZERO;
+    }
+    let terms = vkphong::shade::SceneTerms::of(&scene);
+    assert!(!terms.specular);
+    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate);
+    println!("{text}");
+    assert!(text.contains("specular: phong removed"), "{text}");
+    assert!(text.contains("attenuation: removed"), "{text}");
+    let (a, _) = shade_and_check(&mut e, "specialised", &g, &scene, &ShadeOptions::default(), 1.0 / 65536.0);
+    let general = ShadeOptions { specialize: false, ..Default::default() };
+    let (b, _) = shade_and_check(&mut e, "general", &g, &scene, &general, 1.0 / 65536.0);
+    let max =
+        a.iter().zip(&b).flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs())).fold(0.0f32, f32::max);
+    assert!(max < 1e-6, "specialised and general kernels differ by {max}");
+}
+
+#[test]
+fn culling_at_zero_epsilon_is_the_unculled_output() {
+    let Some(mut e) = engine("cull0") else { return };
+    let (g, scene) = synthetic(96, 54, 20);
+    let a = e.shade(&g, &scene, &ShadeOptions::default()).expect("unculled");
+    let b = e.shade(&g, &scene, &ShadeOptions { cull_epsilon: 0.0, ..Default::default() }).expect("E = 0");
+    assert_eq!(a.pixels, b.pixels);
+    // A tiny epsilon culls nothing: the culling kernel's loop must then match the reference too.
+    shade_and_check(
+        &mut e,
+        "cull-tiny",
+        &g,
+        &scene,
+        &ShadeOptions { cull_epsilon: 1e-30, ..Default::default() },
+        1.0 / 65536.0,
+    );
+}
+
+#[test]
+fn culling_error_obeys_e_times_culled_lights() {
+    let Some(mut e) = engine("cull_bound") else { return };
+    let (w, h) = (240u32, 135u32);
+    let g = vkphong::synthetic::scaled_gbuffer(w, h, 10.0);
+    let scene = vkphong::synthetic::spread_scene(300, w as f64 / h as f64, 10.0);
+    let reference = vkphong::reference::shade(&g, &scene);
+    let r = scene.resolved();
+    let lights: Vec<_> = r
+        .lights
+        .iter()
+        .filter_map(|l| match l {
+            Light::Point(p) => Some((
+                p.position,
+                cull_radius(p.attenuation, max_contribution(&r, p.diffuse, p.specular), 0.0),
+            )),
+            _ => None,
+        })
+        .collect();
+    for eps in [1.0 / 1024.0, 1.0 / 64.0] {
+        let out =
+            e.shade(&g, &scene, &ShadeOptions { cull_epsilon: eps, ..Default::default() }).expect("culled");
+        let mut worst_ratio: f64 = 0.0;
+        let mut max_err: f64 = 0.0;
+        for (i, (a, b)) in out.pixels.iter().zip(&reference).enumerate() {
+            if b[3] == 0.0 {
+                continue;
+            }
+            let p = g.position[i].map(|v| v as f64);
+            let p = DVec3::from_array(p);
+            // Lights farther than their cull radius are the only ones that can have been culled for
+            // this pixel's tile, so E times their count bounds the culling error.
+            let far = r
+                .lights
+                .iter()
+                .filter_map(|l| match l {
+                    Light::Point(pl) => Some(pl),
+                    _ => None,
+                })
+                .filter(|pl| {
+                    let rad = cull_radius(pl.attenuation, max_contribution(&r, pl.diffuse, pl.specular), eps);
+                    (pl.position - p).length() > rad
+                })
+                .count() as f64;
+            for c in 0..3 {
+                let err = (a[c] as f64 - b[c]).abs();
+                let bound = eps * far + b[c].abs().max(1.0) / 65536.0;
+                max_err = max_err.max(err);
+                worst_ratio = worst_ratio.max(err / bound);
+            }
+        }
+        let stats = vkphong::metrics::compare(&out.pixels, &reference);
+        println!(
+            "E = {eps:.3e}: max error {max_err:.3e}, worst error / (E x culled + f32 tolerance) = {worst_ratio:.3}, 8-bit sRGB identical on {:.2}% of pixels",
+            100.0 * (1.0 - stats.srgb8_diff_share)
+        );
+        assert!(worst_ratio <= 1.0, "culling error exceeds E x culled lights (ratio {worst_ratio})");
+        assert_eq!(stats.non_finite, 0);
+    }
+    assert!(lights.len() == 300);
+    assert_no_validation_messages(e.device());
+}
+
+#[test]
+fn culling_requires_f32() {
+    let Some(mut e) = engine("cull_f64") else { return };
+    let (g, scene) = synthetic(16, 16, 2);
+    let err = e
+        .shade(
+            &g,
+            &scene,
+            &ShadeOptions { cull_epsilon: 0.01, precision: Precision::F64, ..Default::default() },
+        )
+        .expect_err("culling in f64 should be refused");
+    assert!(err.to_string().contains("f32"), "{err}");
+}
