@@ -38,6 +38,9 @@ pub struct ShadeOptions {
     pub max_band_pixels: Option<u64>,
     /// Error-bounded light culling bound E; 0 (the default) evaluates every light at every pixel.
     pub cull_epsilon: f64,
+    /// Run the culling kernel even when [`cull_coverage`] says it would keep so many lights that it is
+    /// slower than the unculled kernel.
+    pub cull_always: bool,
 }
 
 impl Default for ShadeOptions {
@@ -50,6 +53,7 @@ impl Default for ShadeOptions {
             view_proj: None,
             max_band_pixels: None,
             cull_epsilon: 0.0,
+            cull_always: false,
         }
     }
 }
@@ -90,6 +94,45 @@ pub struct Shaded {
     pub chunks: usize,
     /// Dispatches in total.
     pub dispatches: usize,
+    /// With culling requested: the estimated share of (pixel, point light) pairs the cull radii keep,
+    /// and whether culling ran. The culling kernel reads its lights in a loop, which on lavapipe costs
+    /// about 3x an unrolled light, so it is skipped when it would keep more than a third of the pairs.
+    pub culling: Option<(f64, bool)>,
+}
+
+/// Estimates the share of (pixel, point light) pairs within the lights' cull radii for `epsilon`, on a
+/// sample of at most 1024 covered pixels.
+pub fn cull_coverage(g: &GBuffer, scene: &Scene, epsilon: f64) -> f64 {
+    let r = scene.resolved();
+    let radii: Vec<(glam::DVec3, f64)> = r
+        .lights
+        .iter()
+        .filter_map(|l| match l {
+            crate::model::Light::Point(p) => {
+                let coef = crate::shade::max_contribution(&r, p.diffuse, p.specular);
+                Some((p.position, crate::shade::cull_radius(p.attenuation, coef, epsilon)))
+            }
+            _ => None,
+        })
+        .collect();
+    if radii.is_empty() {
+        return 0.0;
+    }
+    let step = (g.len() / 1024).max(1);
+    let (mut kept, mut total) = (0u64, 0u64);
+    for i in (0..g.len()).step_by(step) {
+        if crate::gbuffer::is_background(g.position[i], g.normal[i]) {
+            continue;
+        }
+        let p = glam::DVec3::from_array(g.position[i].map(|v| v as f64));
+        kept += radii.iter().filter(|(c, rad)| (*c - p).length() <= *rad).count() as u64;
+        total += radii.len() as u64;
+    }
+    if total == 0 {
+        0.0
+    } else {
+        kept as f64 / total as f64
+    }
 }
 
 /// Device buffers for one band, reused while the band size allows.
@@ -294,6 +337,17 @@ impl Engine {
         g.check_layout("<gbuffer>")?;
         scene.validate("<scene>")?;
         g.check_materials(scene, "<gbuffer>")?;
+        let mut opts = *opts;
+        let mut culling = None;
+        if opts.cull_epsilon > 0.0 {
+            let coverage = cull_coverage(g, scene, opts.cull_epsilon);
+            let used = opts.cull_always || coverage <= 1.0 / 3.0;
+            if !used {
+                opts.cull_epsilon = 0.0;
+            }
+            culling = Some((coverage, used));
+        }
+        let opts = &opts;
         let desc = Self::desc_for(opts);
         let t_compile = Instant::now();
         let compiled = self.pass(desc)?.prepare(scene)?;
@@ -497,6 +551,7 @@ impl Engine {
             bands: bands.len(),
             chunks,
             dispatches,
+            culling,
         })
     }
 }

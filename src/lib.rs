@@ -15,6 +15,7 @@ pub mod model;
 pub mod reference;
 pub mod shade;
 pub mod synthetic;
+pub mod tradeoff;
 
 /// The SPIR-V of every shader variant, compiled from `glsl/` by `build.rs`.
 pub mod shaders {

@@ -52,6 +52,12 @@ pub fn srgb8(linear: f64) -> u8 {
 
 /// Compares `test` (f32 RGBA, as the GPU produces it) against `reference` (f64 RGBA).
 pub fn compare(test: &[[f32; 4]], reference: &[[f64; 4]]) -> ErrorStats {
+    let t: Vec<[f64; 4]> = test.iter().map(|p| p.map(|v| v as f64)).collect();
+    compare_f64(&t, reference)
+}
+
+/// [`compare`] for an f64 test image (the f64 variant's own output, before rounding to f32).
+pub fn compare_f64(test: &[[f64; 4]], reference: &[[f64; 4]]) -> ErrorStats {
     let mut s = ErrorStats { pixels: test.len().min(reference.len()) as u64, ..Default::default() };
     let mut sum_sq = 0.0;
     let mut channels = 0u64;
@@ -69,7 +75,7 @@ pub fn compare(test: &[[f32; 4]], reference: &[[f64; 4]]) -> ErrorStats {
         s.covered += 1;
         let mut differs = false;
         for c in 0..3 {
-            let (tv, rv) = (t[c] as f64, r[c]);
+            let (tv, rv) = (t[c], r[c]);
             let err = if tv.is_finite() { (tv - rv).abs() } else { f64::INFINITY };
             s.max_abs = s.max_abs.max(err);
             s.max_rel = s.max_rel.max(err / rv.abs().max(1.0));

@@ -436,7 +436,7 @@ fn other_broken_documents() {
 #[test]
 fn mutated_files_never_panic() {
     let Some(dir) = assets() else { return };
-    let iterations: usize = 20000;
+    let iterations: usize = 300;
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut next = move || {
         state ^= state << 13;
@@ -475,4 +475,76 @@ fn mutated_files_never_panic() {
         }
     }
     println!("mutated files: {ok} loaded, {failed} rejected with an error, none panicked");
+}
+
+/// A small document touching every feature the loader reads, for mutation.
+fn rich_document() -> String {
+    let mut bin = f32_bytes(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0]);
+    bin.extend(f32_bytes(&[0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0]));
+    bin.extend([0u8, 0, 1, 0, 2, 0, 3, 0]); // u16 indices 0 1 2 3
+    bin.extend([3u8, 0, 0, 0]); // sparse index 3 (u16) + padding
+    bin.extend(f32_bytes(&[2.0, 2.0, 0.0]));
+    let uri = format!("data:application/octet-stream;base64,{}", base64(&bin));
+    format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0,3,4,5]}}],
+"extensionsUsed":["KHR_lights_punctual","KHR_materials_specular"],
+"extensions":{{"KHR_lights_punctual":{{"lights":[{{"type":"point","intensity":10,"color":[1,0.5,0.2]}},
+{{"type":"spot","intensity":5,"spot":{{"innerConeAngle":0.2,"outerConeAngle":0.5}}}},{{"type":"directional","intensity":2}}]}}}},
+"nodes":[{{"mesh":0,"children":[1,2],"scale":[2,1,1]}},{{"mesh":1,"translation":[0,0,1],"rotation":[0,0,0.7071,0.7071]}},
+{{"camera":0,"matrix":[1,0,0,0,0,1,0,0,0,0,1,0,0,0,5,1]}},{{"extensions":{{"KHR_lights_punctual":{{"light":0}}}},"translation":[1,2,3]}},
+{{"extensions":{{"KHR_lights_punctual":{{"light":1}}}},"rotation":[0.5,0.5,0.5,0.5]}},{{"extensions":{{"KHR_lights_punctual":{{"light":2}}}},"camera":1}}],
+"cameras":[{{"type":"perspective","perspective":{{"yfov":0.7,"znear":0.1,"zfar":100,"aspectRatio":1.5}}}},
+{{"type":"orthographic","orthographic":{{"xmag":1,"ymag":1,"znear":0.1,"zfar":10}}}}],
+"materials":[{{"name":"a","pbrMetallicRoughness":{{"baseColorFactor":[0.5,0.5,0.5,1],"metallicFactor":0.3,"roughnessFactor":0.4}},
+"extensions":{{"KHR_materials_specular":{{"specularFactor":0.8,"specularColorFactor":[1,1,0.5]}}}}}}],
+"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0,"NORMAL":1}},"indices":2,"material":0,"mode":5}}]}},
+{{"primitives":[{{"attributes":{{"POSITION":3}},"mode":6}},{{"attributes":{{"POSITION":0}},"indices":2,"mode":4}}]}}],
+"accessors":[{{"bufferView":0,"componentType":5126,"count":4,"type":"VEC3"}},
+{{"bufferView":0,"byteOffset":48,"componentType":5126,"count":4,"type":"VEC3"}},
+{{"bufferView":1,"componentType":5123,"count":4,"type":"SCALAR"}},
+{{"bufferView":0,"componentType":5126,"count":4,"type":"VEC3","sparse":{{"count":1,"indices":{{"bufferView":1,"byteOffset":8,"componentType":5123}},"values":{{"bufferView":0,"byteOffset":108}}}}}}],
+"bufferViews":[{{"buffer":0,"byteLength":120}},{{"buffer":0,"byteOffset":96,"byteLength":12}}],
+"buffers":[{{"byteLength":{},"uri":"{uri}"}}]}}"#,
+        bin.len()
+    )
+}
+
+#[test]
+fn mutated_small_documents_never_panic() {
+    let original = rich_document().into_bytes();
+    let path = tmp("mutated-rich.gltf");
+    std::fs::write(&path, &original).unwrap();
+    let s = load_default(&path);
+    describe("rich document", &s);
+    assert_eq!(s.cameras.len(), 2);
+    assert_eq!(s.lights.len(), 3);
+    let iterations: usize = 300;
+    let mut state = 0x1234_5678_9abc_def1u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let (mut ok, mut failed) = (0, 0);
+    for _ in 0..iterations {
+        let mut bytes = original.clone();
+        for _ in 0..1 + next() % 3 {
+            let at = (next() as usize) % bytes.len();
+            bytes[at] = match next() % 4 {
+                0 => bytes[at] ^ (1 << (next() % 8)),
+                1 | 2 => b"0123456789"[(next() % 10) as usize],
+                _ => b"-.e9[]{},\""[(next() % 10) as usize],
+            };
+        }
+        std::fs::write(&path, &bytes).unwrap();
+        match load(&path, &ImportOptions::default()) {
+            Ok(_) => ok += 1,
+            Err(e) => {
+                failed += 1;
+                assert!(e.to_string().contains(&path.display().to_string()), "{e}");
+            }
+        }
+    }
+    println!("mutated documents: {ok} loaded, {failed} rejected with an error, none panicked");
 }

@@ -32,6 +32,32 @@ enum Command {
     Validate(ValidateArgs),
     /// Measure kernel throughput on the built-in synthetic G-buffer.
     Bench(BenchArgs),
+    /// Run every kernel variant on the same input and compare speed against accuracy.
+    Tradeoff(TradeoffArgs),
+}
+
+#[derive(Args)]
+struct TradeoffArgs {
+    /// G-buffer OpenEXR file (default: the synthetic bench G-buffer at 1920x1080).
+    #[arg(long, requires = "scene")]
+    gbuffer: Option<PathBuf>,
+    /// Scene JSON file (default: the bench scene with 256 point lights and one directional light).
+    #[arg(long, requires = "gbuffer")]
+    scene: Option<PathBuf>,
+    /// Timed runs per variant (median reported).
+    #[arg(long, default_value_t = 5)]
+    repeat: usize,
+    /// Point lights of the default bench scene.
+    #[arg(long, default_value_t = 256)]
+    lights: usize,
+    /// Size of the default synthetic G-buffer.
+    #[arg(long, default_value = "1920x1080")]
+    size: String,
+    /// Write tradeoff.csv and tradeoff.json (and the plots) into this folder.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    device: DeviceArgs,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -386,6 +412,59 @@ fn cmd_bench(a: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// A one-line progress bar on stderr, redrawn in place.
+fn progress_bar(done: usize, total: usize, what: &str) {
+    use std::io::{IsTerminal as _, Write as _};
+    if !std::io::stderr().is_terminal() {
+        return;
+    }
+    let width = 30;
+    let filled = if total == 0 { width } else { done * width / total };
+    let mut err = std::io::stderr();
+    let _ = write!(
+        err,
+        "\r[{}{}] {done}/{total} {:<48}",
+        "=".repeat(filled),
+        " ".repeat(width - filled),
+        what.chars().take(48).collect::<String>()
+    );
+    if done >= total {
+        let _ = writeln!(err);
+    }
+    let _ = err.flush();
+}
+
+fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
+    let (g, scene, view_proj) = match (&a.gbuffer, &a.scene) {
+        (Some(gp), Some(sp)) => {
+            let (g, s) = load_inputs(gp, sp)?;
+            (g, s, None)
+        }
+        _ => {
+            let [w, h] = parse_size(&a.size)?;
+            let g = vkphong::synthetic::gbuffer(w, h);
+            let s = vkphong::synthetic::scene(a.lights, 1, w as f64 / h as f64);
+            (g, s, Some(vkphong::synthetic::view_proj(w, h, 1.0)))
+        }
+    };
+    let mut engine = Engine::new(&device_options(&a.device))?;
+    let f = engine.device().info().features;
+    let variants = vkphong::tradeoff::variants(view_proj, f.shader_float16, f.shader_float64);
+    let report = vkphong::tradeoff::run(&mut engine, &g, &scene, &variants, a.repeat, &mut progress_bar)?;
+    println!(
+        "device: {}; G-buffer {}x{}; {} lights; kernel time median of {} interleaved runs; errors against the f64 reference; * = Pareto front",
+        report.device, report.size[0], report.size[1], report.lights, report.repeat
+    );
+    print!("{}", report.table());
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the folder", dir.display()))?;
+        io::write_atomic(&dir.join("tradeoff.csv"), report.csv().as_bytes())?;
+        io::write_atomic(&dir.join("tradeoff.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
+        println!("wrote {}/tradeoff.csv and tradeoff.json", dir.display());
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     std::panic::set_hook(Box::new(|info| {
         eprintln!("vkphong: internal error: {info}");
@@ -414,6 +493,7 @@ fn main() -> ExitCode {
         Command::Shade(a) => cmd_shade(a).map(|_| true),
         Command::Validate(a) => cmd_validate(a),
         Command::Bench(a) => cmd_bench(a).map(|_| true),
+        Command::Tradeoff(a) => cmd_tradeoff(a).map(|_| true),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -1,0 +1,236 @@
+//! `vkphong tradeoff`: every kernel variant on the same input, timed and compared with the f64
+//! reference side by side, with the Pareto front of time against error marked.
+
+use glam::DMat4;
+use serde::Serialize;
+
+use crate::bench::median;
+use crate::engine::{Engine, ShadeOptions};
+use crate::error::Result;
+use crate::gbuffer::GBuffer;
+use crate::metrics::{self, ErrorStats};
+use crate::model::Scene;
+use crate::shade::{BufferEncoding, Precision, SpecularAccuracy};
+
+/// One variant of the sweep.
+#[derive(Clone, Debug)]
+pub struct Variant {
+    /// Short name, for example `f32 fast`.
+    pub name: String,
+    /// Kernel options.
+    pub options: ShadeOptions,
+}
+
+/// The variants the report measures: precisions, specular evaluations, the general kernel, the
+/// G-buffer encodings and three culling bounds. `view_proj` enables the depth encoding.
+pub fn variants(view_proj: Option<DMat4>, f16: bool, f64: bool) -> Vec<Variant> {
+    let base = ShadeOptions::default();
+    let mut v = vec![Variant { name: "f32 exact".into(), options: base }];
+    let with = |name: &str, f: &dyn Fn(&mut ShadeOptions)| {
+        let mut o = base;
+        f(&mut o);
+        Variant { name: name.into(), options: o }
+    };
+    v.push(with("f32 fast pow", &|o| o.accuracy = SpecularAccuracy::Fast));
+    v.push(with("f32 schlick", &|o| o.accuracy = SpecularAccuracy::Schlick));
+    v.push(with("f32 general kernel", &|o| o.specialize = false));
+    if f64 {
+        v.push(with("f64", &|o| o.precision = Precision::F64));
+    }
+    if f16 {
+        v.push(with("f16", &|o| o.precision = Precision::F16));
+        v.push(with("f16 fast pow", &|o| {
+            o.precision = Precision::F16;
+            o.accuracy = SpecularAccuracy::Fast
+        }));
+    }
+    v.push(with("f32 f16-normal", &|o| o.encoding = BufferEncoding::F16Normal));
+    v.push(with("f32 oct-normal", &|o| o.encoding = BufferEncoding::OctNormal));
+    if let Some(m) = view_proj {
+        v.push(with("f32 depth-oct", &|o| {
+            o.encoding = BufferEncoding::DepthOct;
+            o.view_proj = Some(m)
+        }));
+    }
+    for (name, e) in [("cull E=1/1024", 1.0 / 1024.0), ("cull E=1/256", 1.0 / 256.0), ("cull E=1/64", 1.0 / 64.0)] {
+        v.push(with(&format!("f32 {name}"), &|o| o.cull_epsilon = e));
+    }
+    v
+}
+
+/// One row of the report.
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    /// Variant name.
+    pub variant: String,
+    /// Median kernel time, ms.
+    pub kernel_ms: f64,
+    /// f32 exact's kernel time over this one's, measured interleaved.
+    pub speedup: f64,
+    /// Million light evaluations per second (pixels x lights / kernel time).
+    pub mevals_per_s: f64,
+    /// Error against the f64 reference.
+    pub error: ErrorStats,
+    /// On the Pareto front of (kernel time, max relative error).
+    pub pareto: bool,
+}
+
+/// The whole report.
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    /// Device name.
+    pub device: String,
+    /// G-buffer size.
+    pub size: [u32; 2],
+    /// Lights in the scene (excluding ambient).
+    pub lights: usize,
+    /// Timed runs per variant.
+    pub repeat: usize,
+    /// Rows, in sweep order.
+    pub rows: Vec<Row>,
+}
+
+/// Marks the rows on the Pareto front: no other row is at least as fast and at least as accurate
+/// (max relative error) while strictly better in one of the two.
+pub fn mark_pareto(points: &[(f64, f64)]) -> Vec<bool> {
+    points
+        .iter()
+        .map(|&(t, e)| {
+            !points.iter().any(|&(t2, e2)| t2 <= t && e2 <= e && (t2 < t || e2 < e))
+        })
+        .collect()
+}
+
+/// Runs every variant on `g` and `scene`, `repeat` timed runs each after a warm-up, interleaving the
+/// variants so a shared machine's slow phases hit them alike. `progress(done, total, name)` reports.
+pub fn run(
+    engine: &mut Engine,
+    g: &GBuffer,
+    scene: &Scene,
+    variants: &[Variant],
+    repeat: usize,
+    progress: &mut dyn FnMut(usize, usize, &str),
+) -> Result<Report> {
+    let reference = crate::reference::shade(g, scene);
+    let repeat = repeat.max(1);
+    let total = variants.len() * (repeat + 1);
+    let mut done = 0;
+    let mut errors = Vec::with_capacity(variants.len());
+    for v in variants {
+        progress(done, total, &format!("{} (compile and warm up)", v.name));
+        engine.prepare(scene, &v.options)?;
+        let out = engine.shade(g, scene, &v.options)?;
+        errors.push(match &out.pixels_f64 {
+            Some(p) => metrics::compare_f64(p, &reference),
+            None => metrics::compare(&out.pixels, &reference),
+        });
+        done += 1;
+    }
+    let mut times = vec![Vec::with_capacity(repeat); variants.len()];
+    for _ in 0..repeat {
+        for (i, v) in variants.iter().enumerate() {
+            progress(done, total, &v.name);
+            times[i].push(engine.shade(g, scene, &v.options)?.timings.kernel_ms);
+            done += 1;
+        }
+    }
+    progress(total, total, "done");
+    let c = scene.light_counts();
+    let lights = c.point + c.directional + c.spot;
+    let evals = g.len() as f64 * lights as f64;
+    let base: Vec<f64> = times[0].clone();
+    let mut rows: Vec<Row> = variants
+        .iter()
+        .zip(errors)
+        .zip(&times)
+        .map(|((v, error), t)| {
+            let kernel_ms = median(t);
+            let ratios: Vec<f64> = base.iter().zip(t).map(|(b, x)| b / x).collect();
+            Row {
+                variant: v.name.clone(),
+                kernel_ms,
+                speedup: median(&ratios),
+                mevals_per_s: evals / kernel_ms / 1e3,
+                error,
+                pareto: false,
+            }
+        })
+        .collect();
+    let points: Vec<(f64, f64)> = rows.iter().map(|r| (r.kernel_ms, r.error.max_rel)).collect();
+    for (r, p) in rows.iter_mut().zip(mark_pareto(&points)) {
+        r.pareto = p;
+    }
+    Ok(Report {
+        device: engine.device().info().name.clone(),
+        size: [g.width, g.height],
+        lights,
+        repeat,
+        rows,
+    })
+}
+
+impl Report {
+    /// The table as CSV.
+    pub fn csv(&self) -> String {
+        let mut s = String::from(
+            "variant,kernel_ms,speedup,mevals_per_s,max_abs,max_rel,rmse,psnr_db,max_ulp,srgb8_diff_share,non_finite,pareto\n",
+        );
+        for r in &self.rows {
+            let e = &r.error;
+            s.push_str(&format!(
+                "{},{:.4},{:.4},{:.2},{:.6e},{:.6e},{:.6e},{:.2},{:.1},{:.6},{},{}\n",
+                r.variant,
+                r.kernel_ms,
+                r.speedup,
+                r.mevals_per_s,
+                e.max_abs,
+                e.max_rel,
+                e.rmse,
+                e.psnr_db,
+                e.max_ulp,
+                e.srgb8_diff_share,
+                e.non_finite,
+                r.pareto
+            ));
+        }
+        s
+    }
+
+    /// The table as aligned text (the front is marked with `*`).
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "{:<22} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10} {:>8} {:>12} {:>8} {:>5}\n",
+            "variant", "kernel ms", "speedup", "Mevals/s", "max abs", "max rel", "RMSE", "PSNR dB", "max ULP", "8-bit %", "NaN"
+        );
+        for r in &self.rows {
+            let e = &r.error;
+            s.push_str(&format!(
+                "{:<22} {:>10.2} {:>8.2} {:>10.1} {:>10.2e} {:>10.2e} {:>10.2e} {:>8.1} {:>12.1} {:>8.3} {:>5}{}\n",
+                r.variant,
+                r.kernel_ms,
+                r.speedup,
+                r.mevals_per_s,
+                e.max_abs,
+                e.max_rel,
+                e.rmse,
+                e.psnr_db,
+                e.max_ulp,
+                e.srgb8_diff_share * 100.0,
+                e.non_finite,
+                if r.pareto { " *" } else { "" }
+            ));
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pareto_front() {
+        let p = [(1.0, 1e-3), (2.0, 1e-6), (3.0, 1e-6), (0.5, 1e-1), (2.5, 1e-2)];
+        assert_eq!(mark_pareto(&p), vec![true, true, false, true, false]);
+    }
+}
