@@ -409,7 +409,7 @@ mod tests {
         let mut doubled = DVec3::ZERO;
         for t in idx.chunks_exact(3) {
             let f = face_cross(p[t[0] as usize], p[t[1] as usize], p[t[2] as usize]).unwrap();
-            doubled += doubled + f;
+            doubled = 2.0 * doubled + f; // N += (N + n)
         }
         let doubled = doubled.normalize();
         assert!((doubled - DVec3::new(8.0, 0.0, 4.0).normalize()).length() < 1e-12);

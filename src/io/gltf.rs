@@ -65,7 +65,7 @@
 //! with the perspective or orthographic projection from the file.
 
 use std::borrow::Cow;
-use std::collections::HashMap;
+use std::collections::hash_map::{Entry, HashMap};
 use std::path::Path;
 
 use ::gltf::accessor::{DataType, Dimensions};
@@ -572,9 +572,8 @@ impl<'a> Loader<'a> {
         let mut generated_normals = 0;
         let mut mesh = Mesh::default();
         for inst in &instances {
-            if !decoded.contains_key(&inst.mesh.index()) {
-                let prims = self.decode_mesh(&inst.mesh, default_material, &mut generated_normals)?;
-                decoded.insert(inst.mesh.index(), prims);
+            if let Entry::Vacant(slot) = decoded.entry(inst.mesh.index()) {
+                slot.insert(self.decode_mesh(&inst.mesh, default_material, &mut generated_normals)?);
             }
             if let Some(prims) = decoded.get(&inst.mesh.index()) {
                 self.place(prims, inst, &mut mesh)?;
@@ -1415,6 +1414,7 @@ mod tests {
 
     #[test]
     fn lights_are_placed_and_scaled() {
+        let h = std::f64::consts::FRAC_1_SQRT_2;
         // The square's bounds centre is (0.5, 0.5, 0).
         let doc = lights_doc(
             json!([
@@ -1424,7 +1424,7 @@ mod tests {
                 { "type": "spot", "intensity": 1.0, "spot": { "innerConeAngle": 2.0, "outerConeAngle": 3.0 } },
             ]),
             json!([
-                { "extensions": { "KHR_lights_punctual": { "light": 0 } }, "rotation": [0.0, 0.7071068, 0.0, 0.7071068] },
+                { "extensions": { "KHR_lights_punctual": { "light": 0 } }, "rotation": [0.0, h, 0.0, h] },
                 { "extensions": { "KHR_lights_punctual": { "light": 1 } }, "translation": [0.5, 0.5, 5.0] },
                 { "extensions": { "KHR_lights_punctual": { "light": 2 } }, "translation": [0.0, 0.0, 30.0], "scale": [3.0, 3.0, 3.0] },
                 { "extensions": { "KHR_lights_punctual": { "light": 3 } } },
@@ -1475,6 +1475,7 @@ mod tests {
 
     #[test]
     fn cameras_are_rigid_and_in_traversal_order() {
+        let h = std::f64::consts::FRAC_1_SQRT_2;
         let mut doc = square(4, None, json!([{ "mesh": 0 }]));
         doc["cameras"] = json!([
             { "name": "persp", "type": "perspective", "perspective": { "yfov": 0.8, "znear": 0.1 } },
@@ -1483,7 +1484,7 @@ mod tests {
         doc["nodes"] = json!([
             { "mesh": 0, "children": [1] },
             { "name": "cam-node", "camera": 1, "translation": [1.0, 2.0, 3.0], "scale": [3.0, 3.0, 3.0] },
-            { "camera": 0, "rotation": [0.0, 0.0, 0.7071068, 0.7071068] },
+            { "camera": 0, "rotation": [0.0, 0.0, h, h] },
         ]);
         doc["scenes"] = json!([{ "nodes": [0, 2] }]);
         let s = run(&doc).unwrap();
