@@ -339,6 +339,12 @@ impl Engine {
         g.check_materials(scene, "<gbuffer>")?;
         let mut opts = *opts;
         let mut culling = None;
+        if opts.cull_epsilon > 0.0 && opts.precision != Precision::F32 {
+            return Err(Error::Usage(format!(
+                "light culling is implemented for f32 precision only, not {}",
+                opts.precision.name()
+            )));
+        }
         if opts.cull_epsilon > 0.0 {
             let coverage = cull_coverage(g, scene, opts.cull_epsilon);
             let used = opts.cull_always || coverage <= 1.0 / 3.0;
