@@ -12,6 +12,7 @@ pub mod io;
 pub mod mesh;
 pub mod metrics;
 pub mod model;
+pub mod plot;
 pub mod reference;
 pub mod shade;
 pub mod synthetic;

@@ -6,7 +6,8 @@
 //! bounds-checked here rather than by the `gltf` crate's importer, so malformed, truncated or hostile
 //! files give an [`Error::Input`] naming the file and the offending glTF field, never a panic, and sizes
 //! are checked against [`MAX_VERTICES`] and [`MAX_TRIANGLES`] before anything is allocated. The `gltf`
-//! crate parses and validates the JSON document.
+//! crate parses and validates the JSON document, except that POSITION accessors need not declare
+//! `min` and `max` (the accessors are bounds-checked here instead).
 //!
 //! **Scene and hierarchy.** The default scene (`scene`), else scene 0, else (a file without scenes)
 //! every root node, is walked depth first, children in order. A node's world matrix is its parent's

@@ -1,0 +1,2 @@
+//! Criterion benches of the kernel variants (being written).
+fn main() {}

@@ -1,0 +1,1 @@
+//! Plots of the tradeoff report (being written).
