@@ -53,7 +53,14 @@ fn variants() -> Vec<Variant> {
             }
         }
     }
-    for (name, file) in [("copy", "copy.comp"), ("baseline", "baseline.comp")] {
+    for (name, file) in [
+        ("copy", "copy.comp"),
+        ("baseline", "baseline.comp"),
+        ("gbuffer.vert", "gbuffer.vert"),
+        ("gbuffer.frag", "gbuffer.frag"),
+        ("gouraud.vert", "gouraud.vert"),
+        ("gouraud.frag", "gouraud.frag"),
+    ] {
         out.push(Variant { name: name.to_string(), file, defines: Vec::new() });
     }
     out

@@ -14,6 +14,7 @@ pub mod metrics;
 pub mod model;
 pub mod plot;
 pub mod reference;
+pub mod render;
 pub mod shade;
 pub mod synthetic;
 pub mod tradeoff;

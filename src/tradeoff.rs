@@ -52,7 +52,9 @@ pub fn variants(view_proj: Option<DMat4>, f16: bool, f64: bool) -> Vec<Variant> 
             o.view_proj = Some(m)
         }));
     }
-    for (name, e) in [("cull E=1/1024", 1.0 / 1024.0), ("cull E=1/256", 1.0 / 256.0), ("cull E=1/64", 1.0 / 64.0)] {
+    for (name, e) in
+        [("cull E=1/1024", 1.0 / 1024.0), ("cull E=1/256", 1.0 / 256.0), ("cull E=1/64", 1.0 / 64.0)]
+    {
         v.push(with(&format!("f32 {name}"), &|o| o.cull_epsilon = e));
     }
     v
@@ -95,9 +97,7 @@ pub struct Report {
 pub fn mark_pareto(points: &[(f64, f64)]) -> Vec<bool> {
     points
         .iter()
-        .map(|&(t, e)| {
-            !points.iter().any(|&(t2, e2)| t2 <= t && e2 <= e && (t2 < t || e2 < e))
-        })
+        .map(|&(t, e)| !points.iter().any(|&(t2, e2)| t2 <= t && e2 <= e && (t2 < t || e2 < e)))
         .collect()
 }
 
@@ -200,7 +200,17 @@ impl Report {
     pub fn table(&self) -> String {
         let mut s = format!(
             "{:<22} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10} {:>8} {:>12} {:>8} {:>5}\n",
-            "variant", "kernel ms", "speedup", "Mevals/s", "max abs", "max rel", "RMSE", "PSNR dB", "max ULP", "8-bit %", "NaN"
+            "variant",
+            "kernel ms",
+            "speedup",
+            "Mevals/s",
+            "max abs",
+            "max rel",
+            "RMSE",
+            "PSNR dB",
+            "max ULP",
+            "8-bit %",
+            "NaN"
         );
         for r in &self.rows {
             let e = &r.error;

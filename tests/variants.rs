@@ -138,7 +138,8 @@ fn culling_at_zero_epsilon_is_the_unculled_output() {
     let opts = ShadeOptions { cull_epsilon: 1e-30, cull_always: true, ..Default::default() };
     shade_and_check(&mut e, "cull-tiny", &g, &scene, &opts, 1.0 / 65536.0);
     // Without `cull_always` the engine sees that nothing would be culled and runs the unculled kernel.
-    let out = e.shade(&g, &scene, &ShadeOptions { cull_epsilon: 1e-30, ..Default::default() }).expect("shade");
+    let out =
+        e.shade(&g, &scene, &ShadeOptions { cull_epsilon: 1e-30, ..Default::default() }).expect("shade");
     assert_eq!(out.culling.map(|c| c.1), Some(false));
     assert_eq!(out.pixels, a.pixels);
 }

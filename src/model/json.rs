@@ -92,6 +92,188 @@ pub fn parse_scene_value(value: &Value, file: &str) -> Result<Scene> {
     Ok(scene)
 }
 
+/// A scene JSON laid over a loaded scene (`vkphong render --scene`): every key optional.
+#[derive(Clone, Debug, Default)]
+pub struct SceneOverlay {
+    /// Replaces the eye (and, for view-space lights, a camera at it).
+    pub eye: Option<glam::DVec3>,
+    /// Replaces the scene ambient intensity.
+    pub ambient: Option<glam::DVec3>,
+    /// Replaces the specular model.
+    pub specular: Option<SpecularModel>,
+    /// Material overrides: (name, fields present). Matched by name against the loaded materials.
+    pub materials: Vec<(String, MaterialPatch)>,
+    /// Lights to add (or to use instead, with `replace_lights`).
+    pub lights: Vec<Light>,
+    /// `"lights_mode": "replace"` drops the loaded lights; the default `"add"` keeps them.
+    pub replace_lights: bool,
+}
+
+/// The fields a material override sets.
+#[derive(Clone, Debug, Default)]
+pub struct MaterialPatch {
+    /// Ambient reflectance.
+    pub ka: Option<glam::DVec3>,
+    /// Diffuse reflectance.
+    pub kd: Option<glam::DVec3>,
+    /// Specular reflectance.
+    pub ks: Option<glam::DVec3>,
+    /// Shininess.
+    pub shininess: Option<f64>,
+}
+
+/// Parses a scene overlay. Lights are validated like a scene's; material patches when applied.
+pub fn parse_overlay(text: &str, file: &str) -> Result<SceneOverlay> {
+    let value: Value = serde_json::from_str(text).map_err(|e| {
+        let kind = if e.is_eof() { "truncated JSON" } else { "malformed JSON" };
+        Error::input(file, format!("line {} column {}", e.line(), e.column()), format!("{kind}: {e}"))
+    })?;
+    let p = Parser { file };
+    let root = p.object(&value, "scene")?;
+    p.allowed(root, "", &["eye", "ambient", "specular", "materials", "lights", "lights_mode"])?;
+    let mut out = SceneOverlay {
+        eye: p.vec3(root, "", "eye")?,
+        ambient: p.vec3(root, "", "ambient")?,
+        ..Default::default()
+    };
+    if let Some(s) = p.string(root, "", "specular")? {
+        out.specular = Some(match s {
+            "phong" => SpecularModel::Phong,
+            "blinn-phong" | "blinn" => SpecularModel::BlinnPhong,
+            other => {
+                return Err(p.err(
+                    "specular",
+                    format!("unknown specular model {other:?} (expected \"phong\" or \"blinn-phong\")"),
+                ))
+            }
+        });
+    }
+    out.replace_lights = match p.string(root, "", "lights_mode")? {
+        None | Some("add") => false,
+        Some("replace") => true,
+        Some(other) => {
+            return Err(p.err("lights_mode", format!("expected \"add\" or \"replace\", got {other:?}")))
+        }
+    };
+    if let Some(v) = root.get("materials") {
+        for (i, m) in p.array(v, "materials")?.iter().enumerate() {
+            let path = format!("materials[{i}]");
+            let obj = p.object(m, &path)?;
+            p.allowed(obj, &path, &["name", "ka", "kd", "ks", "shininess"])?;
+            let name = p.string(obj, &path, "name")?.ok_or_else(|| {
+                p.err(join(&path, "name"), "an override needs the name of the material it replaces")
+            })?;
+            out.materials.push((
+                name.to_string(),
+                MaterialPatch {
+                    ka: p.vec3(obj, &path, "ka")?,
+                    kd: p.vec3(obj, &path, "kd")?,
+                    ks: p.vec3(obj, &path, "ks")?,
+                    shininess: p.number(obj, &path, "shininess")?,
+                },
+            ));
+        }
+    }
+    if let Some(v) = root.get("lights") {
+        for (i, l) in p.array(v, "lights")?.iter().enumerate() {
+            out.lights.push(p.light(l, &format!("lights[{i}]"))?);
+        }
+    }
+    // Validate the lights with the scene rules.
+    let probe = Scene { lights: out.lights.clone(), ..Scene::default() };
+    probe.validate(file)?;
+    Ok(out)
+}
+
+impl SceneOverlay {
+    /// Applies the overlay to `scene`; `file` names the overlay in errors.
+    pub fn apply(&self, scene: &mut Scene, file: &str) -> Result<()> {
+        if let Some(e) = self.eye {
+            scene.eye = e;
+        }
+        if let Some(a) = self.ambient {
+            scene.ambient = a;
+        }
+        if let Some(s) = self.specular {
+            scene.specular = s;
+        }
+        for (i, (name, patch)) in self.materials.iter().enumerate() {
+            let mut found = false;
+            for m in scene.materials.iter_mut().filter(|m| m.name.as_deref() == Some(name.as_str())) {
+                found = true;
+                if let Some(v) = patch.ka {
+                    m.ka = v;
+                }
+                if let Some(v) = patch.kd {
+                    m.kd = v;
+                }
+                if let Some(v) = patch.ks {
+                    m.ks = v;
+                }
+                if let Some(v) = patch.shininess {
+                    m.shininess = v;
+                }
+            }
+            if !found {
+                let names: Vec<&str> = scene.materials.iter().filter_map(|m| m.name.as_deref()).collect();
+                return Err(Error::input(
+                    file,
+                    format!("materials[{i}].name"),
+                    format!("no material named {name:?} (the scene has: {})", names.join(", ")),
+                ));
+            }
+        }
+        if self.replace_lights {
+            scene.lights.clear();
+        }
+        scene.lights.extend(self.lights.iter().cloned());
+        scene.validate(file)
+    }
+}
+
+/// The scene as scene JSON (the schema `parse_scene` reads). View-space lights are written resolved
+/// into world space, so the file reproduces the shading without the camera.
+pub fn scene_to_json(scene: &Scene) -> Value {
+    use serde_json::json;
+    let r = scene.resolved();
+    let v3 = |v: glam::DVec3| json!([v.x, v.y, v.z]);
+    let att = |a: &crate::model::Attenuation| json!([a.a, a.b, a.c]);
+    let materials: Vec<Value> = r
+        .materials
+        .iter()
+        .map(|m| {
+            let mut o = json!({"ka": v3(m.ka), "kd": v3(m.kd), "ks": v3(m.ks), "shininess": m.shininess});
+            if let (Some(name), Some(obj)) = (&m.name, o.as_object_mut()) {
+                obj.insert("name".into(), json!(name));
+            }
+            o
+        })
+        .collect();
+    let lights: Vec<Value> = r
+        .lights
+        .iter()
+        .map(|l| match l {
+            Light::Point(p) => json!({"type": "point", "position": v3(p.position), "diffuse": v3(p.diffuse),
+                "specular": v3(p.specular), "attenuation": att(&p.attenuation)}),
+            Light::Directional(d) => json!({"type": "directional", "direction": v3(d.direction),
+                "diffuse": v3(d.diffuse), "specular": v3(d.specular)}),
+            Light::Spot(s) => {
+                json!({"type": "spot", "position": v3(s.position), "direction": v3(s.direction),
+                "diffuse": v3(s.diffuse), "specular": v3(s.specular), "attenuation": att(&s.attenuation),
+                "inner_cone_angle": s.inner_cone, "outer_cone_angle": s.outer_cone})
+            }
+            Light::Ambient(c) => json!({"type": "ambient", "color": v3(*c)}),
+        })
+        .collect();
+    json!({
+        "eye": v3(r.eye),
+        "ambient": v3(r.ambient),
+        "specular": r.specular.name(),
+        "materials": materials,
+        "lights": lights,
+    })
+}
+
 struct Parser<'a> {
     file: &'a str,
 }
@@ -331,6 +513,14 @@ mod tests {
 
     fn err(text: &str) -> String {
         parse_scene(text, "bad.json").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn scene_json_round_trips() {
+        let s = parse_scene(EXAMPLE, "s.json").unwrap();
+        let text = serde_json::to_string(&scene_to_json(&s)).unwrap();
+        let back = parse_scene(&text, "back.json").unwrap();
+        assert_eq!(back, s);
     }
 
     #[test]

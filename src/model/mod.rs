@@ -9,7 +9,10 @@ use glam::{DMat4, DVec3};
 
 use crate::error::{Error, Result};
 
-pub use json::{parse_scene, parse_scene_value, MAX_SCENE_BYTES};
+pub use json::{
+    parse_overlay, parse_scene, parse_scene_value, scene_to_json, MaterialPatch, SceneOverlay,
+    MAX_SCENE_BYTES,
+};
 
 /// Largest magnitude of any coordinate (G-buffer position, light position, eye): 2^62. Differences of
 /// two such coordinates stay below 2^63, so the squared distance never overflows f32

@@ -1,6 +1,7 @@
 //! The `vkphong` command line: a thin layer over the library.
 
 mod perf;
+mod render;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -35,8 +36,9 @@ enum Command {
     Bench(perf::BenchArgs),
     /// Run every kernel variant on the same input and compare speed against accuracy.
     Tradeoff(perf::TradeoffArgs),
+    /// Render a glTF scene (or the built-in default scene) to PNG or EXR.
+    Render(render::RenderArgs),
 }
-
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
 enum Backend {
@@ -166,7 +168,6 @@ struct ValidateArgs {
     device: DeviceArgs,
 }
 
-
 pub(crate) fn device_options(d: &DeviceArgs) -> DeviceOptions {
     DeviceOptions { selector: d.device.clone(), ..Default::default() }
 }
@@ -178,12 +179,12 @@ pub(crate) fn load_inputs(gbuffer: &Path, scene: &Path) -> Result<(GBuffer, Scen
     Ok((g, scene))
 }
 
-enum OutFormat {
+pub(crate) enum OutFormat {
     Png,
     Exr,
 }
 
-fn out_format(path: &Path) -> Result<OutFormat> {
+pub(crate) fn out_format(path: &Path) -> Result<OutFormat> {
     match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
         Some("png") => Ok(OutFormat::Png),
         Some("exr") => Ok(OutFormat::Exr),
@@ -314,6 +315,7 @@ fn main() -> ExitCode {
         Command::Validate(a) => cmd_validate(a),
         Command::Bench(a) => perf::cmd_bench(a).map(|_| true),
         Command::Tradeoff(a) => perf::cmd_tradeoff(a).map(|_| true),
+        Command::Render(a) => render::cmd_render(a).map(|_| true),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -2,12 +2,15 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
-use clap::Args;
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use serde::Serialize;
 
-use vkphong::bench::{self, BenchConfig};
-use vkphong::engine::Engine;
+use vkphong::bench::{self, median, BenchConfig, BenchReport};
+use vkphong::engine::{Engine, ShadeOptions};
 use vkphong::io;
+use vkphong::tradeoff::Variant;
+use vkphong::Precision;
 
 use crate::{device_options, load_inputs, DeviceArgs, KernelArgs};
 
@@ -31,13 +34,39 @@ pub(crate) struct BenchArgs {
     /// Also time a copy kernel that only reads the G-buffer and writes the output.
     #[arg(long)]
     roofline: bool,
-    /// Print every figure as JSON.
+    /// Measure these variants of `vkphong tradeoff` by name (case-insensitive; repeatable or comma
+    /// separated, for example `--variant "f32 fast pow,f16"`) instead of the kernel options.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        conflicts_with_all = ["precision", "specular_accuracy", "gbuffer_encoding", "general"]
+    )]
+    variant: Vec<String>,
+    /// `lights`: 1, 2, 4, ..., 1024 spread-out point lights (and one directional light) on the terrain
+    /// scaled 10x, each shaded unculled and with culling at E = 1/1024, to show how cost grows.
+    #[arg(
+        long,
+        value_enum,
+        conflicts_with_all = [
+            "lights", "directional", "variant", "baseline", "roofline",
+            "precision", "specular_accuracy", "gbuffer_encoding", "general",
+        ]
+    )]
+    sweep: Option<Sweep>,
+    /// Print every figure as JSON (one document).
     #[arg(long)]
     json: bool,
     #[command(flatten)]
     kernel: KernelArgs,
     #[command(flatten)]
     device: DeviceArgs,
+}
+
+/// What `vkphong bench --sweep` varies.
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub(crate) enum Sweep {
+    /// The point-light count, unculled against culled.
+    Lights,
 }
 
 #[derive(Args)]
@@ -73,38 +102,51 @@ pub(crate) fn parse_size(s: &str) -> Result<[u32; 2]> {
     Ok([w, h])
 }
 
-pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
-    let size = parse_size(&a.size)?;
-    let lights = a
-        .lights
-        .split(',')
-        .map(|s| s.trim().parse::<usize>().with_context(|| format!("--lights: bad count {s:?}")))
-        .collect::<Result<Vec<_>>>()?;
-    let mut engine = Engine::new(&device_options(&a.device))?;
-    let cfg = BenchConfig {
-        size,
-        lights,
-        directional: a.directional,
-        repeat: a.repeat,
-        options: a.kernel.options(),
-        baseline: a.baseline,
-        roofline: a.roofline,
-    };
-    let quiet = a.json;
-    let report = bench::run(&mut engine, &cfg, &mut |line| {
-        if !quiet {
-            eprintln!("  {line}");
+/// The name a `--variant` argument is matched by: lower case, single spaces.
+fn variant_key(name: &str) -> String {
+    name.split_whitespace().collect::<Vec<_>>().join(" ").to_lowercase()
+}
+
+/// The variants named by `--variant`, in the order given (repeats dropped). A name that is not a
+/// variant is an error listing the variants; one the device cannot run names the missing feature.
+fn choose_variants(engine: &Engine, size: [u32; 2], names: &[String]) -> Result<Vec<Variant>> {
+    let view_proj = Some(vkphong::synthetic::view_proj(size[0], size[1], 1.0));
+    let all = vkphong::tradeoff::variants(view_proj, true, true);
+    let info = engine.device().info();
+    let available =
+        vkphong::tradeoff::variants(view_proj, info.features.shader_float16, info.features.shader_float64);
+    let mut chosen: Vec<Variant> = Vec::new();
+    for name in names {
+        let key = variant_key(name);
+        let Some(v) = all.iter().find(|v| variant_key(&v.name) == key) else {
+            let list: Vec<String> = all.iter().map(|v| format!("\"{}\"", v.name)).collect();
+            bail!("--variant: unknown variant {name:?}; the variants are {}", list.join(", "));
+        };
+        if !available.iter().any(|a| a.name == v.name) {
+            let feature = match v.options.precision {
+                Precision::F16 => "shaderFloat16",
+                Precision::F64 => "shaderFloat64",
+                Precision::F32 => "a feature the variant needs",
+            };
+            bail!("--variant {:?}: the Vulkan device `{}` does not support {feature}", v.name, info.name);
         }
-    })?;
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-        return Ok(());
+        if !chosen.iter().any(|c| c.name == v.name) {
+            chosen.push(v.clone());
+        }
     }
-    println!("device: {} ({})", report.device, report.driver);
-    println!(
-        "G-buffer {}x{}, variant {}, median of {} runs after a warm-up",
-        size[0], size[1], report.variant, report.repeat
-    );
+    Ok(chosen)
+}
+
+/// One variant's benchmark in the JSON of `bench --variant`.
+#[derive(Serialize)]
+struct VariantBench {
+    /// The variant's name.
+    name: String,
+    #[serde(flatten)]
+    report: BenchReport,
+}
+
+fn print_bench_table(report: &BenchReport) {
     println!(
         "{:>7} {:>4} {:>10} {:>9} {:>9} {:>9} {:>7} {:>9} {:>11} {:>9} {:>8} {:>8}",
         "points",
@@ -138,6 +180,208 @@ pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
             opt(r.ratio_to_copy, 2),
         );
     }
+}
+
+pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
+    let size = parse_size(&a.size)?;
+    if let Some(Sweep::Lights) = a.sweep {
+        return sweep_lights(a, size);
+    }
+    let lights = a
+        .lights
+        .split(',')
+        .map(|s| s.trim().parse::<usize>().with_context(|| format!("--lights: bad count {s:?}")))
+        .collect::<Result<Vec<_>>>()?;
+    let mut engine = Engine::new(&device_options(&a.device))?;
+    let runs: Vec<(Option<String>, ShadeOptions)> = if a.variant.is_empty() {
+        vec![(None, a.kernel.options())]
+    } else {
+        choose_variants(&engine, size, &a.variant)?.into_iter().map(|v| (Some(v.name), v.options)).collect()
+    };
+    let quiet = a.json;
+    let mut reports = Vec::with_capacity(runs.len());
+    for (name, options) in runs {
+        let cfg = BenchConfig {
+            size,
+            lights: lights.clone(),
+            directional: a.directional,
+            repeat: a.repeat,
+            options,
+            baseline: a.baseline,
+            roofline: a.roofline,
+        };
+        let prefix = name.as_ref().map_or(String::new(), |n| format!("{n}: "));
+        let report = bench::run(&mut engine, &cfg, &mut |line| {
+            if !quiet {
+                eprintln!("  {prefix}{line}");
+            }
+        })?;
+        reports.push((name, report));
+    }
+    if a.json {
+        let json = if a.variant.is_empty() {
+            match reports.first() {
+                Some((_, r)) => serde_json::to_string_pretty(r)?,
+                None => bail!("no benchmark ran"),
+            }
+        } else {
+            let v: Vec<VariantBench> = reports
+                .into_iter()
+                .map(|(name, report)| VariantBench { name: name.unwrap_or_default(), report })
+                .collect();
+            serde_json::to_string_pretty(&serde_json::json!({ "variants": v }))?
+        };
+        println!("{json}");
+        return Ok(());
+    }
+    if let Some((_, r)) = reports.first() {
+        println!("device: {} ({})", r.device, r.driver);
+    }
+    for (i, (name, report)) in reports.iter().enumerate() {
+        if i > 0 {
+            println!();
+        }
+        let label = match name {
+            Some(n) => format!("variant \"{n}\" ({})", report.variant),
+            None => format!("variant {}", report.variant),
+        };
+        println!(
+            "G-buffer {}x{}, {label}, median of {} runs after a warm-up",
+            size[0], size[1], report.repeat
+        );
+        print_bench_table(report);
+    }
+    Ok(())
+}
+
+/// The culling bound of `bench --sweep lights`.
+const SWEEP_EPSILON: f64 = 1.0 / 1024.0;
+
+/// One light count of `bench --sweep lights`.
+#[derive(Serialize)]
+struct SweepRow {
+    /// Point lights.
+    point_lights: usize,
+    /// Directional lights.
+    directional_lights: usize,
+    /// Pixels of the G-buffer.
+    pixels: u64,
+    /// Median kernel time of the unculled f32 kernel, ms.
+    unculled_kernel_ms: f64,
+    /// Median kernel time of the culling kernel, ms.
+    culled_kernel_ms: f64,
+    /// Million light evaluations per second of the unculled kernel (pixels x lights / kernel time).
+    unculled_mevals_per_s: f64,
+    /// The same for the culling kernel, counting every light as evaluated.
+    culled_mevals_per_s: f64,
+    /// Median over runs of unculled kernel time over culled kernel time.
+    speedup: f64,
+    /// Estimated share of (pixel, point light) pairs within the cull radii.
+    kept_share: Option<f64>,
+    /// Every unculled kernel time, ms.
+    unculled_samples_ms: Vec<f64>,
+    /// Every culled kernel time, ms.
+    culled_samples_ms: Vec<f64>,
+}
+
+/// The whole `bench --sweep lights` run.
+#[derive(Serialize)]
+struct SweepReport {
+    device: String,
+    driver: String,
+    size: [u32; 2],
+    repeat: usize,
+    cull_epsilon: f64,
+    scene: String,
+    rows: Vec<SweepRow>,
+}
+
+fn sweep_lights(a: &BenchArgs, size: [u32; 2]) -> Result<()> {
+    let [w, h] = size;
+    let mut engine = Engine::new(&device_options(&a.device))?;
+    let g = vkphong::synthetic::scaled_gbuffer(w, h, 10.0);
+    let unculled = ShadeOptions::default();
+    let culled = ShadeOptions { cull_epsilon: SWEEP_EPSILON, cull_always: true, ..ShadeOptions::default() };
+    let repeat = a.repeat.max(1);
+    let mut rows = Vec::new();
+    for n in (0..=10).map(|k| 1usize << k) {
+        let scene = vkphong::synthetic::spread_scene(n, w as f64 / h as f64, 10.0);
+        let c = scene.light_counts();
+        let lights = c.point + c.directional + c.spot;
+        for o in [&unculled, &culled] {
+            engine.prepare(&scene, o)?;
+            engine.shade(&g, &scene, o)?; // warm-up: lavapipe compiles on first use
+        }
+        let (mut tu, mut tc, mut kept) = (Vec::new(), Vec::new(), None);
+        for _ in 0..repeat {
+            tu.push(engine.shade(&g, &scene, &unculled)?.timings.kernel_ms);
+            let out = engine.shade(&g, &scene, &culled)?;
+            tc.push(out.timings.kernel_ms);
+            kept = out.culling.map(|(share, _)| share);
+        }
+        let (ku, kc) = (median(&tu), median(&tc));
+        let ratios: Vec<f64> = tu.iter().zip(&tc).map(|(u, c)| u / c).collect();
+        let evals = g.len() as f64 * lights as f64;
+        let row = SweepRow {
+            point_lights: c.point,
+            directional_lights: c.directional,
+            pixels: g.len() as u64,
+            unculled_kernel_ms: ku,
+            culled_kernel_ms: kc,
+            unculled_mevals_per_s: evals / ku / 1e3,
+            culled_mevals_per_s: evals / kc / 1e3,
+            speedup: median(&ratios),
+            kept_share: kept,
+            unculled_samples_ms: tu,
+            culled_samples_ms: tc,
+        };
+        if !a.json {
+            eprintln!(
+                "  {n} point lights: unculled {:.2} ms, culled {:.2} ms ({:.2}x)",
+                row.unculled_kernel_ms, row.culled_kernel_ms, row.speedup
+            );
+        }
+        rows.push(row);
+    }
+    let info = engine.device().info();
+    let report = SweepReport {
+        device: info.name.clone(),
+        driver: info.driver.clone(),
+        size,
+        repeat,
+        cull_epsilon: SWEEP_EPSILON,
+        scene: "synthetic::spread_scene on the terrain scaled 10x".into(),
+        rows,
+    };
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!("device: {} ({})", report.device, report.driver);
+    println!(
+        "G-buffer {w}x{h} (terrain scaled 10x), spread-out point lights + 1 directional, f32; culled: E = 1/1024, \
+         always on; median of {repeat} interleaved runs after a warm-up"
+    );
+    println!(
+        "{:>7} {:>12} {:>11} {:>12} {:>11} {:>8} {:>7}",
+        "points", "unculled ms", "Mevals/s", "culled ms", "Mevals/s", "speedup", "kept/px"
+    );
+    for r in &report.rows {
+        println!(
+            "{:>7} {:>12.2} {:>11.1} {:>12.2} {:>11.1} {:>8.2} {:>7}",
+            r.point_lights,
+            r.unculled_kernel_ms,
+            r.unculled_mevals_per_s,
+            r.culled_kernel_ms,
+            r.culled_mevals_per_s,
+            r.speedup,
+            r.kept_share.map_or("-".to_string(), |k| format!("{:.2}", k * r.point_lights as f64)),
+        );
+    }
+    println!("speedup = unculled kernel time / culled kernel time (median of per-run ratios)");
+    println!(
+        "kept/px = point lights within their cull radius of a pixel, on average (estimated on a sample)"
+    );
     Ok(())
 }
 
@@ -186,11 +430,13 @@ pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
     );
     print!("{}", report.table());
     if let Some(dir) = &a.out {
-        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the folder", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create the folder", dir.display()))?;
         io::write_atomic(&dir.join("tradeoff.csv"), report.csv().as_bytes())?;
         io::write_atomic(&dir.join("tradeoff.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
         println!("wrote {}/tradeoff.csv and tradeoff.json", dir.display());
+        vkphong::plot::write_plots(&report, dir)?;
+        println!("wrote {}/tradeoff.svg and tradeoff.png", dir.display());
     }
     Ok(())
 }
-

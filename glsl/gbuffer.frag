@@ -1,0 +1,35 @@
+#version 460
+// G-buffer pass, fragment stage: writes world position, normal and material index for the lighting
+// kernel. Phong shading keeps the interpolated vertex normal (normalised by the lighting kernel); flat
+// shading replaces it by the triangle's face normal, from the screen-space derivatives of the position.
+// Back faces (visible in open meshes) are lit from their own side: their normal is reversed.
+
+layout(constant_id = 0) const bool FLAT = false;
+
+layout(location = 0) in vec3 v_position;
+layout(location = 1) in vec3 v_normal;
+layout(location = 2) flat in uint v_material;
+
+layout(push_constant) uniform Push {
+    mat4 view_proj;
+    vec4 eye;
+} pc;
+
+layout(location = 0) out vec4 out_position;
+layout(location = 1) out vec4 out_normal;
+layout(location = 2) out uint out_material;
+
+void main() {
+    vec3 n = v_normal;
+    if (FLAT) {
+        n = cross(dFdx(v_position), dFdy(v_position));
+        // The derivative cross product points at or away from the eye depending on screen orientation;
+        // a visible face's normal points to the eye's side.
+        n = dot(n, pc.eye.xyz - v_position) < 0.0 ? -n : n;
+    } else if (!gl_FrontFacing) {
+        n = -n;
+    }
+    out_position = vec4(v_position, 1.0);
+    out_normal = vec4(n, 0.0);
+    out_material = v_material;
+}

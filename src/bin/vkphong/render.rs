@@ -1,0 +1,225 @@
+//! `vkphong render`: glTF (or the built-in default scene) -> G-buffer raster pass -> lighting -> PNG/EXR.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+
+use vkphong::gpu::Device;
+use vkphong::io;
+use vkphong::render::{default_rig, default_scene, RenderOptions, RenderScene, Renderer, ShadingMode, View};
+
+use crate::{device_options, DeviceArgs};
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub(crate) enum ShadingArg {
+    Phong,
+    Flat,
+    Gouraud,
+}
+
+#[derive(Args)]
+pub(crate) struct RenderArgs {
+    /// A .gltf or .glb scene; without it, the built-in default scene.
+    pub(crate) input: Option<PathBuf>,
+    /// Output: .png (sRGB, alpha = coverage) or .exr (linear RGBA f32).
+    #[arg(short, long, default_value = "render.png")]
+    pub(crate) output: PathBuf,
+    /// Scene JSON laid over the glTF: material overrides by name, extra lights (`"lights_mode":
+    /// "replace"` to drop the file's), ambient, specular model.
+    #[arg(long)]
+    pub(crate) scene: Option<PathBuf>,
+    /// Output width in pixels.
+    #[arg(long, default_value_t = 1280)]
+    pub(crate) width: u32,
+    /// Output height in pixels.
+    #[arg(long, default_value_t = 720)]
+    pub(crate) height: u32,
+    /// Supersampling: render samples x samples pixels per output pixel, then box-filter down.
+    #[arg(long, default_value_t = 2)]
+    pub(crate) samples: u32,
+    /// Shading mode: per-pixel (phong), one normal per face (flat) or per-vertex (gouraud).
+    #[arg(long, value_enum, default_value = "phong")]
+    pub(crate) shading: ShadingArg,
+    /// Which glTF camera to use (default: the first; without cameras, an automatic framing).
+    #[arg(long)]
+    pub(crate) camera: Option<usize>,
+    /// Scale of the glTF light intensities (default: automatic, the brightest light gives 1.0).
+    #[arg(long)]
+    pub(crate) exposure: Option<f64>,
+    /// Also write the rendered G-buffer (supersampled size) as EXR, plus `<name>.scene.json`, so
+    /// `vkphong shade` and `vkphong validate` reproduce the render.
+    #[arg(long)]
+    pub(crate) dump_gbuffer: Option<PathBuf>,
+    #[command(flatten)]
+    pub(crate) device: DeviceArgs,
+}
+
+/// Stage messages on stderr once the work has taken longer than about a second.
+struct Progress {
+    start: Instant,
+    pending: Vec<String>,
+}
+
+impl Progress {
+    fn new() -> Self {
+        Progress { start: Instant::now(), pending: Vec::new() }
+    }
+
+    fn stage(&mut self, msg: &str) {
+        let t = self.start.elapsed().as_secs_f64();
+        let line = format!("vkphong: [{t:5.1} s] {msg}");
+        if t >= 1.0 {
+            for p in self.pending.drain(..) {
+                eprintln!("{p}");
+            }
+            eprintln!("{line}");
+        } else {
+            self.pending.push(line);
+        }
+    }
+}
+
+fn load(a: &RenderArgs, progress: &mut Progress) -> Result<RenderScene> {
+    let Some(path) = &a.input else {
+        progress.stage("built-in default scene");
+        return Ok(default_scene());
+    };
+    progress.stage(&format!("loading {}", path.display()));
+    let opts = io::gltf::ImportOptions { exposure: a.exposure, ..Default::default() };
+    let g = io::gltf::load(path, &opts)?;
+    let (lo, hi) = g
+        .mesh
+        .bounds()
+        .with_context(|| format!("{}: the scene has no triangles to render", path.display()))?;
+    let view = match (a.camera, g.cameras.is_empty()) {
+        (Some(i), _) if i >= g.cameras.len() => {
+            bail!("{}: --camera {i}: the file has {} camera(s)", path.display(), g.cameras.len())
+        }
+        (_, true) => View::framing(lo, hi),
+        (i, false) => {
+            let c = &g.cameras[i.unwrap_or(0)];
+            match c.projection {
+                io::gltf::Projection::Perspective { yfov, znear, zfar, .. } => View {
+                    view_to_world: c.view_to_world,
+                    yfov: Some(yfov),
+                    ymag: 1.0,
+                    znear: znear.max(1e-6),
+                    zfar: zfar.unwrap_or(f64::INFINITY),
+                }
+                .fit_depth(lo, hi),
+                io::gltf::Projection::Orthographic { ymag, znear, zfar, .. } => {
+                    View { view_to_world: c.view_to_world, yfov: None, ymag, znear, zfar }.fit_depth(lo, hi)
+                }
+            }
+        }
+    };
+    let mut lights = g.lights;
+    if lights.is_empty() {
+        lights = default_rig();
+    }
+    Ok(RenderScene {
+        mesh: g.mesh,
+        scene: vkphong::Scene {
+            eye: view.eye(),
+            ambient: glam::DVec3::ZERO,
+            specular: vkphong::SpecularModel::Phong,
+            materials: g.materials,
+            lights,
+            view_to_world: Some(view.view_to_world),
+        },
+        view,
+    })
+}
+
+fn gbuffer_scene_path(g: &Path) -> PathBuf {
+    let stem = g.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "gbuffer".into());
+    g.with_file_name(format!("{stem}.scene.json"))
+}
+
+pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
+    let format = crate::out_format(&a.output)?;
+    if a.samples == 0 || a.samples > 8 {
+        bail!("--samples: must be 1 to 8, got {}", a.samples);
+    }
+    let mut progress = Progress::new();
+    let mut rs = load(a, &mut progress)?;
+    if let Some(sp) = &a.scene {
+        let file = sp.display().to_string();
+        let bytes = io::read_limited(sp, vkphong::model::MAX_SCENE_BYTES as u64)?;
+        let text =
+            String::from_utf8(bytes).map_err(|_| vkphong::Error::input(&file, "file", "not UTF-8 text"))?;
+        let overlay = vkphong::model::parse_overlay(&text, &file)?;
+        overlay.apply(&mut rs.scene, &file)?;
+        if let Some(eye) = overlay.eye {
+            let target = rs.view.eye() - rs.view.view_to_world.z_axis.truncate();
+            rs.view.view_to_world = glam::DMat4::look_at_rh(eye, target, glam::DVec3::Y).inverse();
+        }
+    }
+    progress.stage(&format!(
+        "{} triangles, {} lights; starting Vulkan",
+        rs.mesh.triangle_count(),
+        rs.scene.lights.len()
+    ));
+    let device = Device::new(&device_options(&a.device))?;
+    let mut renderer = Renderer::new(&device)?;
+    let opts = RenderOptions {
+        width: a.width,
+        height: a.height,
+        samples: a.samples,
+        shading: match a.shading {
+            ShadingArg::Phong => ShadingMode::Phong,
+            ShadingArg::Flat => ShadingMode::Flat,
+            ShadingArg::Gouraud => ShadingMode::Gouraud,
+        },
+        keep_gbuffer: a.dump_gbuffer.is_some(),
+        ..Default::default()
+    };
+    if a.dump_gbuffer.is_some() && opts.shading == ShadingMode::Gouraud {
+        bail!("--dump-gbuffer: Gouraud shading has no per-pixel G-buffer; use --shading phong or flat");
+    }
+    progress.stage(&format!(
+        "rendering {}x{} x{} samples on {}",
+        a.width,
+        a.height,
+        a.samples,
+        device.info().name
+    ));
+    let out = renderer.render(&rs, &opts)?;
+    let t = out.timings;
+    progress.stage("writing");
+    match format {
+        crate::OutFormat::Png => {
+            io::png::write(&a.output, out.width, out.height, &out.pixels, Default::default())?
+        }
+        crate::OutFormat::Exr => io::exr::write_rgba(&a.output, out.width, out.height, &out.pixels)?,
+    }
+    if let (Some(gp), Some(g)) = (&a.dump_gbuffer, &out.gbuffer) {
+        io::exr::write_gbuffer(gp, g)?;
+        let sp = gbuffer_scene_path(gp);
+        let json = serde_json::to_string_pretty(&vkphong::model::scene_to_json(&out.scene))?;
+        io::write_atomic(&sp, json.as_bytes())?;
+        println!("G-buffer {}x{} -> {} (scene: {})", g.width, g.height, gp.display(), sp.display());
+    }
+    println!(
+        "rendered {} triangles at {}x{} (x{} samples) on {}: setup {:.0} ms, G-buffer {:.1} ms, lighting {:.1} ms, \
+         readback {:.1} ms, total {:.0} ms -> {}",
+        out.triangles,
+        out.width,
+        out.height,
+        a.samples,
+        device.info().name,
+        t.setup_ms,
+        t.gbuffer_ms,
+        t.shading_ms,
+        t.readback_ms,
+        t.total_ms,
+        a.output.display()
+    );
+    let msgs = device.validation_messages();
+    if !msgs.is_empty() {
+        bail!("{} Vulkan validation message(s) (see above)", msgs.len());
+    }
+    Ok(())
+}

@@ -1,0 +1,1339 @@
+//! `vkphong render`: a small deferred renderer built on the same public API an outside renderer uses.
+//!
+//! A Vulkan graphics pipeline rasterises the mesh offscreen into position, normal and material
+//! attachments (plus depth); the lighting pass ([`LightingPass`], image input) reads those images on the
+//! GPU in the same command buffer — no host round trip — and writes an RGBA32F image that is read back,
+//! box-filtered down when supersampling, and written as PNG or EXR.
+//!
+//! Shading modes (the lecture's three): Phong (per-pixel lighting of interpolated vertex normals), flat
+//! (one face normal per triangle, from the fragment's position derivatives) and Gouraud (the lighting
+//! kernel shades a vertex "G-buffer", the rasteriser interpolates the colours).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use ash::vk;
+use glam::{DMat4, DVec3};
+
+use crate::error::{Error, Result, VkContext};
+use crate::gbuffer::GBuffer;
+use crate::gpu::{Buffer, Commands, Device, Image, Location, ShaderModule, TexelView, Timestamps};
+use crate::mesh::{Mesh, Vertex};
+use crate::model::{DirectionalLight, Light, PointLight, Scene, Space};
+use crate::shade::{
+    BufferEncoding, BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc,
+    OutputKind, OutputTarget, Precision, SpecularAccuracy,
+};
+
+/// The lecture's three shading modes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ShadingMode {
+    /// Per-pixel lighting with interpolated vertex normals (the default).
+    #[default]
+    Phong,
+    /// One face normal per triangle.
+    Flat,
+    /// Lighting per vertex, colours interpolated.
+    Gouraud,
+}
+
+impl ShadingMode {
+    /// Parses `phong`, `flat` or `gouraud`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "phong" => Some(ShadingMode::Phong),
+            "flat" => Some(ShadingMode::Flat),
+            "gouraud" => Some(ShadingMode::Gouraud),
+            _ => None,
+        }
+    }
+}
+
+/// A camera: pose and projection.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct View {
+    /// Camera-to-world (rigid); the camera looks along its local -Z with +Y up.
+    pub view_to_world: DMat4,
+    /// Vertical field of view in radians (perspective), or `None` for orthographic.
+    pub yfov: Option<f64>,
+    /// Half height of the orthographic view volume.
+    pub ymag: f64,
+    /// Near plane distance.
+    pub znear: f64,
+    /// Far plane distance.
+    pub zfar: f64,
+}
+
+impl View {
+    /// The eye position.
+    pub fn eye(&self) -> DVec3 {
+        self.view_to_world.w_axis.truncate()
+    }
+
+    /// World-to-clip for Vulkan (y down in the framebuffer, depth 0..1) at `aspect` = width / height.
+    pub fn view_proj(&self, aspect: f64) -> DMat4 {
+        let view = self.view_to_world.inverse();
+        let proj = match self.yfov {
+            Some(fov) => DMat4::perspective_rh(fov, aspect, self.znear, self.zfar),
+            None => DMat4::orthographic_rh(
+                -self.ymag * aspect,
+                self.ymag * aspect,
+                -self.ymag,
+                self.ymag,
+                self.znear,
+                self.zfar,
+            ),
+        };
+        DMat4::from_scale(DVec3::new(1.0, -1.0, 1.0)) * proj * view
+    }
+
+    /// A perspective camera framing the bounding box `lo..hi` from a three-quarter view (+Y up).
+    pub fn framing(lo: DVec3, hi: DVec3) -> View {
+        let center = (lo + hi) * 0.5;
+        let radius = ((hi - lo).length() * 0.5).max(1e-6);
+        let fov = 45f64.to_radians();
+        let dir = DVec3::new(0.55, 0.45, 0.7).normalize();
+        let dist = radius / (fov * 0.5).sin() * 1.05;
+        let eye = center + dir * dist;
+        let view_to_world = DMat4::look_at_rh(eye, center, DVec3::Y).inverse();
+        View {
+            view_to_world,
+            yfov: Some(fov),
+            ymag: radius,
+            znear: (dist - radius * 1.5).max(dist * 1e-3),
+            zfar: dist + radius * 1.5,
+        }
+    }
+
+    /// Fits near and far planes to the bounding box (for cameras without a far plane).
+    pub fn fit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
+        let center = (lo + hi) * 0.5;
+        let radius = ((hi - lo).length() * 0.5).max(1e-6);
+        let d = (center - self.eye()).length();
+        if !self.zfar.is_finite() || self.zfar <= self.znear {
+            self.zfar = d + radius * 2.0;
+        }
+        self
+    }
+}
+
+/// The default light rig for scenes without lights: a headlight at the camera (it moves with the
+/// viewer), a key light from the camera's upper left, and a little ambient light.
+pub fn default_rig() -> Vec<Light> {
+    vec![
+        Light::Point(PointLight {
+            position: DVec3::ZERO,
+            diffuse: DVec3::splat(0.25),
+            specular: DVec3::splat(0.2),
+            attenuation: crate::model::Attenuation::NONE,
+            space: Space::View,
+        }),
+        Light::Directional(DirectionalLight {
+            direction: DVec3::new(0.6, -0.8, -0.5),
+            diffuse: DVec3::splat(0.6),
+            specular: DVec3::splat(0.5),
+            space: Space::View,
+        }),
+        Light::Ambient(DVec3::splat(0.08)),
+    ]
+}
+
+/// What to render: world-space mesh, scene (materials, lights; `eye` and `view_to_world` are set from
+/// the view when rendering) and camera.
+#[derive(Clone, Debug)]
+pub struct RenderScene {
+    /// Triangles in world space.
+    pub mesh: Mesh,
+    /// Materials and lights.
+    pub scene: Scene,
+    /// Camera.
+    pub view: View,
+}
+
+/// Options of one render.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RenderOptions {
+    /// Output width.
+    pub width: u32,
+    /// Output height.
+    pub height: u32,
+    /// Supersampling: render `samples` x `samples` pixels per output pixel, then box-filter.
+    pub samples: u32,
+    /// Shading mode.
+    pub shading: ShadingMode,
+    /// Kernel precision.
+    pub precision: Precision,
+    /// Specular evaluation.
+    pub accuracy: SpecularAccuracy,
+    /// Also read the G-buffer back (at the rendered, supersampled resolution).
+    pub keep_gbuffer: bool,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            width: 1280,
+            height: 720,
+            samples: 1,
+            shading: ShadingMode::Phong,
+            precision: Precision::F32,
+            accuracy: SpecularAccuracy::Accurate,
+            keep_gbuffer: false,
+        }
+    }
+}
+
+/// Times of one render, in milliseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct RenderTimings {
+    /// Host time uploading the mesh.
+    pub upload_ms: f64,
+    /// GPU time of the G-buffer raster pass (Gouraud: the vertex lighting dispatch plus the raster pass).
+    pub gbuffer_ms: f64,
+    /// GPU time of the lighting pass (Gouraud: 0, included above).
+    pub shading_ms: f64,
+    /// Host time reading back and downsampling.
+    pub readback_ms: f64,
+    /// Wall time of the render (after pipelines exist).
+    pub total_ms: f64,
+    /// Host time creating pipelines and render targets in this call.
+    pub setup_ms: f64,
+}
+
+/// The result of a render.
+#[derive(Clone, Debug)]
+pub struct Rendered {
+    /// Output width.
+    pub width: u32,
+    /// Output height.
+    pub height: u32,
+    /// Linear RGB + coverage, row-major, box-filtered.
+    pub pixels: Vec<[f32; 4]>,
+    /// The G-buffer as rendered (with `keep_gbuffer`), at width x samples by height x samples.
+    pub gbuffer: Option<GBuffer>,
+    /// The world-to-clip transform the G-buffer was rendered with.
+    pub view_proj: DMat4,
+    /// The scene as shaded (eye and camera set, view lights included).
+    pub scene: Scene,
+    /// Timing breakdown.
+    pub timings: RenderTimings,
+    /// Triangles drawn.
+    pub triangles: usize,
+}
+
+const POS_FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
+const NRM_FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
+const MAT_FORMAT: vk::Format = vk::Format::R32_UINT;
+const OUT_FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
+const DEPTH_FORMAT: vk::Format = vk::Format::D32_SFLOAT;
+
+/// Render targets of one size.
+struct Targets {
+    gbuffer_fb: vk::Framebuffer,
+    gouraud_fb: vk::Framebuffer,
+    position: Image,
+    normal: Image,
+    material: Image,
+    _depth: Image,
+    output: Image,
+    readback: Buffer,
+    gbuffer_readback: Option<Buffer>,
+    extent: vk::Extent2D,
+    device: Arc<Device>,
+}
+
+impl Drop for Targets {
+    fn drop(&mut self) {
+        // SAFETY: renders wait for their submission, so no framebuffer is in use.
+        unsafe { self.device.raw().destroy_framebuffer(self.gbuffer_fb, None) };
+        // SAFETY: as above.
+        unsafe { self.device.raw().destroy_framebuffer(self.gouraud_fb, None) };
+    }
+}
+
+/// A graphics pipeline with its layout and render pass.
+struct Raster {
+    pipelines: [vk::Pipeline; 2],
+    layout: vk::PipelineLayout,
+    render_pass: vk::RenderPass,
+    _modules: [ShaderModule; 2],
+    device: Arc<Device>,
+}
+
+impl Drop for Raster {
+    fn drop(&mut self) {
+        for p in self.pipelines {
+            if p != vk::Pipeline::null() {
+                // SAFETY: no submission using the pipeline is pending.
+                unsafe { self.device.raw().destroy_pipeline(p, None) };
+            }
+        }
+        // SAFETY: as above.
+        unsafe { self.device.raw().destroy_pipeline_layout(self.layout, None) };
+        // SAFETY: as above; framebuffers using the pass are destroyed with their targets.
+        unsafe { self.device.raw().destroy_render_pass(self.render_pass, None) };
+    }
+}
+
+fn shader(device: &Arc<Device>, name: &str) -> Result<ShaderModule> {
+    let spirv = crate::shaders::ALL
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, s)| *s)
+        .ok_or_else(|| Error::Usage(format!("no shader {name}")))?;
+    ShaderModule::new(device, name, spirv)
+}
+
+fn attachment(format: vk::Format, final_layout: vk::ImageLayout, store: bool) -> vk::AttachmentDescription {
+    vk::AttachmentDescription::default()
+        .format(format)
+        .samples(vk::SampleCountFlags::TYPE_1)
+        .load_op(vk::AttachmentLoadOp::CLEAR)
+        .store_op(if store { vk::AttachmentStoreOp::STORE } else { vk::AttachmentStoreOp::DONT_CARE })
+        .stencil_load_op(vk::AttachmentLoadOp::DONT_CARE)
+        .stencil_store_op(vk::AttachmentStoreOp::DONT_CARE)
+        .initial_layout(vk::ImageLayout::UNDEFINED)
+        .final_layout(final_layout)
+}
+
+impl Raster {
+    /// The G-buffer pass (`gouraud = false`: 3 colour attachments, pipelines [phong, flat]) or the
+    /// Gouraud pass (1 colour attachment, pipelines [gouraud, -]).
+    fn new(device: &Arc<Device>, gouraud: bool) -> Result<Self> {
+        let read = vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL;
+        let mut attachments = if gouraud {
+            vec![attachment(OUT_FORMAT, vk::ImageLayout::TRANSFER_SRC_OPTIMAL, true)]
+        } else {
+            vec![
+                attachment(POS_FORMAT, read, true),
+                attachment(NRM_FORMAT, read, true),
+                attachment(MAT_FORMAT, read, true),
+            ]
+        };
+        let colors = attachments.len() as u32;
+        attachments.push(attachment(DEPTH_FORMAT, vk::ImageLayout::DEPTH_STENCIL_ATTACHMENT_OPTIMAL, false));
+        let color_refs: Vec<vk::AttachmentReference> = (0..colors)
+            .map(|i| vk::AttachmentReference {
+                attachment: i,
+                layout: vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL,
+            })
+            .collect();
+        let depth_ref = vk::AttachmentReference {
+            attachment: colors,
+            layout: vk::ImageLayout::DEPTH_STENCIL_ATTACHMENT_OPTIMAL,
+        };
+        let subpass = [vk::SubpassDescription::default()
+            .pipeline_bind_point(vk::PipelineBindPoint::GRAPHICS)
+            .color_attachments(&color_refs)
+            .depth_stencil_attachment(&depth_ref)];
+        // Before: earlier uses of the images (previous frame's compute reads / copies) finish.
+        // After: the colour writes are visible to the lighting kernel (or the readback copy).
+        let dependencies = [
+            vk::SubpassDependency {
+                src_subpass: vk::SUBPASS_EXTERNAL,
+                dst_subpass: 0,
+                src_stage_mask: vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::TRANSFER,
+                dst_stage_mask: vk::PipelineStageFlags::COLOR_ATTACHMENT_OUTPUT
+                    | vk::PipelineStageFlags::EARLY_FRAGMENT_TESTS
+                    | vk::PipelineStageFlags::LATE_FRAGMENT_TESTS,
+                src_access_mask: vk::AccessFlags::empty(),
+                dst_access_mask: vk::AccessFlags::COLOR_ATTACHMENT_WRITE
+                    | vk::AccessFlags::DEPTH_STENCIL_ATTACHMENT_WRITE
+                    | vk::AccessFlags::DEPTH_STENCIL_ATTACHMENT_READ,
+                dependency_flags: vk::DependencyFlags::empty(),
+            },
+            vk::SubpassDependency {
+                src_subpass: 0,
+                dst_subpass: vk::SUBPASS_EXTERNAL,
+                src_stage_mask: vk::PipelineStageFlags::COLOR_ATTACHMENT_OUTPUT,
+                dst_stage_mask: vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::TRANSFER,
+                src_access_mask: vk::AccessFlags::COLOR_ATTACHMENT_WRITE,
+                dst_access_mask: vk::AccessFlags::SHADER_READ | vk::AccessFlags::TRANSFER_READ,
+                dependency_flags: vk::DependencyFlags::empty(),
+            },
+        ];
+        let rp_info = vk::RenderPassCreateInfo::default()
+            .attachments(&attachments)
+            .subpasses(&subpass)
+            .dependencies(&dependencies);
+        // SAFETY: valid device; the create info points at live locals.
+        let render_pass =
+            unsafe { device.raw().create_render_pass(&rp_info, None) }.vk_context("vkCreateRenderPass")?;
+        let push = [vk::PushConstantRange::default()
+            .stage_flags(vk::ShaderStageFlags::VERTEX | vk::ShaderStageFlags::FRAGMENT)
+            .size(80)];
+        let pl_info = vk::PipelineLayoutCreateInfo::default().push_constant_ranges(&push);
+        // SAFETY: valid device.
+        let layout = match unsafe { device.raw().create_pipeline_layout(&pl_info, None) } {
+            Ok(l) => l,
+            Err(r) => {
+                // SAFETY: unused render pass.
+                unsafe { device.raw().destroy_render_pass(render_pass, None) };
+                return Err(Error::vk("vkCreatePipelineLayout", r));
+            }
+        };
+        let (vs, fs) =
+            if gouraud { ("gouraud.vert", "gouraud.frag") } else { ("gbuffer.vert", "gbuffer.frag") };
+        let modules = match (shader(device, vs), shader(device, fs)) {
+            (Ok(v), Ok(f)) => [v, f],
+            (Err(e), _) | (_, Err(e)) => {
+                // SAFETY: unused objects.
+                unsafe { device.raw().destroy_pipeline_layout(layout, None) };
+                // SAFETY: as above.
+                unsafe { device.raw().destroy_render_pass(render_pass, None) };
+                return Err(e);
+            }
+        };
+        let mut raster = Raster {
+            pipelines: [vk::Pipeline::null(); 2],
+            layout,
+            render_pass,
+            _modules: modules,
+            device: device.clone(),
+        };
+        let variants: &[bool] = if gouraud { &[false] } else { &[false, true] };
+        for (i, &flat) in variants.iter().enumerate() {
+            raster.pipelines[i] = raster.pipeline(colors, gouraud, flat)?;
+        }
+        Ok(raster)
+    }
+
+    fn pipeline(&self, colors: u32, gouraud: bool, flat: bool) -> Result<vk::Pipeline> {
+        let spec_entry = [vk::SpecializationMapEntry { constant_id: 0, offset: 0, size: 4 }];
+        let flat_value = (flat as u32).to_le_bytes();
+        let spec = vk::SpecializationInfo::default().map_entries(&spec_entry).data(&flat_value);
+        let stages = [
+            vk::PipelineShaderStageCreateInfo::default()
+                .stage(vk::ShaderStageFlags::VERTEX)
+                .module(self._modules[0].raw())
+                .name(c"main"),
+            vk::PipelineShaderStageCreateInfo::default()
+                .stage(vk::ShaderStageFlags::FRAGMENT)
+                .module(self._modules[1].raw())
+                .name(c"main")
+                .specialization_info(&spec),
+        ];
+        let stride = std::mem::size_of::<Vertex>() as u32;
+        let (bindings, attrs): (Vec<_>, Vec<_>) = if gouraud {
+            (
+                vec![
+                    vk::VertexInputBindingDescription {
+                        binding: 0,
+                        stride,
+                        input_rate: vk::VertexInputRate::VERTEX,
+                    },
+                    vk::VertexInputBindingDescription {
+                        binding: 1,
+                        stride: 16,
+                        input_rate: vk::VertexInputRate::VERTEX,
+                    },
+                ],
+                vec![
+                    vk::VertexInputAttributeDescription {
+                        location: 0,
+                        binding: 0,
+                        format: vk::Format::R32G32B32_SFLOAT,
+                        offset: 0,
+                    },
+                    vk::VertexInputAttributeDescription {
+                        location: 1,
+                        binding: 1,
+                        format: vk::Format::R32G32B32A32_SFLOAT,
+                        offset: 0,
+                    },
+                ],
+            )
+        } else {
+            (
+                vec![vk::VertexInputBindingDescription {
+                    binding: 0,
+                    stride,
+                    input_rate: vk::VertexInputRate::VERTEX,
+                }],
+                vec![
+                    vk::VertexInputAttributeDescription {
+                        location: 0,
+                        binding: 0,
+                        format: vk::Format::R32G32B32_SFLOAT,
+                        offset: 0,
+                    },
+                    vk::VertexInputAttributeDescription {
+                        location: 1,
+                        binding: 0,
+                        format: vk::Format::R32G32B32_SFLOAT,
+                        offset: 12,
+                    },
+                    vk::VertexInputAttributeDescription {
+                        location: 2,
+                        binding: 0,
+                        format: vk::Format::R32_UINT,
+                        offset: 24,
+                    },
+                ],
+            )
+        };
+        let vertex_input = vk::PipelineVertexInputStateCreateInfo::default()
+            .vertex_binding_descriptions(&bindings)
+            .vertex_attribute_descriptions(&attrs);
+        let assembly = vk::PipelineInputAssemblyStateCreateInfo::default()
+            .topology(vk::PrimitiveTopology::TRIANGLE_LIST);
+        let viewport = vk::PipelineViewportStateCreateInfo::default().viewport_count(1).scissor_count(1);
+        // No culling: open meshes (planes, Blender exports) show their back faces, which the G-buffer
+        // pass lights from their own side. With the y-flipped projection and Vulkan's y-down framebuffer,
+        // counter-clockwise glTF triangles stay counter-clockwise.
+        let raster = vk::PipelineRasterizationStateCreateInfo::default()
+            .polygon_mode(vk::PolygonMode::FILL)
+            .cull_mode(vk::CullModeFlags::NONE)
+            .front_face(vk::FrontFace::COUNTER_CLOCKWISE)
+            .line_width(1.0);
+        let multisample = vk::PipelineMultisampleStateCreateInfo::default()
+            .rasterization_samples(vk::SampleCountFlags::TYPE_1);
+        let depth = vk::PipelineDepthStencilStateCreateInfo::default()
+            .depth_test_enable(true)
+            .depth_write_enable(true)
+            .depth_compare_op(vk::CompareOp::LESS);
+        let blend_attachments: Vec<_> = (0..colors)
+            .map(|_| {
+                vk::PipelineColorBlendAttachmentState::default()
+                    .color_write_mask(vk::ColorComponentFlags::RGBA)
+            })
+            .collect();
+        let blend = vk::PipelineColorBlendStateCreateInfo::default().attachments(&blend_attachments);
+        let dynamic_states = [vk::DynamicState::VIEWPORT, vk::DynamicState::SCISSOR];
+        let dynamic = vk::PipelineDynamicStateCreateInfo::default().dynamic_states(&dynamic_states);
+        let info = [vk::GraphicsPipelineCreateInfo::default()
+            .stages(&stages)
+            .vertex_input_state(&vertex_input)
+            .input_assembly_state(&assembly)
+            .viewport_state(&viewport)
+            .rasterization_state(&raster)
+            .multisample_state(&multisample)
+            .depth_stencil_state(&depth)
+            .color_blend_state(&blend)
+            .dynamic_state(&dynamic)
+            .layout(self.layout)
+            .render_pass(self.render_pass)
+            .subpass(0)];
+        // SAFETY: every referenced object belongs to this device and outlives the call.
+        let p =
+            unsafe { self.device.raw().create_graphics_pipelines(vk::PipelineCache::null(), &info, None) }
+                .map_err(|(_, r)| Error::vk("creating the G-buffer pipeline", r))?[0];
+        self.device.set_name(
+            p,
+            if gouraud {
+                "vkphong gouraud"
+            } else if flat {
+                "vkphong gbuffer flat"
+            } else {
+                "vkphong gbuffer"
+            },
+        );
+        Ok(p)
+    }
+}
+
+/// Mesh buffers on the device, plus the vertex G-buffer of Gouraud shading.
+struct MeshBuffers {
+    vertex: Buffer,
+    index: Buffer,
+    count: u32,
+    vertices: u32,
+    gouraud: Option<GouraudBuffers>,
+}
+
+struct GouraudBuffers {
+    pos_view: TexelView,
+    nrm_view: TexelView,
+    _pos: Buffer,
+    _nrm: Buffer,
+    colors: Buffer,
+    extent: [u32; 2],
+}
+
+/// The renderer: raster pipelines, the lighting passes it embeds, render targets.
+pub struct Renderer {
+    targets: Option<Targets>,
+    mesh: Option<MeshBuffers>,
+    image_pass: Option<(LightingPassDesc, LightingPass)>,
+    vertex_pass: Option<(LightingPassDesc, LightingPass)>,
+    gbuffer_raster: Raster,
+    gouraud_raster: Raster,
+    timestamps: Option<Timestamps>,
+    commands: Commands,
+    device: Arc<Device>,
+}
+
+const GOURAUD_ROW: u32 = 1024;
+
+impl Renderer {
+    /// Creates the renderer on a vkphong-created device (it submits to its queue).
+    pub fn new(device: &Arc<Device>) -> Result<Self> {
+        if !device.owns_queue() {
+            return Err(Error::Usage("the renderer needs a device created by vkphong".into()));
+        }
+        Ok(Renderer {
+            targets: None,
+            mesh: None,
+            image_pass: None,
+            vertex_pass: None,
+            gbuffer_raster: Raster::new(device, false)?,
+            gouraud_raster: Raster::new(device, true)?,
+            timestamps: Timestamps::new(device, 4)?,
+            commands: Commands::new(device, "vkphong render")?,
+            device: device.clone(),
+        })
+    }
+
+    /// The device.
+    pub fn device(&self) -> &Arc<Device> {
+        &self.device
+    }
+
+    fn ensure_targets(&mut self, extent: vk::Extent2D, keep_gbuffer: bool) -> Result<()> {
+        if let Some(t) = &self.targets {
+            if t.extent == extent && (t.gbuffer_readback.is_some() || !keep_gbuffer) {
+                return Ok(());
+            }
+        }
+        self.targets = None;
+        let d = &self.device;
+        let color = vk::ImageAspectFlags::COLOR;
+        let att = vk::ImageUsageFlags::COLOR_ATTACHMENT
+            | vk::ImageUsageFlags::SAMPLED
+            | vk::ImageUsageFlags::TRANSFER_SRC;
+        let position = Image::new(d, "vkphong gbuffer position", POS_FORMAT, extent, att, color)?;
+        let normal = Image::new(d, "vkphong gbuffer normal", NRM_FORMAT, extent, att, color)?;
+        let material = Image::new(d, "vkphong gbuffer material", MAT_FORMAT, extent, att, color)?;
+        let depth = Image::new(
+            d,
+            "vkphong depth",
+            DEPTH_FORMAT,
+            extent,
+            vk::ImageUsageFlags::DEPTH_STENCIL_ATTACHMENT,
+            vk::ImageAspectFlags::DEPTH,
+        )?;
+        let output = Image::new(
+            d,
+            "vkphong lit image",
+            OUT_FORMAT,
+            extent,
+            vk::ImageUsageFlags::STORAGE
+                | vk::ImageUsageFlags::TRANSFER_SRC
+                | vk::ImageUsageFlags::COLOR_ATTACHMENT,
+            color,
+        )?;
+        let pixels = extent.width as u64 * extent.height as u64;
+        let readback = Buffer::new(
+            d,
+            "vkphong lit readback",
+            pixels * 16,
+            vk::BufferUsageFlags::TRANSFER_DST,
+            Location::Readback,
+        )?;
+        let gbuffer_readback = if keep_gbuffer {
+            Some(Buffer::new(
+                d,
+                "vkphong gbuffer readback",
+                pixels * 36,
+                vk::BufferUsageFlags::TRANSFER_DST,
+                Location::Readback,
+            )?)
+        } else {
+            None
+        };
+        let fb = |pass: vk::RenderPass, views: &[vk::ImageView], name: &str| -> Result<vk::Framebuffer> {
+            let info = vk::FramebufferCreateInfo::default()
+                .render_pass(pass)
+                .attachments(views)
+                .width(extent.width)
+                .height(extent.height)
+                .layers(1);
+            // SAFETY: the views match the render pass's attachments.
+            let f = unsafe { d.raw().create_framebuffer(&info, None) }.vk_context("vkCreateFramebuffer")?;
+            d.set_name(f, name);
+            Ok(f)
+        };
+        let gbuffer_fb = fb(
+            self.gbuffer_raster.render_pass,
+            &[position.view(), normal.view(), material.view(), depth.view()],
+            "vkphong gbuffer framebuffer",
+        )?;
+        let gouraud_fb = match fb(
+            self.gouraud_raster.render_pass,
+            &[output.view(), depth.view()],
+            "vkphong gouraud framebuffer",
+        ) {
+            Ok(f) => f,
+            Err(e) => {
+                // SAFETY: unused framebuffer.
+                unsafe { d.raw().destroy_framebuffer(gbuffer_fb, None) };
+                return Err(e);
+            }
+        };
+        self.targets = Some(Targets {
+            gbuffer_fb,
+            gouraud_fb,
+            position,
+            normal,
+            material,
+            _depth: depth,
+            output,
+            readback,
+            gbuffer_readback,
+            extent,
+            device: d.clone(),
+        });
+        Ok(())
+    }
+
+    fn upload_mesh(&mut self, mesh: &Mesh, gouraud: bool) -> Result<()> {
+        let d = &self.device;
+        let vbytes: &[u8] = bytemuck::cast_slice(&mesh.vertices);
+        let ibytes: &[u8] = bytemuck::cast_slice(&mesh.indices);
+        let mut vertex = Buffer::new(
+            d,
+            "vkphong vertices",
+            vbytes.len() as u64,
+            vk::BufferUsageFlags::VERTEX_BUFFER,
+            Location::Upload,
+        )?;
+        vertex.write(0, vbytes)?;
+        let mut index = Buffer::new(
+            d,
+            "vkphong indices",
+            ibytes.len() as u64,
+            vk::BufferUsageFlags::INDEX_BUFFER,
+            Location::Upload,
+        )?;
+        index.write(0, ibytes)?;
+        let n = mesh.vertices.len() as u32;
+        let gouraud = if gouraud {
+            // The vertex G-buffer: rows of GOURAUD_ROW vertices, padded with background texels.
+            let w = GOURAUD_ROW.min(n.max(1));
+            let h = n.max(1).div_ceil(w);
+            let mut g = GBuffer::new(w, h)?;
+            for (i, v) in mesh.vertices.iter().enumerate() {
+                g.position[i] = v.position;
+                g.normal[i] = v.normal;
+                g.material[i] = v.material;
+            }
+            let (pb, nb) = crate::shade::layout::encode_gbuffer(&g, 0..h, BufferEncoding::F32, None);
+            let texel = vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER;
+            let mut pos =
+                Buffer::new(d, "vkphong vertex gbuffer positions", pb.len() as u64, texel, Location::Upload)?;
+            pos.write(0, &pb)?;
+            let mut nrm =
+                Buffer::new(d, "vkphong vertex gbuffer normals", nb.len() as u64, texel, Location::Upload)?;
+            nrm.write(0, &nb)?;
+            let f = vk::Format::R32G32B32A32_SFLOAT;
+            let pos_view = TexelView::new(d, "vkphong vertex positions", pos.raw(), f, 0, pb.len() as u64)?;
+            let nrm_view = TexelView::new(d, "vkphong vertex normals", nrm.raw(), f, 0, nb.len() as u64)?;
+            let colors = Buffer::new(
+                d,
+                "vkphong vertex colours",
+                w as u64 * h as u64 * 16,
+                vk::BufferUsageFlags::STORAGE_BUFFER | vk::BufferUsageFlags::VERTEX_BUFFER,
+                Location::Device,
+            )?;
+            Some(GouraudBuffers { pos_view, nrm_view, _pos: pos, _nrm: nrm, colors, extent: [w, h] })
+        } else {
+            None
+        };
+        self.mesh =
+            Some(MeshBuffers { vertex, index, count: mesh.indices.len() as u32, vertices: n, gouraud });
+        Ok(())
+    }
+
+    fn pass<'a>(
+        slot: &'a mut Option<(LightingPassDesc, LightingPass)>,
+        device: &Arc<Device>,
+        desc: LightingPassDesc,
+    ) -> Result<&'a mut LightingPass> {
+        if slot.as_ref().is_none_or(|(d, _)| *d != desc) {
+            *slot = Some((desc, LightingPass::new(device, desc)?));
+        }
+        slot.as_mut().map(|(_, p)| p).ok_or_else(|| Error::Usage("lighting pass".into()))
+    }
+
+    /// The scene as it is shaded under `view`: eye and camera set.
+    pub fn scene_for_view(rs: &RenderScene) -> Scene {
+        let mut s = rs.scene.clone();
+        s.eye = rs.view.eye();
+        s.view_to_world = Some(rs.view.view_to_world);
+        s
+    }
+
+    /// Renders `rs`. The first call with a new size or shading mode also creates render targets and
+    /// compiles pipelines (`timings.setup_ms`).
+    pub fn render(&mut self, rs: &RenderScene, opts: &RenderOptions) -> Result<Rendered> {
+        let t_setup = Instant::now();
+        let s = opts.samples.clamp(1, 8);
+        let (w, h) = (opts.width.max(1), opts.height.max(1));
+        let extent = vk::Extent2D { width: w * s, height: h * s };
+        crate::gbuffer::check_size(extent.width, extent.height, "render size")?;
+        let max_dim = self.device.info().limits.max_image_dimension;
+        if extent.width > max_dim || extent.height > max_dim {
+            return Err(Error::Limit {
+                what: "the render size (width or height x samples)".into(),
+                value: extent.width.max(extent.height) as u64,
+                limit: max_dim as u64,
+                hint: " (maxImageDimension2D)".into(),
+            });
+        }
+        if rs.mesh.indices.is_empty() {
+            return Err(Error::input("<scene>", "mesh", "the scene has no triangles"));
+        }
+        let scene = Self::scene_for_view(rs);
+        scene.validate("<scene>")?;
+        let gouraud = opts.shading == ShadingMode::Gouraud;
+        self.ensure_targets(extent, opts.keep_gbuffer)?;
+        let aspect = w as f64 / h as f64;
+        let view_proj = rs.view.view_proj(aspect);
+        let desc = LightingPassDesc {
+            precision: opts.precision,
+            accuracy: opts.accuracy,
+            input: if gouraud { InputKind::Buffers(BufferEncoding::F32) } else { InputKind::Images },
+            output: if gouraud { OutputKind::Buffer } else { OutputKind::Image },
+            frames_in_flight: 1,
+            specialize: true,
+            cull: None,
+        };
+        let device = self.device.clone();
+        let pass = if gouraud {
+            Self::pass(&mut self.vertex_pass, &device, desc)?
+        } else {
+            Self::pass(&mut self.image_pass, &device, desc)?
+        };
+        pass.prepare(&scene)?;
+        let setup_ms = t_setup.elapsed().as_secs_f64() * 1e3;
+
+        let t_total = Instant::now();
+        let t_up = Instant::now();
+        self.upload_mesh(&rs.mesh, gouraud)?;
+        let upload_ms = t_up.elapsed().as_secs_f64() * 1e3;
+
+        let (Some(targets), Some(mesh)) = (self.targets.as_ref(), self.mesh.as_ref()) else {
+            return Err(Error::Usage("render targets missing".into()));
+        };
+        let cmd = self.commands.begin()?;
+        let raw = device.raw();
+        if let Some(ts) = &self.timestamps {
+            ts.reset(cmd);
+            ts.write(cmd, 0);
+        }
+        let push = RasterPush::new(view_proj, scene.eye);
+        let pass = if gouraud { self.vertex_pass.as_mut() } else { self.image_pass.as_mut() }
+            .map(|(_, p)| p)
+            .ok_or_else(|| Error::Usage("lighting pass missing".into()))?;
+        if gouraud {
+            let Some(gb) = mesh.gouraud.as_ref() else {
+                return Err(Error::Usage("vertex G-buffer missing".into()));
+            };
+            // 1. Light every vertex.
+            let range = BufferRange { buffer: gb.colors.raw(), offset: 0, range: gb.colors.size() };
+            let inputs =
+                FrameInputs::buffers(0, &scene, gb.extent, gb.pos_view.raw(), Some(gb.nrm_view.raw()), range);
+            pass.record(cmd, &inputs)?;
+            let b = [vk::MemoryBarrier::default()
+                .src_access_mask(vk::AccessFlags::SHADER_WRITE)
+                .dst_access_mask(vk::AccessFlags::VERTEX_ATTRIBUTE_READ)];
+            // SAFETY: `cmd` is recording.
+            unsafe {
+                raw.cmd_pipeline_barrier(
+                    cmd,
+                    vk::PipelineStageFlags::COMPUTE_SHADER,
+                    vk::PipelineStageFlags::VERTEX_INPUT,
+                    vk::DependencyFlags::empty(),
+                    &b,
+                    &[],
+                    &[],
+                )
+            };
+            // 2. Rasterise the colours straight into the output image.
+            let clears = [
+                vk::ClearValue { color: vk::ClearColorValue { float32: [0.0; 4] } },
+                vk::ClearValue { depth_stencil: vk::ClearDepthStencilValue { depth: 1.0, stencil: 0 } },
+            ];
+            draw(
+                raw,
+                cmd,
+                &self.gouraud_raster,
+                0,
+                targets.gouraud_fb,
+                extent,
+                &clears,
+                &push,
+                mesh,
+                Some(gb.colors.raw()),
+            );
+            if let Some(ts) = &self.timestamps {
+                ts.write(cmd, 1);
+                ts.write(cmd, 2);
+            }
+        } else {
+            let clears = [
+                vk::ClearValue { color: vk::ClearColorValue { float32: [0.0; 4] } },
+                vk::ClearValue { color: vk::ClearColorValue { float32: [0.0; 4] } },
+                vk::ClearValue { color: vk::ClearColorValue { uint32: [0; 4] } },
+                vk::ClearValue { depth_stencil: vk::ClearDepthStencilValue { depth: 1.0, stencil: 0 } },
+            ];
+            let pipeline = usize::from(opts.shading == ShadingMode::Flat);
+            draw(
+                raw,
+                cmd,
+                &self.gbuffer_raster,
+                pipeline,
+                targets.gbuffer_fb,
+                extent,
+                &clears,
+                &push,
+                mesh,
+                None,
+            );
+            if let Some(ts) = &self.timestamps {
+                ts.write(cmd, 1);
+            }
+            // The output image: UNDEFINED -> GENERAL for the lighting kernel's stores.
+            image_barrier(
+                raw,
+                cmd,
+                targets.output.raw(),
+                vk::ImageLayout::UNDEFINED,
+                vk::ImageLayout::GENERAL,
+                (vk::PipelineStageFlags::TOP_OF_PIPE, vk::AccessFlags::empty()),
+                (
+                    vk::PipelineStageFlags::COMPUTE_SHADER,
+                    vk::AccessFlags::SHADER_WRITE | vk::AccessFlags::SHADER_READ,
+                ),
+                vk::ImageAspectFlags::COLOR,
+            );
+            // The render pass's outgoing dependency already makes the G-buffer visible to compute.
+            let inputs = FrameInputs {
+                frame: 0,
+                scene: &scene,
+                gbuffer: GBufferInput::Images {
+                    position: targets.position.view(),
+                    normal: targets.normal.view(),
+                    material: targets.material.view(),
+                },
+                output: OutputTarget::Image(targets.output.view()),
+                extent: [extent.width, extent.height],
+                origin: [0, 0],
+                base_index: 0,
+                row_stride: extent.width,
+                full_extent: [extent.width, extent.height],
+                inv_view_proj: None,
+                wait: None,
+            };
+            pass.record(cmd, &inputs)?;
+            if let Some(ts) = &self.timestamps {
+                ts.write(cmd, 2);
+            }
+            image_barrier(
+                raw,
+                cmd,
+                targets.output.raw(),
+                vk::ImageLayout::GENERAL,
+                vk::ImageLayout::TRANSFER_SRC_OPTIMAL,
+                (vk::PipelineStageFlags::COMPUTE_SHADER, vk::AccessFlags::SHADER_WRITE),
+                (vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_READ),
+                vk::ImageAspectFlags::COLOR,
+            );
+        }
+        copy_image(raw, cmd, targets.output.raw(), extent, targets.readback.raw(), 0);
+        if let Some(gr) = &targets.gbuffer_readback {
+            if !gouraud {
+                let read = vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL;
+                let src = vk::ImageLayout::TRANSFER_SRC_OPTIMAL;
+                let px = extent.width as u64 * extent.height as u64;
+                for (img, offset) in
+                    [(&targets.position, 0), (&targets.normal, px * 16), (&targets.material, px * 32)]
+                {
+                    image_barrier(
+                        raw,
+                        cmd,
+                        img.raw(),
+                        read,
+                        src,
+                        (vk::PipelineStageFlags::COMPUTE_SHADER, vk::AccessFlags::SHADER_READ),
+                        (vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_READ),
+                        vk::ImageAspectFlags::COLOR,
+                    );
+                    copy_image(raw, cmd, img.raw(), extent, gr.raw(), offset);
+                }
+            }
+        }
+        let host = [vk::MemoryBarrier::default()
+            .src_access_mask(vk::AccessFlags::TRANSFER_WRITE)
+            .dst_access_mask(vk::AccessFlags::HOST_READ)];
+        // SAFETY: `cmd` is recording.
+        unsafe {
+            raw.cmd_pipeline_barrier(
+                cmd,
+                vk::PipelineStageFlags::TRANSFER,
+                vk::PipelineStageFlags::HOST,
+                vk::DependencyFlags::empty(),
+                &host,
+                &[],
+                &[],
+            )
+        };
+        if let Some(ts) = &self.timestamps {
+            ts.write(cmd, 3);
+        }
+        self.commands.submit_and_wait("the render")?;
+        let (mut gbuffer_ms, mut shading_ms) = (0.0, 0.0);
+        if let Some(ts) = &self.timestamps {
+            let t = ts.read_ns(4)?;
+            gbuffer_ms = (t[1] - t[0]) * 1e-6;
+            shading_ms = (t[2] - t[1]) * 1e-6;
+        }
+
+        let t_rb = Instant::now();
+        let (Some(targets), Some(mesh)) = (self.targets.as_ref(), self.mesh.as_ref()) else {
+            return Err(Error::Usage("render targets missing".into()));
+        };
+        let bytes = targets.readback.mapped().ok_or_else(|| Error::Usage("readback not mapped".into()))?;
+        let full: &[[f32; 4]] =
+            bytemuck::cast_slice(&bytes[..(extent.width as usize * extent.height as usize * 16)]);
+        let pixels = box_filter(full, extent.width, extent.height, s);
+        let gbuffer = match (&targets.gbuffer_readback, gouraud) {
+            (Some(gr), false) => Some(read_gbuffer(gr, extent)?),
+            _ => None,
+        };
+        let readback_ms = t_rb.elapsed().as_secs_f64() * 1e3;
+        let _ = mesh.vertices;
+        Ok(Rendered {
+            width: w,
+            height: h,
+            pixels,
+            gbuffer,
+            view_proj,
+            scene,
+            timings: RenderTimings {
+                upload_ms,
+                gbuffer_ms,
+                shading_ms,
+                readback_ms,
+                total_ms: t_total.elapsed().as_secs_f64() * 1e3,
+                setup_ms,
+            },
+            triangles: rs.mesh.triangle_count(),
+        })
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn draw(
+    raw: &ash::Device,
+    cmd: vk::CommandBuffer,
+    raster: &Raster,
+    pipeline: usize,
+    framebuffer: vk::Framebuffer,
+    extent: vk::Extent2D,
+    clears: &[vk::ClearValue],
+    push: &RasterPush,
+    mesh: &MeshBuffers,
+    colors: Option<vk::Buffer>,
+) {
+    let begin = vk::RenderPassBeginInfo::default()
+        .render_pass(raster.render_pass)
+        .framebuffer(framebuffer)
+        .render_area(vk::Rect2D { offset: vk::Offset2D { x: 0, y: 0 }, extent })
+        .clear_values(clears);
+    // SAFETY: `cmd` is recording outside a render pass; the framebuffer matches the pass.
+    unsafe { raw.cmd_begin_render_pass(cmd, &begin, vk::SubpassContents::INLINE) };
+    // SAFETY: a graphics pipeline of this render pass.
+    unsafe { raw.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::GRAPHICS, raster.pipelines[pipeline]) };
+    let viewport = [vk::Viewport {
+        x: 0.0,
+        y: 0.0,
+        width: extent.width as f32,
+        height: extent.height as f32,
+        min_depth: 0.0,
+        max_depth: 1.0,
+    }];
+    // SAFETY: dynamic viewport and scissor state of the pipeline.
+    unsafe { raw.cmd_set_viewport(cmd, 0, &viewport) };
+    // SAFETY: as above.
+    unsafe { raw.cmd_set_scissor(cmd, 0, &[vk::Rect2D { offset: vk::Offset2D { x: 0, y: 0 }, extent }]) };
+    // SAFETY: 80 bytes within the layout's vertex + fragment push range.
+    unsafe {
+        raw.cmd_push_constants(
+            cmd,
+            raster.layout,
+            vk::ShaderStageFlags::VERTEX | vk::ShaderStageFlags::FRAGMENT,
+            0,
+            bytemuck::bytes_of(push),
+        )
+    };
+    // SAFETY: the vertex buffer holds `vertices` vertices and the indices stay below that.
+    unsafe { raw.cmd_bind_vertex_buffers(cmd, 0, &[mesh.vertex.raw()], &[0]) };
+    if let Some(c) = colors {
+        // SAFETY: the colour buffer holds one vec4 per vertex.
+        unsafe { raw.cmd_bind_vertex_buffers(cmd, 1, &[c], &[0]) };
+    }
+    // SAFETY: the index buffer holds `count` u32 indices.
+    unsafe { raw.cmd_bind_index_buffer(cmd, mesh.index.raw(), 0, vk::IndexType::UINT32) };
+    // SAFETY: as above.
+    unsafe { raw.cmd_draw_indexed(cmd, mesh.count, 1, 0, 0, 0) };
+    // SAFETY: inside the render pass begun above.
+    unsafe { raw.cmd_end_render_pass(cmd) };
+}
+
+/// Push constants of the raster shaders: view-projection and eye.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct RasterPush {
+    view_proj: [f32; 16],
+    eye: [f32; 4],
+}
+const _: () = assert!(std::mem::size_of::<RasterPush>() == 80);
+
+impl RasterPush {
+    fn new(view_proj: DMat4, eye: DVec3) -> Self {
+        RasterPush {
+            view_proj: view_proj.as_mat4().to_cols_array(),
+            eye: [eye.x as f32, eye.y as f32, eye.z as f32, 1.0],
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn image_barrier(
+    raw: &ash::Device,
+    cmd: vk::CommandBuffer,
+    image: vk::Image,
+    old: vk::ImageLayout,
+    new: vk::ImageLayout,
+    src: (vk::PipelineStageFlags, vk::AccessFlags),
+    dst: (vk::PipelineStageFlags, vk::AccessFlags),
+    aspect: vk::ImageAspectFlags,
+) {
+    let b = [vk::ImageMemoryBarrier::default()
+        .src_access_mask(src.1)
+        .dst_access_mask(dst.1)
+        .old_layout(old)
+        .new_layout(new)
+        .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+        .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+        .image(image)
+        .subresource_range(vk::ImageSubresourceRange {
+            aspect_mask: aspect,
+            base_mip_level: 0,
+            level_count: 1,
+            base_array_layer: 0,
+            layer_count: 1,
+        })];
+    // SAFETY: `cmd` is recording; the image belongs to this device.
+    unsafe { raw.cmd_pipeline_barrier(cmd, src.0, dst.0, vk::DependencyFlags::empty(), &[], &[], &b) };
+}
+
+fn copy_image(
+    raw: &ash::Device,
+    cmd: vk::CommandBuffer,
+    image: vk::Image,
+    extent: vk::Extent2D,
+    buffer: vk::Buffer,
+    offset: u64,
+) {
+    let region = [vk::BufferImageCopy {
+        buffer_offset: offset,
+        buffer_row_length: 0,
+        buffer_image_height: 0,
+        image_subresource: vk::ImageSubresourceLayers {
+            aspect_mask: vk::ImageAspectFlags::COLOR,
+            mip_level: 0,
+            base_array_layer: 0,
+            layer_count: 1,
+        },
+        image_offset: vk::Offset3D { x: 0, y: 0, z: 0 },
+        image_extent: vk::Extent3D { width: extent.width, height: extent.height, depth: 1 },
+    }];
+    // SAFETY: the image is in TRANSFER_SRC_OPTIMAL; the buffer holds the copy at `offset`.
+    unsafe {
+        raw.cmd_copy_image_to_buffer(cmd, image, vk::ImageLayout::TRANSFER_SRC_OPTIMAL, buffer, &region)
+    };
+}
+
+fn read_gbuffer(buf: &Buffer, extent: vk::Extent2D) -> Result<GBuffer> {
+    let bytes = buf.mapped().ok_or_else(|| Error::Usage("G-buffer readback not mapped".into()))?;
+    let n = extent.width as usize * extent.height as usize;
+    let pos: &[[f32; 4]] = bytemuck::cast_slice(&bytes[..n * 16]);
+    let nrm: &[[f32; 4]] = bytemuck::cast_slice(&bytes[n * 16..n * 32]);
+    let mat: &[u32] = bytemuck::cast_slice(&bytes[n * 32..n * 36]);
+    Ok(GBuffer {
+        width: extent.width,
+        height: extent.height,
+        position: pos.iter().map(|p| [p[0], p[1], p[2]]).collect(),
+        normal: nrm.iter().map(|p| [p[0], p[1], p[2]]).collect(),
+        material: mat.to_vec(),
+    })
+}
+
+/// Averages `s` x `s` blocks of a `w` x `h` image (linear values and coverage).
+pub fn box_filter(px: &[[f32; 4]], w: u32, h: u32, s: u32) -> Vec<[f32; 4]> {
+    if s <= 1 {
+        return px.to_vec();
+    }
+    let (ow, oh) = (w / s, h / s);
+    let mut out = vec![[0.0f32; 4]; ow as usize * oh as usize];
+    let inv = 1.0 / (s * s) as f64;
+    for y in 0..oh {
+        for x in 0..ow {
+            let mut acc = [0.0f64; 4];
+            for dy in 0..s {
+                let row = ((y * s + dy) * w) as usize;
+                for dx in 0..s {
+                    let p = px[row + (x * s + dx) as usize];
+                    for c in 0..4 {
+                        acc[c] += p[c] as f64;
+                    }
+                }
+            }
+            out[(y * ow + x) as usize] = acc.map(|v| (v * inv) as f32);
+        }
+    }
+    out
+}
+
+/// The built-in default scene: a ground plane, three spheres and a cube with five materials under
+/// the default light rig plus a warm and a cool point light. Y up.
+pub fn default_scene() -> RenderScene {
+    use crate::model::{Attenuation, Material};
+    let mut mesh = crate::mesh::plane([0.0, 0.0, 0.0], 4.0, 0);
+    // The plane helper lies in z = 0 facing +Z; the default scene is Y up, so turn it.
+    for v in &mut mesh.vertices {
+        let [x, y, z] = v.position;
+        v.position = [x, z, -y];
+        let [nx, ny, nz] = v.normal;
+        v.normal = [nx, nz, -ny];
+    }
+    let mut sphere = |c: [f32; 3], r: f32, m: u32| {
+        let mut s = crate::mesh::uv_sphere(c, r, 96, 48, m);
+        // uv_sphere has its poles on Z; turn it Y up.
+        for v in &mut s.vertices {
+            let [x, y, z] = v.position;
+            let [_, cy, cz] = c;
+            v.position = [x, cy + (z - cz), cz - (y - cy)];
+            let [nx, ny, nz] = v.normal;
+            v.normal = [nx, nz, -ny];
+        }
+        mesh.append(s);
+    };
+    sphere([-1.6, 0.9, 0.0], 0.9, 1);
+    sphere([0.7, 0.6, 1.2], 0.6, 2);
+    sphere([1.5, 1.1, -1.3], 1.1, 3);
+    mesh.append(face_cube([-0.3, 0.45, -2.2], 0.45, 4));
+    let mat = |name: &str, kd: DVec3, ks: f64, shininess: f64| Material {
+        name: Some(name.into()),
+        ka: kd * 0.3,
+        kd,
+        ks: DVec3::splat(ks),
+        shininess,
+    };
+    let materials = vec![
+        mat("ground", DVec3::new(0.4, 0.4, 0.37), 0.1, 8.0),
+        mat("red plastic", DVec3::new(0.8, 0.12, 0.1), 0.5, 48.0),
+        mat("green", DVec3::new(0.15, 0.6, 0.2), 0.3, 16.0),
+        mat("blue shiny", DVec3::new(0.1, 0.25, 0.8), 0.8, 128.0),
+        mat("gold", DVec3::new(0.7, 0.5, 0.1), 0.6, 64.0),
+    ];
+    let mut lights = default_rig();
+    lights.push(Light::Point(PointLight {
+        position: DVec3::new(-3.0, 3.0, 2.5),
+        diffuse: DVec3::new(0.9, 0.6, 0.35),
+        specular: DVec3::new(1.0, 0.8, 0.6),
+        attenuation: Attenuation { a: 0.02, b: 0.05, c: 1.0 },
+        space: Space::World,
+    }));
+    lights.push(Light::Point(PointLight {
+        position: DVec3::new(3.5, 2.0, 2.5),
+        diffuse: DVec3::new(0.3, 0.45, 0.9),
+        specular: DVec3::new(0.6, 0.7, 1.0),
+        attenuation: Attenuation { a: 0.02, b: 0.05, c: 1.0 },
+        space: Space::World,
+    }));
+    let view_to_world =
+        DMat4::look_at_rh(DVec3::new(5.2, 4.2, 6.4), DVec3::new(0.0, 0.6, -0.3), DVec3::Y).inverse();
+    RenderScene {
+        mesh,
+        scene: Scene {
+            eye: view_to_world.w_axis.truncate(),
+            ambient: DVec3::ZERO,
+            specular: crate::model::SpecularModel::Phong,
+            materials,
+            lights,
+            view_to_world: Some(view_to_world),
+        },
+        view: View { view_to_world, yfov: Some(40f64.to_radians()), ymag: 1.0, znear: 0.5, zfar: 40.0 },
+    }
+}
+
+/// A cube with one set of four vertices per face (crisp faces under any shading mode).
+pub fn face_cube(center: [f32; 3], half: f32, material: u32) -> Mesh {
+    let mut mesh = Mesh::default();
+    let c = glam::Vec3::from_array(center);
+    for axis in 0..3 {
+        for sign in [-1.0f32, 1.0] {
+            let mut n = glam::Vec3::ZERO;
+            n[axis] = sign;
+            let u = glam::Vec3::from_array([0.0; 3]).with_axis((axis + 1) % 3, 1.0);
+            let v = n.cross(u);
+            let base = mesh.vertices.len() as u32;
+            for (a, b) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
+                let p = c + (n + u * a + v * b) * half;
+                mesh.vertices.push(Vertex { position: p.to_array(), normal: n.to_array(), material });
+            }
+            mesh.indices.extend([base, base + 1, base + 2, base, base + 2, base + 3]);
+        }
+    }
+    mesh
+}
+
+trait WithAxis {
+    fn with_axis(self, axis: usize, v: f32) -> Self;
+}
+
+impl WithAxis for glam::Vec3 {
+    fn with_axis(mut self, axis: usize, v: f32) -> Self {
+        self[axis] = v;
+        self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_filter_averages_blocks() {
+        let px = vec![[1.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 0.0, 1.0], [0.0, 1.0, 0.0, 1.0]];
+        let out = box_filter(&px, 2, 2, 2);
+        assert_eq!(out, vec![[0.5, 0.5, 0.0, 0.75]]);
+    }
+
+    #[test]
+    fn face_cube_faces_point_outwards() {
+        let m = face_cube([0.0; 3], 1.0, 0);
+        assert_eq!(m.triangle_count(), 12);
+        for t in m.indices.chunks(3) {
+            let [a, b, c] =
+                [t[0], t[1], t[2]].map(|i| glam::Vec3::from_array(m.vertices[i as usize].position));
+            let n = (b - a).cross(c - a);
+            let centroid = (a + b + c) / 3.0;
+            assert!(n.dot(centroid) > 0.0, "triangle {t:?} winds inwards");
+        }
+    }
+
+    #[test]
+    fn framing_sees_the_box() {
+        let v = View::framing(DVec3::splat(-1.0), DVec3::splat(1.0));
+        let vp = v.view_proj(16.0 / 9.0);
+        for corner in [DVec3::splat(-1.0), DVec3::splat(1.0), DVec3::new(1.0, -1.0, 1.0)] {
+            let c = vp * corner.extend(1.0);
+            let ndc = c.truncate() / c.w;
+            assert!(ndc.x.abs() <= 1.0 && ndc.y.abs() <= 1.0 && ndc.z >= 0.0 && ndc.z <= 1.0, "{ndc}");
+        }
+    }
+}
