@@ -45,11 +45,19 @@ fn main() {
         info.features.shader_float64,
     );
     let g = vkphong::synthetic::gbuffer(w, h);
-    let mut c = Criterion::default()
+    let c = Criterion::default()
         .sample_size(10)
         .warm_up_time(Duration::from_millis(500))
-        .measurement_time(Duration::from_secs(2))
-        .configure_from_args();
+        .measurement_time(Duration::from_secs(2));
+    // vkphong enables plotters' ab_glyph fonts, which criterion's report plots then need as well.
+    let mut c = match vkphong::plot::register_font() {
+        Ok(()) => c,
+        Err(e) => {
+            println!("criterion's plots are off: {e}");
+            c.without_plots()
+        }
+    }
+    .configure_from_args();
     for &n in lights {
         let scene = vkphong::synthetic::scene(n, 1, w as f64 / h as f64);
         let mut group = c.benchmark_group(format!("{w}x{h} {n} point lights"));

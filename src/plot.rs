@@ -220,8 +220,11 @@ fn place_labels(
         .collect()
 }
 
-/// Registers the first existing font of [`FONT_PATHS`] with plotters (once per process).
-fn ensure_font() -> Result<()> {
+/// Registers the first usable font of [`FONT_PATHS`] with plotters as `sans-serif` (once per
+/// process; later calls return the first call's result). [`write_plots`] calls it; a program that
+/// draws other plotters charts in the same process (criterion's reports do) needs it too, since with
+/// the ab_glyph feature plotters has no fonts of its own.
+pub fn register_font() -> Result<()> {
     static REGISTERED: OnceLock<std::result::Result<&'static str, String>> = OnceLock::new();
     let r = REGISTERED.get_or_init(|| {
         let mut problems = Vec::new();
@@ -396,7 +399,7 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, report: &Report) -> R
 
 /// Renders the plot of `report` as an SVG document.
 pub fn render_svg(report: &Report) -> Result<String> {
-    ensure_font()?;
+    register_font()?;
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
@@ -407,7 +410,7 @@ pub fn render_svg(report: &Report) -> Result<String> {
 
 /// Renders the plot of `report` as RGB8 pixels of [`SIZE`].
 pub fn render_rgb(report: &Report) -> Result<Vec<u8>> {
-    ensure_font()?;
+    register_font()?;
     let mut rgb = vec![0u8; SIZE.0 as usize * SIZE.1 as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, SIZE).into_drawing_area();

@@ -1,0 +1,2 @@
+//! Criterion bench of LightingPass::record (being written).
+fn main() {}

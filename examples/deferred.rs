@@ -1,0 +1,2 @@
+//! A minimal deferred renderer embedding vkphong (being written).
+fn main() {}
