@@ -33,6 +33,7 @@ layout(constant_id = 6) const bool SINGLE_MATERIAL = false;
 layout(constant_id = 7) const bool ACCUMULATE = false;   // add to the output instead of writing it
 layout(constant_id = 8) const bool AMBIENT = true;       // add ka * ia (first chunk only)
 layout(constant_id = 9) const int SPECULAR_MODE = 1;     // 0 fast pow, 1 accurate, 2 Schlick
+layout(constant_id = 10) const bool COMPENSATED = false; // Kahan-compensated light sums
 
 #define MAX_POINT 64
 #define MAX_DIR 16
@@ -117,11 +118,11 @@ void point_light(PointLight l, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
     point_geometry(l.position.xyz, l.attenuation, s.P, L, att);
-    add_light(s, L, att, rvec3(l.diffuse.xyz), rvec3(l.specular.xyz), acc);
+    add_light(s, L, att, l.diffuse.xyz, l.specular.xyz, acc);
 }
 
 void dir_light(DirLight l, Surface s, inout Sums acc) {
-    add_light(s, rvec3(l.direction.xyz), greal(1.0), rvec3(l.diffuse.xyz), rvec3(l.specular.xyz), acc);
+    add_light(s, rvec3(l.direction.xyz), greal(1.0), l.diffuse.xyz, l.specular.xyz, acc);
 }
 
 void spot_light(SpotLight l, Surface s, inout Sums acc) {
@@ -129,7 +130,7 @@ void spot_light(SpotLight l, Surface s, inout Sums acc) {
     greal att;
     point_geometry(l.light.position.xyz, l.light.attenuation, s.P, L, att);
     att *= spot_falloff(L, l.axis, l.cone);
-    add_light(s, L, att, rvec3(l.light.diffuse.xyz), rvec3(l.light.specular.xyz), acc);
+    add_light(s, L, att, l.light.diffuse.xyz, l.light.specular.xyz, acc);
 }
 
 #define UNROLL4(F, b) F(b) F((b) + 1) F((b) + 2) F((b) + 3)
@@ -165,6 +166,7 @@ void main() {
     s.N = rvec3(safe_normalize(gvec3(N32)));
     s.V = rvec3(normalize0(frame.eye.xyz - s.P));
     real n_dot_v = dot(s.N, s.V);
+    s.t_min = dot(s.V, s.V) > real(0.0) ? real(0.0) : real(1.0);
     s.Rv = real(2.0) * n_dot_v * s.N - s.V;
     Material mat;
 #if defined(PRECISION_F64)
@@ -179,12 +181,14 @@ void main() {
         mat.ks = texelFetch(material_table, b + 2);
     }
 #endif
-    s.alpha = real(mat.kd.w);
-    s.zero_pow = s.alpha == real(0.0) ? real(1.0) : real(0.0);
+    s.alpha = greal(mat.kd.w);
+    s.zero_pow = s.alpha == greal(0.0) ? greal(1.0) : greal(0.0);
 
     Sums acc;
     acc.diffuse = avec3(0.0);
     acc.specular = avec3(0.0);
+    acc.diffuse_c = avec3(0.0);
+    acc.specular_c = avec3(0.0);
 #if defined(CULL)
     // 1. The tile's world-space bounds: a workgroup reduction over its covered pixels.
     if (gl_LocalInvocationIndex == 0u) {

@@ -41,6 +41,8 @@ pub struct ShadeOptions {
     /// Run the culling kernel even when [`cull_coverage`] says it would keep so many lights that it is
     /// slower than the unculled kernel.
     pub cull_always: bool,
+    /// Kahan-compensated light sums (see [`LightingPassDesc::compensated`]).
+    pub compensated: bool,
 }
 
 impl Default for ShadeOptions {
@@ -54,6 +56,7 @@ impl Default for ShadeOptions {
             max_band_pixels: None,
             cull_epsilon: 0.0,
             cull_always: false,
+            compensated: false,
         }
     }
 }
@@ -237,6 +240,7 @@ impl Engine {
             frames_in_flight: 1,
             specialize: opts.specialize,
             cull: (opts.cull_epsilon > 0.0).then_some(crate::shade::Epsilon(opts.cull_epsilon)),
+            compensated: opts.compensated,
         }
     }
 

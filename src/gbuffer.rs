@@ -7,8 +7,10 @@
 use crate::error::{Error, Result};
 use crate::model::{Scene, COORD_LIMIT};
 
-/// Largest G-buffer accepted, in pixels (16384 x 16384). Larger inputs are refused up front.
-pub const MAX_PIXELS: u64 = 16384 * 16384;
+/// Largest host G-buffer accepted, in pixels (8192 x 8192): it keeps a G-buffer file, its host copy
+/// and the image within a few GiB. Larger inputs are refused up front; larger images on the GPU are
+/// shaded by the embedding API (`LightingPass`) in slices.
+pub const MAX_PIXELS: u64 = 8192 * 8192;
 /// Largest width or height accepted.
 pub const MAX_DIMENSION: u32 = 1 << 24;
 
@@ -139,7 +141,7 @@ pub fn check_size(width: u32, height: u32, file: &str) -> Result<()> {
             what: format!("{file}: the G-buffer size ({width}x{height}) in pixels"),
             value: pixels,
             limit: MAX_PIXELS,
-            hint: " (16384 x 16384); shade it in tiles".into(),
+            hint: " (8192 x 8192); shade it in tiles".into(),
         });
     }
     Ok(())
@@ -162,7 +164,8 @@ mod tests {
 
     #[test]
     fn size_limits() {
-        assert!(check_size(16384, 16384, "g").is_ok());
+        assert!(check_size(8192, 8192, "g").is_ok());
+        assert!(check_size(16384, 16384, "g").is_err());
         let e = check_size(100_000, 100_000, "g.exr").unwrap_err().to_string();
         assert!(e.contains("g.exr") && e.contains("limit"), "{e}");
         assert!(check_size(0, 5, "g").is_err());

@@ -59,7 +59,7 @@ pub fn points(report: &Report) -> (Vec<PlotPoint>, Vec<String>) {
     let mut skipped = Vec::new();
     for r in &report.rows {
         let e = r.error.max_rel;
-        if !(r.kernel_ms.is_finite() && r.kernel_ms > 0.0) || !e.is_finite() {
+        if !(r.kernel_ms.is_finite() && r.kernel_ms > 0.0 && e.is_finite()) {
             skipped.push(r.variant.clone());
             continue;
         }
@@ -97,7 +97,8 @@ fn log_range(lo: f64, hi: f64, pad: f64, min_ratio: f64) -> (f64, f64) {
 
 /// Tick marks of a log axis over `lo..hi`: labelled (bold) ticks and grid-only (light) ticks.
 /// Over 3 decades or more only powers of ten are labelled (every second one past 10 decades);
-/// over one decade or more 1, 2 and 5 times powers of ten; otherwise every integer multiple.
+/// over two decades or more 1, 2 and 5 times powers of ten (over 0.7 decades also 3); otherwise
+/// every integer multiple.
 pub fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
     if !(lo > 0.0 && hi > lo && hi.is_finite()) {
         return (Vec::new(), Vec::new());
@@ -115,8 +116,10 @@ pub fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
             }
             let labelled = if decades >= 3.0 {
                 m == 1 && (decades <= 10.0 || k.rem_euclid(2) == 0)
-            } else if decades >= 1.0 {
+            } else if decades >= 2.0 {
                 matches!(m, 1 | 2 | 5)
+            } else if decades >= 0.7 {
+                matches!(m, 1 | 2 | 3 | 5)
             } else {
                 true
             };
@@ -150,6 +153,21 @@ fn overlap(a: Rect, b: Rect) -> i64 {
     let w = (a.2.min(b.2) - a.0.max(b.0)).max(0) as i64;
     let h = (a.3.min(b.3) - a.1.max(b.1)).max(0) as i64;
     w * h
+}
+
+/// Small boxes every `step` pixels along the polyline `points`, so labels keep off the line.
+fn segment_boxes(points: &[(i32, i32)], step: i32) -> Vec<Rect> {
+    let mut out = Vec::new();
+    for w in points.windows(2) {
+        let ((x0, y0), (x1, y1)) = (w[0], w[1]);
+        let len = (((x1 - x0) as f64).hypot((y1 - y0) as f64) / step.max(1) as f64).ceil().max(1.0) as i32;
+        for k in 0..=len {
+            let x = x0 + (x1 - x0) * k / len;
+            let y = y0 + (y1 - y0) * k / len;
+            out.push((x - 2, y - 2, x + 3, y + 3));
+        }
+    }
+    out
 }
 
 /// Where a label goes: its top-left corner, and whether it is far enough from its point to need a
@@ -270,8 +288,12 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, report: &Report) -> R
     let notes = {
         let mut n = vec![format!(
             "Red: the Pareto front (no other variant is at least as fast and as accurate, and better in one), joined in time order. \
-             Time: median of {} interleaved runs; error: against the f64 CPU reference.",
-            report.repeat
+             Time: {}; error: against the f64 CPU reference.",
+            if report.repeat == 1 {
+                "one run".to_string()
+            } else {
+                format!("median of {} interleaved runs", report.repeat)
+            }
         )];
         if any_clamped {
             n.push(format!("Errors below {ERROR_FLOOR:.0e} (exactly 0) are plotted at {ERROR_FLOOR:.0e}."));
@@ -319,7 +341,7 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, report: &Report) -> R
 
     let line = pareto_line(&pts);
     chart
-        .draw_series(LineSeries::new(line, FRONT.stroke_width(2)))
+        .draw_series(LineSeries::new(line.clone(), FRONT.stroke_width(2)))
         .map_err(e)?
         .label("Pareto front")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], FRONT.stroke_width(2)));
@@ -376,6 +398,8 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, report: &Report) -> R
     }
     let mut obstacles: Vec<Rect> = anchors.iter().map(|&(x, y)| (x - 7, y - 7, x + 8, y + 8)).collect();
     obstacles.push((legend_xy.0, legend_xy.1, legend_xy.0 + lw, legend_xy.1 + lh));
+    let line_px: Vec<(i32, i32)> = line.iter().map(|p| chart.backend_coord(p)).collect();
+    obstacles.extend(segment_boxes(&line_px, 6));
     let mut order: Vec<usize> = (0..pts.len()).collect();
     order.sort_by(|&a, &b| pts[b].pareto.cmp(&pts[a].pareto).then(pts[a].time_ms.total_cmp(&pts[b].time_ms)));
     let placements = place_labels(&anchors, &sizes, &order, &obstacles, bounds);
@@ -461,16 +485,24 @@ mod tests {
         let order: Vec<usize> = (0..8).collect();
         let obstacles: Vec<Rect> = anchors.iter().map(|&(x, y)| (x - 7, y - 7, x + 8, y + 8)).collect();
         let p = place_labels(&anchors, &sizes, &order, &obstacles, (0, 0, 1000, 700));
-        for i in 0..8 {
-            let a = (p[i].x, p[i].y, p[i].x + 120, p[i].y + 16);
-            for j in 0..i {
-                let b = (p[j].x, p[j].y, p[j].x + 120, p[j].y + 16);
+        let boxes: Vec<Rect> = p.iter().map(|q| (q.x, q.y, q.x + 120, q.y + 16)).collect();
+        for (i, &a) in boxes.iter().enumerate() {
+            for (j, &b) in boxes[..i].iter().enumerate() {
                 assert_eq!(overlap(a, b), 0, "labels {i} and {j}: {a:?} {b:?}");
             }
             for o in &obstacles {
                 assert_eq!(overlap(a, *o), 0, "label {i} covers a point");
             }
         }
+    }
+
+    #[test]
+    fn line_boxes_follow_the_line() {
+        let b = segment_boxes(&[(0, 0), (60, 0), (60, 30)], 6);
+        assert!(b.len() >= 15);
+        assert!(b.iter().all(|r| r.0 >= -2 && r.2 <= 63 && r.1 >= -2 && r.3 <= 33));
+        assert!(b.iter().any(|r| overlap(*r, (29, -1, 31, 1)) > 0));
+        assert!(segment_boxes(&[(5, 5)], 6).is_empty());
     }
 
     #[test]

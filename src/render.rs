@@ -797,6 +797,7 @@ impl Renderer {
             frames_in_flight: 1,
             specialize: true,
             cull: None,
+            compensated: false,
         };
         let device = self.device.clone();
         let pass = if gouraud {

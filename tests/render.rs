@@ -47,7 +47,13 @@ fn sphere_mesh(segments: u32, rings: u32) -> Mesh {
 #[test]
 fn tessellated_sphere_matches_the_analytic_sphere() {
     let Some(mut r) = renderer("analytic_sphere") else { return };
-    let m = Material { name: None, ka: DVec3::splat(0.2), kd: DVec3::new(0.7, 0.5, 0.3), ks: DVec3::splat(0.3), shininess: 16.0 };
+    let m = Material {
+        name: None,
+        ka: DVec3::splat(0.2),
+        kd: DVec3::new(0.7, 0.5, 0.3),
+        ks: DVec3::splat(0.3),
+        shininess: 16.0,
+    };
     let light = directional(DVec3::new(-0.4, -0.6, -1.0), DVec3::ONE, DVec3::ONE);
     let rs = RenderScene {
         mesh: sphere_mesh(512, 256),
@@ -63,7 +69,10 @@ fn tessellated_sphere_matches_the_analytic_sphere() {
     let (mut compared, mut worst) = (0, 0.0f64);
     for y in 0..opts.height {
         for x in 0..opts.width {
-            let ndc = [(x as f64 + 0.5) / opts.width as f64 * 2.0 - 1.0, (y as f64 + 0.5) / opts.height as f64 * 2.0 - 1.0];
+            let ndc = [
+                (x as f64 + 0.5) / opts.width as f64 * 2.0 - 1.0,
+                (y as f64 + 0.5) / opts.height as f64 * 2.0 - 1.0,
+            ];
             let far = inv * DVec4::new(ndc[0], ndc[1], 1.0, 1.0);
             let dir = (far.truncate() / far.w - eye).normalize();
             let b = eye.dot(dir);
@@ -96,7 +105,8 @@ fn flat_shading_gives_each_cube_face_one_colour() {
     // Shared corners: the generated normals point along the diagonals, so Phong shading varies over a
     // face while flat shading must not.
     let mut cube = mesh::cube([0.0, 0.0, 0.0], 1.0, 0);
-    let n = mesh::vertex_normals(&cube.vertices.iter().map(|v| v.position).collect::<Vec<_>>(), &cube.indices);
+    let n =
+        mesh::vertex_normals(&cube.vertices.iter().map(|v| v.position).collect::<Vec<_>>(), &cube.indices);
     for (v, n) in cube.vertices.iter_mut().zip(n) {
         v.normal = n;
     }
@@ -108,7 +118,14 @@ fn flat_shading_gives_each_cube_face_one_colour() {
     };
     let mut spreads = Vec::new();
     for mode in [ShadingMode::Flat, ShadingMode::Phong] {
-        let opts = RenderOptions { width: 128, height: 128, samples: 1, shading: mode, keep_gbuffer: true, ..Default::default() };
+        let opts = RenderOptions {
+            width: 128,
+            height: 128,
+            samples: 1,
+            shading: mode,
+            keep_gbuffer: true,
+            ..Default::default()
+        };
         let out = r.render(&rs, &opts).expect("render");
         let g = out.gbuffer.expect("gbuffer");
         // Group covered pixels by which axis-aligned face they lie on (from the position).
@@ -117,7 +134,9 @@ fn flat_shading_gives_each_cube_face_one_colour() {
             if out.pixels[i][3] == 0.0 {
                 continue;
             }
-            let Some(axis) = (0..3).find(|&k| (p[k].abs() - 1.0).abs() < 1e-4 && (0..3).all(|j| j == k || p[j].abs() < 0.98)) else {
+            let Some(axis) = (0..3)
+                .find(|&k| (p[k].abs() - 1.0).abs() < 1e-4 && (0..3).all(|j| j == k || p[j].abs() < 0.98))
+            else {
                 continue; // edges
             };
             let e = faces.entry((axis, p[axis] > 0.0)).or_insert((f32::MAX, f32::MIN));
@@ -177,7 +196,8 @@ fn gouraud_misses_the_highlight_phong_catches() {
 fn image_input_lighting_matches_the_reference_on_its_own_gbuffer() {
     let Some(mut r) = renderer("image_path") else { return };
     let rs = vkphong::render::default_scene();
-    let opts = RenderOptions { width: 320, height: 180, samples: 1, keep_gbuffer: true, ..Default::default() };
+    let opts =
+        RenderOptions { width: 320, height: 180, samples: 1, keep_gbuffer: true, ..Default::default() };
     let out = r.render(&rs, &opts).expect("render");
     let g = out.gbuffer.expect("gbuffer");
     let reference = vkphong::reference::shade(&g, &out.scene);
@@ -221,7 +241,15 @@ fn dump_gbuffer_round_trips_through_validate() {
     assert!(o.status.success() && out.contains("PASS"), "{out}{}", String::from_utf8_lossy(&o.stderr));
     // And `shade` on the dump reproduces the render.
     let shaded = d.join("shaded.png");
-    let o = bin().args(["shade", "--gbuffer"]).arg(&g).arg("--scene").arg(&scene).arg("-o").arg(&shaded).output().expect("run");
+    let o = bin()
+        .args(["shade", "--gbuffer"])
+        .arg(&g)
+        .arg("--scene")
+        .arg(&scene)
+        .arg("-o")
+        .arg(&shaded)
+        .output()
+        .expect("run");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (_, _, a) = vkphong::io::png::read(&png).expect("render png");
     let (_, _, b) = vkphong::io::png::read(&shaded).expect("shade png");
@@ -278,7 +306,8 @@ fn bad_gltf_is_reported() {
 "meshes":[{"primitives":[{"attributes":{"POSITION":0},"mode":1}]}],"nodes":[{"mesh":0}],"scenes":[{"nodes":[0]}],"scene":0}"#,
     )
     .expect("lines");
-    for (f, needle) in [(&junk, "junk.glb"), (&lines, "not supported"), (&d.join("absent.glb"), "absent.glb")] {
+    for (f, needle) in [(&junk, "junk.glb"), (&lines, "not supported"), (&d.join("absent.glb"), "absent.glb")]
+    {
         let out = d.join("out.png");
         let o = bin().arg("render").arg(f).arg("-o").arg(&out).output().expect("run");
         let err = String::from_utf8_lossy(&o.stderr);

@@ -56,10 +56,14 @@ float pow_1m_f32(float t, float alpha, float zero_pow) {
 // ---------------------------------------------------------------------------------------------- f64
 #if defined(PRECISION_F64)
 
-// 2^y for y <= 0, relative error ~2 ulp of f64 for y >= -60 (Taylor series to degree 13 on [-0.5, 0.5];
-// the truncation error is 1.7e-16).
+// 2^y for y <= 0, relative error ~2 ulp of f64 for y >= -600 (Taylor series to degree 13 on
+// [-0.5, 0.5]; the truncation error is 1.7e-16).
+// exp2 results below 2^-600 are returned as 0 in f64 (with attenuation >= 2^-400 the product stays a
+// normal f64).
+#define EXP2_FLUSH_F64 -600.0LF
+
 double exp2_f64(double y) {
-    double yc = max(y, double(EXP2_FLUSH));
+    double yc = max(y, EXP2_FLUSH_F64);
     double n = floor(yc + 0.5LF);
     double f = (yc - n) * 0.6931471805599453094LF; // f * ln2 in [-0.3466, 0.3466]
     double p = 1.0LF / 6227020800.0LF;
@@ -77,7 +81,7 @@ double exp2_f64(double y) {
     p = fma(f, p, 1.0LF);
     p = fma(f, p, 1.0LF);
     double r = ldexp(p, int(n));
-    return y < double(EXP2_FLUSH) ? 0.0LF : r;
+    return y < EXP2_FLUSH_F64 ? 0.0LF : r;
 }
 
 // log2(1 - t) for t in [0, 1), as log2_1m_f32 but to f64 accuracy (atanh series to s^10 / 21).

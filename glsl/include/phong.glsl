@@ -11,19 +11,35 @@
 // Everything here is straight-line code (selects, no branches) -- see mathx.glsl for why.
 
 struct Surface {
-    gvec3 P;       // world position
-    rvec3 N;       // unit normal
-    rvec3 V;       // unit vector to the eye (0 if the eye is at P)
-    rvec3 Rv;      // V mirrored about N: R.V = L.Rv for R = reflect(-L, N)
-    real alpha;    // shininess
-    real zero_pow; // alpha == 0 ? 1 : 0, i.e. 0^alpha
+    gvec3 P;        // world position
+    rvec3 N;        // unit normal
+    rvec3 V;        // unit vector to the eye (0 if the eye is at P)
+    rvec3 Rv;       // V mirrored about N: R.V = L.Rv for R = reflect(-L, N)
+    greal alpha;    // shininess (f32 in the f16 variant: 1e6 is beyond f16)
+    greal zero_pow; // alpha == 0 ? 1 : 0, i.e. 0^alpha
+    real t_min;     // 1 when V = 0 (eye at P): then R.V = 0, though |L - Rv|^2 / 2 would say 1/2
 };
 
-// Per-pixel sums of the light terms before the material colours multiply them.
+// Per-pixel sums of the light terms before the material colours multiply them. With COMPENSATED the
+// sums are Kahan-compensated (the *_c terms carry the rounding error of each addition).
 struct Sums {
     avec3 diffuse;  // sum att * max(N.L, 0) * id
     avec3 specular; // sum att * spec * is
+    avec3 diffuse_c;
+    avec3 specular_c;
 };
+
+// acc += v, compensated (Kahan) when COMPENSATED, else a plain sum.
+void accumulate(inout avec3 sum, inout avec3 comp, avec3 v) {
+    if (COMPENSATED) {
+        precise avec3 y = v - comp;
+        precise avec3 t = sum + y;
+        comp = (t - sum) - y;
+        sum = t;
+    } else {
+        sum += v;
+    }
+}
 
 // Length-safe normalisation: scales by a power of two near 1/max|v_i| first (exact, integer ops only),
 // so lengths from 1e-38 to 3e38 neither underflow nor overflow. Returns 0 for the zero vector.
@@ -63,8 +79,9 @@ dvec3 normalize0_f64(dvec3 v) {
 #endif
 
 // The specular factor spec(L) for unit L (or L = 0), given n_dot_l = N.L. Model and accuracy are
-// specialisation constants: the unused paths are removed before code generation.
-real specular_factor(Surface s, rvec3 L, real n_dot_l) {
+// specialisation constants: the unused paths are removed before code generation. The direction math
+// runs in `real` (f16 in the f16 variant); the power and the result are in `greal`.
+greal specular_factor(Surface s, rvec3 L, real n_dot_l) {
     real base;   // R.V (Phong) or N.H (Blinn-Phong)
     real t;      // 1 - base, computed without cancellation
     if (BLINN) {
@@ -77,31 +94,28 @@ real specular_factor(Surface s, rvec3 L, real n_dot_l) {
     } else {
         base = dot(L, s.Rv);
         rvec3 dr = L - s.Rv;
-        t = real(0.5) * dot(dr, dr);
+        // 1 - R.V = |L - Rv|^2 / 2 holds for unit Rv; with the eye at P (V = Rv = 0) R.V is 0.
+        t = max(real(0.5) * dot(dr, dr), s.t_min);
     }
-    real p;
+    greal p;
     if (SPECULAR_MODE == 0) {
         // fast: the driver's pow, with 0^0 = 1 restored (lavapipe returns pow(0, 0) = 0).
-        real x = max(base, real(0.0));
+        greal x = max(greal(base), greal(0.0));
 #if defined(PRECISION_F64)
         // GLSL has no f64 pow: the same evaluation as the accurate path, but from 1 - R.V.
-        p = pow_1m(real(1.0) - x, s.alpha, s.zero_pow);
+        p = pow_1m(greal(1.0) - x, s.alpha, s.zero_pow);
 #else
-        p = x > real(0.0) ? pow(x, s.alpha) : s.zero_pow;
+        p = x > greal(0.0) ? pow(x, s.alpha) : s.zero_pow;
 #endif
     } else if (SPECULAR_MODE == 2) {
         // Schlick's rational approximation x / (alpha - alpha x + x) = x / (alpha t + x).
-        real x = max(base, real(0.0));
-        p = x > real(0.0) ? x / (s.alpha * t + x) : s.zero_pow;
+        greal x = max(greal(base), greal(0.0));
+        p = x > greal(0.0) ? x / (s.alpha * greal(t) + x) : s.zero_pow;
     } else {
         // accurate: x^alpha = exp2(alpha * log2(1 - t)) with t = |L - Rv|^2 / 2 (or |N - H|^2 / 2).
-#if defined(PRECISION_F16)
-        p = real(pow_1m(float(t), float(s.alpha), float(s.zero_pow)));
-#else
-        p = pow_1m(t, s.alpha, s.zero_pow);
-#endif
+        p = pow_1m(greal(t), s.alpha, s.zero_pow);
     }
-    return n_dot_l > real(0.0) ? p : real(0.0);
+    return n_dot_l > real(0.0) ? p : greal(0.0);
 }
 
 // Attenuation factors below FLUSH_LIMIT (2^-60) are flushed to zero. x86 without flush-to-zero spends
@@ -139,18 +153,15 @@ void point_geometry(gvec3 light_pos, gvec4 att_coef, gvec3 P, out rvec3 L, out g
     }
 }
 
-void add_light(Surface s, rvec3 L, greal att, rvec3 id, rvec3 is, inout Sums acc) {
+// Adds one light's terms. Magnitudes (attenuation, colours, sums) stay in greal/areal even in the f16
+// variant, so no product can leave f16's range; only the unit-vector math is in f16.
+void add_light(Surface s, rvec3 L, greal att, gvec3 id, gvec3 is, inout Sums acc) {
     real n_dot_l = dot(s.N, L);
-#if defined(PRECISION_F16)
-    real att_r = real(min(att, 65504.0));
-#else
-    real att_r = att;
-#endif
-    real w = max(n_dot_l, real(0.0)) * att_r;
-    acc.diffuse += avec3(id * w);
+    greal w = max(greal(n_dot_l), greal(0.0)) * att;
+    accumulate(acc.diffuse, acc.diffuse_c, avec3(id * w));
     if (SPECULAR) {
-        real ws = specular_factor(s, L, n_dot_l) * att_r;
-        acc.specular += avec3(is * ws);
+        greal ws = specular_factor(s, L, n_dot_l) * att;
+        accumulate(acc.specular, acc.specular_c, avec3(is * ws));
     }
 }
 

@@ -1,11 +1,13 @@
 // Arithmetic types for the three precision variants of the lighting kernel.
 //
-//   greal  geometry (positions, light vectors, distances, attenuation): f32, or f64 in the f64 variant.
-//   real   shading (dot products, specular power, colour products):     f16, f32 or f64.
+//   greal  magnitudes (positions, distances, attenuation, colours, the specular power): f32, or f64 in
+//          the f64 variant.
+//   real   directions (unit vectors N, V, L, H and their dot products):            f16, f32 or f64.
+//   areal  the per-pixel sums:                                                      f32, or f64.
 //
-// The f16 variant keeps geometry in f32 because positions and d^2 leave f16's range (65504) at
-// distances of about 256; it scales each light vector into a unit-sized f16 vector instead (see
-// phong.glsl). Accumulation is f32 in the f16 and f32 variants and f64 in the f64 variant.
+// The f16 variant therefore does its vector math in f16 but never forms a magnitude in f16: positions
+// and d^2 leave f16's range (65504) at distances of about 256, and a bright light times a close
+// attenuation would too. Each light vector is normalised in f32 and only then rounded to f16.
 
 #if defined(PRECISION_F64)
 #define greal double
@@ -48,5 +50,10 @@
 // background; the host rejects scenes outside it.
 #define COORD_LIMIT 4.611686018427388e18
 
-// Attenuation below this (2^-60) is flushed to zero (denormal guard, see phong.glsl).
+// Attenuation below this is flushed to zero (denormal guard, see phong.glsl): 2^-60 in f32 and f16,
+// 2^-400 in f64 (whose own denormals start at 2^-1022).
+#if defined(PRECISION_F64)
+#define FLUSH_LIMIT 3.872591914849318e-121LF
+#else
 #define FLUSH_LIMIT 8.673617379884035e-19
+#endif

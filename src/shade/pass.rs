@@ -56,6 +56,9 @@ pub struct LightingPassDesc {
     /// possible contribution to a 16x16 tile falls below E are skipped there, so each pixel's added error
     /// is at most E per culled light. `None` evaluates every light everywhere.
     pub cull: Option<Epsilon>,
+    /// Kahan-compensated accumulation of the light terms within each dispatch (the chunk sums are then
+    /// added to the output plainly). See docs/numerics.md for what it buys.
+    pub compensated: bool,
 }
 
 impl Default for LightingPassDesc {
@@ -68,6 +71,7 @@ impl Default for LightingPassDesc {
             frames_in_flight: 2,
             specialize: true,
             cull: None,
+            compensated: false,
         }
     }
 }
@@ -529,7 +533,7 @@ impl LightingPass {
         } else {
             ChunkPlan::new(c.point, c.directional, c.spot)
         };
-        let specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy, culled);
+        let specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy, culled, self.desc.compensated);
         (plan, specs)
     }
 

@@ -273,6 +273,8 @@ pub struct KernelSpec {
     pub accumulate: bool,
     /// Specular evaluation.
     pub accuracy: SpecularAccuracy,
+    /// Kahan-compensated light sums.
+    pub compensated: bool,
 }
 
 impl KernelSpec {
@@ -289,6 +291,7 @@ impl KernelSpec {
             .set_bool(7, self.accumulate)
             .set_bool(8, !self.accumulate)
             .set(9, self.accuracy.spec_value())
+            .set_bool(10, self.compensated)
     }
 
     /// The specs of every chunk of `plan`.
@@ -297,6 +300,7 @@ impl KernelSpec {
         terms: SceneTerms,
         accuracy: SpecularAccuracy,
         culled: bool,
+        compensated: bool,
     ) -> Vec<KernelSpec> {
         plan.chunks
             .iter()
@@ -308,6 +312,7 @@ impl KernelSpec {
                 terms,
                 accumulate: i > 0,
                 accuracy,
+                compensated,
             })
             .collect()
     }

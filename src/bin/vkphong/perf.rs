@@ -392,7 +392,7 @@ fn progress_bar(done: usize, total: usize, what: &str) {
         return;
     }
     let width = 30;
-    let filled = if total == 0 { width } else { done * width / total };
+    let filled = (done * width).checked_div(total).unwrap_or(width).min(width);
     let mut err = std::io::stderr();
     let _ = write!(
         err,

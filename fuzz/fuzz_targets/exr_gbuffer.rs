@@ -1,0 +1,15 @@
+//! EXR G-buffers: `read_gbuffer` on arbitrary bytes (written to a scratch file, as it takes a path).
+//! A G-buffer it returns must be consistent: every channel holds width x height pixels.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use vkphong::io::exr::read_gbuffer;
+
+fuzz_target!(|data: &[u8]| {
+    let path = vkphong_fuzz::scratch_file("input.exr", data);
+    if let Ok(g) = read_gbuffer(&path) {
+        if let Err(e) = g.check_layout("fuzz.exr") {
+            panic!("read_gbuffer returned an inconsistent G-buffer: {e}");
+        }
+    }
+});

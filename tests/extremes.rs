@@ -1,0 +1,485 @@
+//! Numerical stability at the extremes (docs/numerics.md), as one table-driven test on lavapipe with
+//! validation on. Every row runs in every variant; every variant must return finite output everywhere,
+//! and each variant must stay within its documented bound of the f64 reference. The test prints the
+//! measured error next to the bound for every row and variant.
+
+mod common;
+
+use common::*;
+use glam::DVec3;
+use vkphong::model::{Attenuation, Light, Material, PointLight, Space};
+use vkphong::{Engine, GBuffer, Precision, Scene, ShadeOptions, SpecularAccuracy, SpecularModel};
+
+/// How a row is judged.
+#[derive(Clone, Copy, Debug)]
+enum Expect {
+    /// Within the variant's bound for a well-conditioned input.
+    WellConditioned,
+    /// Within the variant's bound for shininess `alpha` (the error of x^alpha grows with alpha).
+    Shininess(f64),
+    /// Every pixel is background: exactly 0 with coverage 0.
+    Background,
+    /// Ill-conditioned beyond any precision: only finite output is required. x^alpha with alpha < 1 at
+    /// x = R.V ~ 0 jumps from 0 (x = 0) to ~1 (x = 1e-17): the sign of a rounding error decides.
+    Finite,
+}
+
+struct Case {
+    name: String,
+    g: GBuffer,
+    scene: Scene,
+    expect: Expect,
+}
+
+fn mat(shininess: f64) -> Material {
+    Material {
+        name: None,
+        ka: DVec3::splat(0.05),
+        kd: DVec3::new(0.6, 0.5, 0.4),
+        ks: DVec3::new(0.4, 0.5, 0.6),
+        shininess,
+    }
+}
+
+fn one(p: DVec3, n: DVec3) -> GBuffer {
+    one_pixel(p.as_vec3().to_array(), n.as_vec3().to_array())
+}
+
+fn scene1(m: Material, lights: Vec<Light>, eye: DVec3, model: SpecularModel) -> Scene {
+    Scene {
+        eye,
+        ambient: DVec3::splat(0.1),
+        specular: model,
+        materials: vec![m],
+        lights,
+        view_to_world: None,
+    }
+}
+
+fn point_at(p: DVec3, color: f64, att: Attenuation) -> Light {
+    Light::Point(PointLight {
+        position: p,
+        diffuse: DVec3::splat(color),
+        specular: DVec3::splat(color),
+        attenuation: att,
+        space: Space::World,
+    })
+}
+
+/// The variants and their documented bounds (docs/numerics.md): error relative to max(|ref|, 1).
+fn bound(p: Precision, acc: SpecularAccuracy, e: Expect) -> f64 {
+    let alpha = match e {
+        Expect::Shininess(a) => a,
+        _ => 1.0,
+    };
+    let a = alpha.max(1.0);
+    match (p, acc) {
+        (Precision::F32, SpecularAccuracy::Accurate) => 2f64.powi(-16) + a * 2f64.powi(-22),
+        (Precision::F32, SpecularAccuracy::Fast) => 2f64.powi(-16) + a * 2f64.powi(-17),
+        (Precision::F64, _) => 1e-12 + a * 1e-15,
+        (Precision::F16, _) => 2f64.powi(-8) + a * 2f64.powi(-9),
+        (_, SpecularAccuracy::Schlick) => f64::INFINITY, // an approximation: finiteness only
+    }
+    .min(1.0)
+}
+
+fn cases() -> Vec<Case> {
+    let mut v = Vec::new();
+    let o = DVec3::ZERO;
+    let z = DVec3::Z;
+    // --- shininess: alpha x base (R.V exactly 0, exactly 1, and 1 - 2^-24) --------------------------
+    let l_dir = DVec3::new(0.6, 0.0, 0.8); // unit vector to the light
+    let r = DVec3::new(-0.6, 0.0, 0.8); // its mirror direction about +Z
+    let perp = DVec3::new(0.8, 0.0, 0.6); // r . perp = 0
+    let phi = (2.0f64 * 2f64.powi(-24)).sqrt(); // cos(phi) = 1 - 2^-24
+    let near = (r * phi.cos() + DVec3::new(0.0, 1.0, 0.0) * phi.sin()).normalize();
+    for alpha in [0.0, 1e-6, 1.0, 128.0, 1e4, 1e6] {
+        for (base, vdir) in [("0", perp), ("1", r), ("1-2^-24", near)] {
+            let light = Light::Directional(vkphong::model::DirectionalLight {
+                direction: -l_dir,
+                diffuse: DVec3::splat(0.7),
+                specular: DVec3::ONE,
+                space: Space::World,
+            });
+            let expect = if alpha > 128.0 {
+                Expect::Shininess(alpha)
+            } else if alpha > 0.0 && alpha < 1.0 && base == "0" {
+                Expect::Finite
+            } else {
+                Expect::WellConditioned
+            };
+            v.push(Case {
+                name: format!("shininess {alpha:e}, R.V = {base}"),
+                g: one(o, z),
+                scene: scene1(mat(alpha), vec![light], vdir * 10.0, SpecularModel::Phong),
+                expect,
+            });
+        }
+    }
+    // --- distance: a light straight above the point, every attenuation form --------------------------
+    for d in [1e-6, 1e-3, 1e3, 1e6, 1e18] {
+        for (name, att, color) in [
+            ("constant", Attenuation { a: 0.0, b: 0.0, c: 1.0 }, 1.0),
+            ("linear", Attenuation { a: 0.0, b: 1.0, c: 0.0 }, d),
+            ("inverse square", Attenuation { a: 1.0, b: 0.0, c: 0.0 }, d * d),
+            ("mixed", Attenuation { a: 0.05, b: 0.1, c: 1.0 }, 1.0),
+        ] {
+            v.push(Case {
+                name: format!("distance {d:e}, {name}"),
+                g: one(o, z),
+                scene: scene1(
+                    mat(32.0),
+                    vec![point_at(DVec3::new(0.0, 0.0, d), color.min(1e30), att)],
+                    DVec3::new(0.3, 0.0, 5.0),
+                    SpecularModel::Phong,
+                ),
+                expect: Expect::WellConditioned,
+            });
+        }
+    }
+    // --- attenuation coefficients from 1e-20 to 1e20 (d = 1) -----------------------------------------
+    for k in [1e-20, 1e-10, 1.0, 1e10, 1e20] {
+        for (name, att) in [
+            ("a", Attenuation { a: k, b: 0.0, c: 0.0 }),
+            ("b", Attenuation { a: 0.0, b: k, c: 0.0 }),
+            ("c", Attenuation { a: 0.0, b: 0.0, c: k }),
+            ("a=b=c", Attenuation { a: k, b: k, c: k }),
+        ] {
+            v.push(Case {
+                name: format!("coefficient {name} = {k:e}"),
+                g: one(o, z),
+                scene: scene1(
+                    mat(16.0),
+                    vec![point_at(DVec3::new(0.0, 0.6, 0.8), 1.0, att)],
+                    DVec3::new(0.0, -3.0, 4.0),
+                    SpecularModel::Phong,
+                ),
+                expect: Expect::WellConditioned,
+            });
+        }
+    }
+    // --- c = 0 with the light approaching the surface ------------------------------------------------
+    for d in [1e-1, 1e-3, 1e-6, 1e-9] {
+        v.push(Case {
+            name: format!("inverse square, light at {d:e} above"),
+            g: one(o, z),
+            scene: scene1(
+                mat(8.0),
+                vec![point_at(DVec3::new(0.0, 0.0, d), 1.0, Attenuation::INVERSE_SQUARE)],
+                DVec3::new(1.0, 0.0, 3.0),
+                SpecularModel::Phong,
+            ),
+            expect: Expect::WellConditioned,
+        });
+    }
+    // --- normals of extreme length, and zero ----------------------------------------------------------
+    for len in [1e-30, 1e-20, 1.0, 1e20, 1e30] {
+        let n = DVec3::new(0.2, -0.3, 1.0).normalize() * len;
+        v.push(Case {
+            name: format!("normal length {len:e}"),
+            g: one(o, n),
+            scene: scene1(
+                mat(32.0),
+                vec![point_at(DVec3::new(1.0, 1.0, 2.0), 1.0, Attenuation::NONE)],
+                DVec3::new(-1.0, 0.5, 4.0),
+                SpecularModel::Phong,
+            ),
+            expect: Expect::WellConditioned,
+        });
+    }
+    v.push(Case {
+        name: "normal exactly zero".into(),
+        g: one(o, DVec3::ZERO),
+        scene: scene1(
+            mat(32.0),
+            vec![point_at(DVec3::new(1.0, 1.0, 2.0), 1.0, Attenuation::NONE)],
+            DVec3::new(-1.0, 0.5, 4.0),
+            SpecularModel::Phong,
+        ),
+        expect: Expect::Background,
+    });
+    // --- degenerate geometry --------------------------------------------------------------------------
+    let lit = |eye: DVec3, light: Light, model: SpecularModel| scene1(mat(32.0), vec![light], eye, model);
+    v.push(Case {
+        name: "light exactly at the surface point".into(),
+        g: one(DVec3::new(1.0, 2.0, 3.0), z),
+        scene: lit(
+            DVec3::new(1.0, 2.0, 8.0),
+            point_at(DVec3::new(1.0, 2.0, 3.0), 1.0, Attenuation::INVERSE_SQUARE),
+            SpecularModel::Phong,
+        ),
+        expect: Expect::WellConditioned,
+    });
+    v.push(Case {
+        name: "eye exactly at the surface point".into(),
+        g: one(DVec3::new(1.0, 2.0, 3.0), z),
+        scene: lit(
+            DVec3::new(1.0, 2.0, 3.0),
+            point_at(DVec3::new(1.0, 2.0, 5.0), 1.0, Attenuation::NONE),
+            SpecularModel::Phong,
+        ),
+        expect: Expect::WellConditioned,
+    });
+    v.push(Case {
+        name: "Blinn-Phong with L = -V".into(),
+        g: one(o, z),
+        scene: lit(
+            DVec3::new(-3.0, 0.0, -4.0),
+            point_at(DVec3::new(3.0, 0.0, 4.0), 1.0, Attenuation::NONE),
+            SpecularModel::BlinnPhong,
+        ),
+        expect: Expect::WellConditioned,
+    });
+    for s in [1e-7f64, -1e-7] {
+        let l = DVec3::new((1.0 - s * s).sqrt(), 0.0, s);
+        v.push(Case {
+            name: format!("grazing light, N.L = {s:e}"),
+            g: one(o, z),
+            scene: lit(
+                DVec3::new(-2.0, 0.0, 2.0),
+                point_at(l * 5.0, 1.0, Attenuation::NONE),
+                SpecularModel::Phong,
+            ),
+            expect: Expect::WellConditioned,
+        });
+    }
+    v.push(Case {
+        name: "back-facing normal (N.V < 0)".into(),
+        g: one(o, z),
+        scene: lit(
+            DVec3::new(0.5, 0.0, -4.0),
+            point_at(DVec3::new(0.0, 1.0, 3.0), 1.0, Attenuation::NONE),
+            SpecularModel::Phong,
+        ),
+        expect: Expect::WellConditioned,
+    });
+    // --- dynamic range ----------------------------------------------------------------------------------
+    let mut lights = vec![point_at(DVec3::new(0.5, 0.0, 2.0), 1e6, Attenuation::NONE)];
+    for k in 0..8 {
+        lights.push(point_at(DVec3::new(k as f64 - 4.0, 1.0, 1.0), 1e-6, Attenuation::NONE));
+    }
+    v.push(Case {
+        name: "one light of 1e6 next to lights of 1e-6".into(),
+        g: one(o, z),
+        scene: scene1(mat(16.0), lights, DVec3::new(0.0, -1.0, 4.0), SpecularModel::Phong),
+        expect: Expect::WellConditioned,
+    });
+    let mut rng = vkphong::synthetic::Rng::new(11);
+    let mut lights = Vec::new();
+    for _ in 0..4096 {
+        let p = DVec3::new(rng.range(-4.0, 4.0), rng.range(-4.0, 4.0), rng.range(0.5, 3.0));
+        lights.push(point_at(p, rng.range(0.5, 1.5) / 2048.0, Attenuation { a: 0.0, b: 0.0, c: 0.5 }));
+    }
+    let mut g4 = GBuffer::new(8, 8).expect("size");
+    for i in 0..64 {
+        g4.position[i] = [(i % 8) as f32 * 0.2 - 0.8, (i / 8) as f32 * 0.2 - 0.8, 0.0];
+        g4.normal[i] = [0.1 * (i % 3) as f32, 0.0, 1.0];
+    }
+    v.push(Case {
+        name: "4096 lights of similar small contributions".into(),
+        g: g4,
+        scene: scene1(mat(8.0), lights, DVec3::new(0.0, 0.0, 5.0), SpecularModel::Phong),
+        expect: Expect::WellConditioned,
+    });
+    // --- denormals: attenuated contributions below 2^-126 ---------------------------------------------
+    let mut lights = Vec::new();
+    for k in 0..16 {
+        lights.push(point_at(DVec3::new(k as f64, 0.0, 1e6), 1e-30, Attenuation::INVERSE_SQUARE));
+    }
+    lights.push(point_at(DVec3::new(0.0, 0.0, 2.0), 1.0, Attenuation::NONE));
+    v.push(Case {
+        name: "contributions below 2^-126".into(),
+        g: one(o, z),
+        scene: scene1(mat(16.0), lights, DVec3::new(0.0, 0.5, 4.0), SpecularModel::Phong),
+        expect: Expect::WellConditioned,
+    });
+    // --- G-buffer garbage -------------------------------------------------------------------------------
+    let mut gg = GBuffer::new(8, 1).expect("size");
+    let garbage: [([f32; 3], [f32; 3]); 8] = [
+        ([f32::NAN, 0.0, 0.0], [0.0, 0.0, 1.0]),
+        ([0.0, f32::INFINITY, 0.0], [0.0, 0.0, 1.0]),
+        ([0.0, 0.0, f32::NEG_INFINITY], [0.0, 0.0, 1.0]),
+        ([0.0, 0.0, 0.0], [f32::NAN, 0.0, 1.0]),
+        ([0.0, 0.0, 0.0], [0.0, f32::INFINITY, 1.0]),
+        ([1e38, 0.0, 0.0], [0.0, 0.0, 1.0]),
+        ([0.0, -1e38, 0.0], [0.0, 0.0, 1.0]),
+        ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0]),
+    ];
+    for (i, (p, n)) in garbage.iter().enumerate() {
+        gg.position[i] = *p;
+        gg.normal[i] = *n;
+    }
+    v.push(Case {
+        name: "NaN, Inf and 1e38 in the G-buffer".into(),
+        g: gg,
+        scene: scene1(
+            mat(16.0),
+            vec![point_at(DVec3::new(0.0, 0.0, 2.0), 1.0, Attenuation::NONE)],
+            DVec3::new(0.0, 0.0, 4.0),
+            SpecularModel::Phong,
+        ),
+        expect: Expect::Background,
+    });
+    v
+}
+
+fn max_rel(test: &[[f64; 4]], reference: &[[f64; 4]]) -> f64 {
+    let mut worst: f64 = 0.0;
+    for (a, b) in test.iter().zip(reference) {
+        for c in 0..3 {
+            worst = worst.max((a[c] - b[c]).abs() / b[c].abs().max(1.0));
+        }
+    }
+    worst
+}
+
+#[test]
+fn extremes_table() {
+    let Some(mut e) = engine("extremes") else { return };
+    let variants: Vec<(Precision, SpecularAccuracy)> = vec![
+        (Precision::F32, SpecularAccuracy::Accurate),
+        (Precision::F32, SpecularAccuracy::Fast),
+        (Precision::F32, SpecularAccuracy::Schlick),
+        (Precision::F64, SpecularAccuracy::Accurate),
+        (Precision::F16, SpecularAccuracy::Accurate),
+    ];
+    let mut failures = Vec::new();
+    println!("{:<44} {:<14} {:>11} {:>11} {:>5}", "case", "variant", "error", "bound", "ok");
+    for case in cases() {
+        let reference = vkphong::reference::shade(&case.g, &case.scene);
+        for &(p, acc) in &variants {
+            let opts = ShadeOptions { precision: p, accuracy: acc, ..Default::default() };
+            let out = run(&mut e, &case, &opts);
+            let test: Vec<[f64; 4]> = match &out.pixels_f64 {
+                Some(p64) => p64.clone(),
+                None => out.pixels.iter().map(|px| px.map(|v| v as f64)).collect(),
+            };
+            let finite = out.pixels.iter().all(|px| px.iter().all(|v| v.is_finite()));
+            let err = max_rel(&test, &reference);
+            let (ok, shown_bound) = match case.expect {
+                Expect::Background => {
+                    (out.pixels.iter().all(|px| *px == [0.0; 4]) && out.background == case.g.len(), 0.0)
+                }
+                Expect::Finite => (finite, f64::INFINITY),
+                e => {
+                    let b = bound(p, acc, e);
+                    (finite && err <= b, b)
+                }
+            };
+            let variant = format!("{} {}", p.name(), acc.name());
+            println!(
+                "{:<44} {:<14} {:>11.3e} {:>11.3e} {:>5}",
+                case.name,
+                variant,
+                err,
+                shown_bound,
+                if ok { "yes" } else { "NO" }
+            );
+            if !finite {
+                failures.push(format!("{} / {variant}: non-finite output {:?}", case.name, out.pixels));
+            } else if !ok {
+                failures.push(format!("{} / {variant}: error {err:e} > bound {shown_bound:e}", case.name));
+            }
+        }
+    }
+    assert_no_validation_messages(e.device());
+    assert!(failures.is_empty(), "{} failure(s):\n{}", failures.len(), failures.join("\n"));
+}
+
+fn run(e: &mut Engine, case: &Case, opts: &ShadeOptions) -> vkphong::Shaded {
+    e.shade(&case.g, &case.scene, opts).unwrap_or_else(|err| panic!("{}: {err}", case.name))
+}
+
+#[test]
+fn scale_invariance() {
+    // The synthetic scene scaled by s, with attenuation rescaled so att(s d) = att(d): the same image.
+    let Some(mut e) = engine("scale") else { return };
+    let base_g = vkphong::synthetic::gbuffer(64, 36);
+    let base = vkphong::synthetic::scene(8, 1, 64.0 / 36.0);
+    let reference = e.shade(&base_g, &base, &ShadeOptions::default()).expect("base").pixels;
+    for s in [1e-4, 1e5] {
+        let mut g = base_g.clone();
+        for p in &mut g.position {
+            *p = p.map(|v| (v as f64 * s) as f32);
+        }
+        let mut scene = base.clone();
+        scene.eye *= s;
+        for l in &mut scene.lights {
+            if let Light::Point(pl) = l {
+                pl.position *= s;
+                pl.attenuation = Attenuation {
+                    a: pl.attenuation.a / (s * s),
+                    b: pl.attenuation.b / s,
+                    c: pl.attenuation.c,
+                };
+            }
+        }
+        let out = e.shade(&g, &scene, &ShadeOptions::default()).expect("scaled");
+        let worst = out
+            .pixels
+            .iter()
+            .zip(&reference)
+            .flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs() as f64 / (b[c].abs() as f64).max(1.0)))
+            .fold(0.0, f64::max);
+        let vs_ref = vkphong::metrics::compare(&out.pixels, &vkphong::reference::shade(&g, &scene));
+        println!("scale {s:e}: max difference to the unscaled image {worst:.3e}; to its own reference {:.3e} (bound 2^-16)", vs_ref.max_rel);
+        assert!(worst <= 2f64.powi(-16), "scale {s}: {worst}");
+        assert!(vs_ref.max_rel <= 2f64.powi(-16));
+    }
+    assert_no_validation_messages(e.device());
+}
+
+#[test]
+fn compensated_sum_against_naive_with_4096_lights() {
+    let Some(mut e) = engine("kahan") else { return };
+    let case = cases().into_iter().find(|c| c.name.starts_with("4096")).expect("case");
+    let reference = vkphong::reference::shade(&case.g, &case.scene);
+    for compensated in [false, true] {
+        let opts = ShadeOptions { compensated, ..Default::default() };
+        let out = e.shade(&case.g, &case.scene, &opts).expect("shade");
+        let s = vkphong::metrics::compare(&out.pixels, &reference);
+        println!(
+            "4096 lights, compensated = {compensated}: max rel {:.3e}, max ULP {:.1}, RMSE {:.3e}",
+            s.max_rel, s.max_ulp, s.rmse
+        );
+        assert!(s.max_rel <= 2f64.powi(-16));
+    }
+}
+
+#[test]
+fn gigantic_inputs_work_in_chunks_or_are_refused() {
+    // 65536 lights work (1024 chunks of 64); one more is refused naming the limit.
+    let Some(mut e) = engine("gigantic") else { return };
+    let g = vkphong::synthetic::gbuffer(8, 8);
+    let mut scene = vkphong::synthetic::scene(vkphong::model::MAX_LIGHTS - 2, 1, 1.0);
+    assert_eq!(scene.lights.len(), vkphong::model::MAX_LIGHTS);
+    let out = e.shade(&g, &scene, &ShadeOptions::default()).expect("65536 lights");
+    assert_eq!(out.chunks, 1024);
+    check_image("65536-lights", 8, 8, &out.pixels, &vkphong::reference::shade(&g, &scene), 2f64.powi(-16));
+    scene.lights.push(Light::Ambient(DVec3::ZERO));
+    let err = scene.validate("s.json").expect_err("65537 lights must be refused").to_string();
+    assert!(err.contains("65536"), "{err}");
+    // A 16384 x 16384 host G-buffer is refused up front (limit 8192 x 8192 on the host; larger images are
+    // shaded by the embedding API from GPU images in slices).
+    let err = GBuffer::new(16384, 16384).expect_err("too large").to_string();
+    assert!(err.contains("67108864") && err.contains("16384x16384"), "{err}");
+    assert_no_validation_messages(e.device());
+}
+
+#[test]
+fn an_allocation_larger_than_the_heap_is_a_clear_error() {
+    let Some(d) = device("oom") else { return };
+    let heap = d.info().limits.device_heap;
+    let err = vkphong::gpu::Buffer::new(
+        &d,
+        "huge",
+        heap * 4,
+        ash::vk::BufferUsageFlags::STORAGE_BUFFER,
+        vkphong::gpu::Location::Device,
+    )
+    .expect_err("a buffer four times the heap cannot be allocated")
+    .to_string();
+    println!("{err}");
+    assert!(err.contains("out of device memory") || err.contains("huge"), "{err}");
+    assert!(err.contains("huge"), "the error names the allocation: {err}");
+}
