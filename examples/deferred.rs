@@ -64,20 +64,21 @@ fn main() -> anyhow::Result<()> {
     // SAFETY: a plain query of the loader.
     let layers = unsafe { entry.enumerate_instance_layer_properties() }?;
     let validation = layers.iter().any(|l| l.layer_name_as_c_str() == Ok(VALIDATION));
-    // SAFETY: as above.
-    let extensions = unsafe { entry.enumerate_instance_extension_properties(None) }?;
-    let has_extension = |name: &CStr| extensions.iter().any(|e| e.extension_name_as_c_str() == Ok(name));
-    let debug_utils = validation && has_extension(ash::ext::debug_utils::NAME);
     if !validation {
         println!("note: VK_LAYER_KHRONOS_validation is not installed; running without validation");
     }
-    // The layer itself provides VK_EXT_validation_features, which turns on synchronisation validation
-    // (it checks every barrier below, and vkphong's).
-    let sync_validation = validation && {
-        // SAFETY: a plain query of the loader for the layer's own extensions.
-        let layer_extensions = unsafe { entry.enumerate_instance_extension_properties(Some(VALIDATION)) }?;
-        layer_extensions.iter().any(|e| e.extension_name_as_c_str() == Ok(vk::EXT_VALIDATION_FEATURES_NAME))
+    // The layer brings its own instance extensions: VK_EXT_debug_utils for the messenger and
+    // VK_EXT_validation_features, which turns on synchronisation validation (it checks every barrier
+    // below, and vkphong's).
+    let layer_extensions = if validation {
+        // SAFETY: a plain query of the loader for the layer's extensions.
+        unsafe { entry.enumerate_instance_extension_properties(Some(VALIDATION)) }?
+    } else {
+        Vec::new()
     };
+    let layer_has = |name: &CStr| layer_extensions.iter().any(|e| e.extension_name_as_c_str() == Ok(name));
+    let debug_utils = layer_has(ash::ext::debug_utils::NAME);
+    let sync_validation = layer_has(vk::EXT_VALIDATION_FEATURES_NAME);
     let mut layer_names = Vec::new();
     let mut extension_names = Vec::new();
     if validation {
@@ -160,28 +161,16 @@ fn main() -> anyhow::Result<()> {
     let device_name =
         props.device_name_as_c_str().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     println!("device: {device_name}");
+    // Check that the device can use our formats the way we use them (most of these are guaranteed by
+    // the spec, the depth format is not).
+    let attachment_read = vk::FormatFeatureFlags::COLOR_ATTACHMENT | vk::FormatFeatureFlags::SAMPLED_IMAGE;
+    let storage_copy = vk::FormatFeatureFlags::STORAGE_IMAGE | vk::FormatFeatureFlags::TRANSFER_SRC;
     for (format, features, what) in [
-        (
-            POSITION_FORMAT,
-            vk::FormatFeatureFlags::COLOR_ATTACHMENT | vk::FormatFeatureFlags::SAMPLED_IMAGE,
-            "position",
-        ),
-        (
-            NORMAL_FORMAT,
-            vk::FormatFeatureFlags::COLOR_ATTACHMENT | vk::FormatFeatureFlags::SAMPLED_IMAGE,
-            "normal",
-        ),
-        (
-            MATERIAL_FORMAT,
-            vk::FormatFeatureFlags::COLOR_ATTACHMENT | vk::FormatFeatureFlags::SAMPLED_IMAGE,
-            "material",
-        ),
+        (POSITION_FORMAT, attachment_read, "position"),
+        (NORMAL_FORMAT, attachment_read, "normal"),
+        (MATERIAL_FORMAT, attachment_read, "material"),
         (DEPTH_FORMAT, vk::FormatFeatureFlags::DEPTH_STENCIL_ATTACHMENT, "depth"),
-        (
-            OUTPUT_FORMAT,
-            vk::FormatFeatureFlags::STORAGE_IMAGE | vk::FormatFeatureFlags::TRANSFER_SRC,
-            "output",
-        ),
+        (OUTPUT_FORMAT, storage_copy, "output"),
     ] {
         // SAFETY: `physical` belongs to `instance`.
         let fp = unsafe { instance.get_physical_device_format_properties(physical, format) };
@@ -240,7 +229,7 @@ fn main() -> anyhow::Result<()> {
     // ---------------------------------------------------------------------------------------------
     // SAFETY: the handles are valid and related, the device has Vulkan 1.2 and a queue of
     // `queue_family`, `enabled` is exactly what we enabled, and the device outlives `vk_phong` (it is
-    // dropped in step 10 before the device is destroyed).
+    // dropped in step 11 before the device is destroyed).
     let vk_phong = unsafe {
         vkphong::gpu::Device::from_host(
             instance.clone(),
@@ -269,7 +258,7 @@ fn main() -> anyhow::Result<()> {
         shininess,
     };
     let materials = vec![
-        material(DVec3::new(0.45, 0.45, 0.42), 0.1, 8.0),
+        material(DVec3::new(0.32, 0.32, 0.3), 0.1, 8.0),
         material(DVec3::new(0.8, 0.15, 0.1), 0.5, 48.0),
         material(DVec3::new(0.2, 0.65, 0.25), 0.3, 16.0),
         material(DVec3::new(0.15, 0.3, 0.85), 0.8, 128.0),
@@ -778,11 +767,11 @@ fn main() -> anyhow::Result<()> {
         println!("wrote {} ({covered} lit pixels)", path.display());
     }
     println!(
-        "timings: setup {:.1} ms (pass + kernels), record {:.1} / {:.1} us (vkphong), 2 frames submit-to-done {:.1} ms, total {:.1} ms",
-        setup_ms,
-        record_us[0],
-        record_us[1],
-        frames_ms,
+        "timings: setup {setup_ms:.1} ms (pass + kernels); record {:.1} us (frame 0), {:.1} us (frame 1)",
+        record_us[0], record_us[1]
+    );
+    println!(
+        "timings: 2 frames from first record to both fences {frames_ms:.1} ms; whole run {:.1} ms",
         t_start.elapsed().as_secs_f64() * 1e3
     );
 

@@ -143,11 +143,42 @@ pub struct FrameInputs<'a> {
     /// NDC-to-world transform, for [`BufferEncoding::DepthOct`] only.
     pub inv_view_proj: Option<DMat4>,
     /// The pipeline stage and access that produced the G-buffer. `Some` makes `record` begin with a
-    /// barrier from them to compute-shader reads; `None` means the caller already synchronised.
+    /// global memory barrier from them to compute-shader reads; `None` means the caller already
+    /// synchronised. A global barrier carries no layout transition: when the G-buffer comes from a render
+    /// pass whose final layout is `SHADER_READ_ONLY_OPTIMAL`, that pass's outgoing subpass dependency must
+    /// end in the stage named here (for example `COLOR_ATTACHMENT_OUTPUT`) so the transition is ordered
+    /// before this barrier.
     pub wait: Option<(vk::PipelineStageFlags, vk::AccessFlags)>,
 }
 
 impl<'a> FrameInputs<'a> {
+    /// Inputs for a whole `extent` G-buffer in images (`SHADER_READ_ONLY_OPTIMAL`), written to a storage
+    /// image (`GENERAL`), waiting for colour-attachment writes of a raster pass.
+    pub fn images(
+        frame: usize,
+        scene: &'a Scene,
+        extent: [u32; 2],
+        gbuffer: GBufferInput,
+        output: vk::ImageView,
+    ) -> Self {
+        FrameInputs {
+            frame,
+            scene,
+            gbuffer,
+            output: OutputTarget::Image(output),
+            extent,
+            origin: [0, 0],
+            base_index: 0,
+            row_stride: extent[0],
+            full_extent: extent,
+            inv_view_proj: None,
+            wait: Some((
+                vk::PipelineStageFlags::COLOR_ATTACHMENT_OUTPUT,
+                vk::AccessFlags::COLOR_ATTACHMENT_WRITE,
+            )),
+        }
+    }
+
     /// Inputs for a whole `width` x `height` G-buffer in buffers, written to an output buffer.
     pub fn buffers(
         frame: usize,

@@ -53,6 +53,11 @@ pub(crate) struct BenchArgs {
         ]
     )]
     sweep: Option<Sweep>,
+    /// Time the render path instead: a built-in mesh of about 100k triangles (a finely tessellated sphere
+    /// on a plane) with 8 point lights at 1280x720 (`--size` overrides), G-buffer raster pass plus
+    /// lighting, with the breakdown.
+    #[arg(long, conflicts_with_all = ["sweep", "variant", "baseline", "roofline"])]
+    render: bool,
     /// Print every figure as JSON (one document).
     #[arg(long)]
     json: bool,
@@ -182,7 +187,92 @@ fn print_bench_table(report: &BenchReport) {
     }
 }
 
+/// The `--render` bench scene: ~100k triangles and 8 point lights.
+fn render_bench_scene() -> vkphong::render::RenderScene {
+    use glam::DVec3;
+    use vkphong::model::{Attenuation, Light, PointLight, Space};
+    let mut rs = vkphong::render::default_scene();
+    let mut mesh = vkphong::mesh::plane([0.0, 0.0, 0.0], 4.0, 0);
+    mesh.append(vkphong::mesh::uv_sphere([0.0, 0.0, 1.2], 1.2, 320, 160, 3));
+    // Z up: look at the sphere from above and in front.
+    let view_to_world =
+        glam::DMat4::look_at_rh(DVec3::new(0.0, -5.5, 4.0), DVec3::new(0.0, 0.0, 0.9), DVec3::Z).inverse();
+    rs.mesh = mesh;
+    rs.view = vkphong::render::View {
+        view_to_world,
+        yfov: Some(45f64.to_radians()),
+        ymag: 1.0,
+        znear: 0.5,
+        zfar: 30.0,
+    };
+    let mut rng = vkphong::synthetic::Rng::new(8);
+    rs.scene.lights = (0..8)
+        .map(|k| {
+            let t = k as f64 / 8.0 * std::f64::consts::TAU;
+            let c = DVec3::new(rng.range(0.3, 0.8), rng.range(0.3, 0.8), rng.range(0.3, 0.8));
+            Light::Point(PointLight {
+                position: DVec3::new(3.0 * t.cos(), 3.0 * t.sin(), 2.5),
+                diffuse: c,
+                specular: c,
+                attenuation: Attenuation { a: 0.02, b: 0.05, c: 1.0 },
+                space: Space::World,
+            })
+        })
+        .chain([Light::Ambient(DVec3::splat(0.05))])
+        .collect();
+    rs
+}
+
+fn bench_render(a: &BenchArgs) -> Result<()> {
+    let [w, h] = if a.size == "1920x1080" { [1280, 720] } else { parse_size(&a.size)? };
+    let device = vkphong::gpu::Device::new(&device_options(&a.device))?;
+    let mut renderer = vkphong::render::Renderer::new(&device)?;
+    let rs = render_bench_scene();
+    let opts = vkphong::render::RenderOptions { width: w, height: h, samples: 1, ..Default::default() };
+    let first = renderer.render(&rs, &opts)?; // creates targets, compiles pipelines, warms up
+    let mut rows = Vec::new();
+    for _ in 0..a.repeat.max(1) {
+        rows.push(renderer.render(&rs, &opts)?.timings);
+    }
+    let med = |f: fn(&vkphong::render::RenderTimings) -> f64| {
+        let v: Vec<f64> = rows.iter().map(f).collect();
+        bench::median(&v)
+    };
+    let (up, gb, sh, rb, tot) = (
+        med(|t| t.upload_ms),
+        med(|t| t.gbuffer_ms),
+        med(|t| t.shading_ms),
+        med(|t| t.readback_ms),
+        med(|t| t.total_ms),
+    );
+    if a.json {
+        let v = serde_json::json!({
+            "device": device.info().name, "size": [w, h], "triangles": first.triangles, "lights": 8,
+            "first_render_setup_ms": first.timings.setup_ms, "first_render_total_ms": first.timings.total_ms,
+            "median": {"upload_ms": up, "gbuffer_ms": gb, "shading_ms": sh, "readback_ms": rb, "total_ms": tot},
+            "runs": rows,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!("device: {} ({})", device.info().name, device.info().driver);
+    println!(
+        "render bench: {} triangles, 8 point lights, {w}x{h}, median of {} runs after a warm-up",
+        first.triangles,
+        rows.len()
+    );
+    println!(
+        "  first render: setup (targets, pipelines) {:.0} ms, then {:.0} ms",
+        first.timings.setup_ms, first.timings.total_ms
+    );
+    println!("  upload {up:.1} ms | G-buffer pass {gb:.1} ms | lighting {sh:.1} ms | readback {rb:.1} ms | end to end {tot:.1} ms");
+    Ok(())
+}
+
 pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
+    if a.render {
+        return bench_render(a);
+    }
     let size = parse_size(&a.size)?;
     if let Some(Sweep::Lights) = a.sweep {
         return sweep_lights(a, size);

@@ -1,0 +1,840 @@
+//! The embedding API on a host-created device: every test builds its own instance and device with ash
+//! (validation and synchronisation validation on, a messenger recording warnings and errors), shares
+//! its gpu-allocator with vkphong, records `LightingPass` into its own command buffers, submits on its
+//! own queue, and ends with zero validation messages, vkDestroyDevice's object tracking included.
+//!
+//! Covered: embedded output bit-identical to the self-contained `Engine`; two frames in flight with
+//! different lights in one or two command buffers; a missing feature reported as
+//! `Error::MissingFeature`; no leaks when passes are dropped while the host device lives (and no
+//! resident-memory growth over 1000 passes); `Send` and two passes in one command buffer.
+
+mod common;
+
+use std::ffi::{c_void, CStr};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use ash::vk;
+use gpu_allocator::vulkan::{
+    Allocation, AllocationCreateDesc, AllocationScheme, Allocator, AllocatorCreateDesc,
+};
+use gpu_allocator::MemoryLocation;
+use vkphong::gpu::EnabledFeatures;
+use vkphong::shade::layout::{self, BufferEncoding};
+use vkphong::shade::{BufferRange, Epsilon, InputKind, LightingPassDesc, OutputKind};
+use vkphong::{Engine, FrameInputs, GBuffer, LightingPass, Precision, Scene, ShadeOptions};
+
+/// The accuracy bar of f32 against the f64 reference (relative to max(|ref|, 1)).
+const TOL: f64 = 1.0 / 65536.0;
+
+const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
+
+/// Tests of this file run one at a time: the resident-memory test reads the whole process's VmRSS,
+/// which other tests' devices would disturb.
+fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The host: what an embedding renderer owns.
+// ---------------------------------------------------------------------------------------------------
+
+/// Collects validation warnings and errors (and prints them).
+///
+/// # Safety
+/// Called by the layer with valid callback data; `user` is the `Mutex<Vec<String>>` of a live `Host`.
+unsafe extern "system" fn record_message(
+    severity: vk::DebugUtilsMessageSeverityFlagsEXT,
+    _types: vk::DebugUtilsMessageTypeFlagsEXT,
+    data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
+    user: *mut c_void,
+) -> vk::Bool32 {
+    let serious =
+        vk::DebugUtilsMessageSeverityFlagsEXT::WARNING | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR;
+    if !severity.intersects(serious) || user.is_null() {
+        return vk::FALSE;
+    }
+    // SAFETY: the layer passes a valid struct (or null) for the duration of the call.
+    let text = unsafe { data.as_ref() }
+        .filter(|d| !d.p_message.is_null())
+        // SAFETY: a NUL-terminated string owned by the layer during the call.
+        .map(|d| unsafe { CStr::from_ptr(d.p_message) }.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let msg = format!("{severity:?}: {text}");
+    eprintln!("validation {msg}");
+    // SAFETY: `user` is the log the Host registered; the Host keeps it alive past the messenger and
+    // the instance.
+    let log = unsafe { &*(user as *const Mutex<Vec<String>>) };
+    if let Ok(mut l) = log.lock() {
+        l.push(msg);
+    }
+    vk::FALSE
+}
+
+/// A host renderer's Vulkan objects: instance (validation + synchronisation validation + messenger),
+/// device with one graphics/compute queue, gpu-allocator, command pool.
+struct Host {
+    pool: vk::CommandPool,
+    allocator: Option<Arc<Mutex<Allocator>>>,
+    queue: vk::Queue,
+    device: ash::Device,
+    family: u32,
+    physical: vk::PhysicalDevice,
+    enabled: EnabledFeatures,
+    supported: EnabledFeatures,
+    messenger: vk::DebugUtilsMessengerEXT,
+    debug: ash::ext::debug_utils::Instance,
+    instance: ash::Instance,
+    _entry: ash::Entry,
+    log: Arc<Mutex<Vec<String>>>,
+    alive: bool,
+}
+
+fn skip<T>(test: &str, why: &str) -> Option<T> {
+    if std::env::var("VKPHONG_REQUIRE_GPU").is_ok_and(|v| v == "1") {
+        panic!("{test}: {why}");
+    }
+    println!("SKIPPED: {test}: {why}");
+    None
+}
+
+impl Host {
+    /// Creates the host with the optional features of `want` that the device supports (`enabled`
+    /// says which). `None` (after `SKIPPED`) without a device or validation layer.
+    fn new(test: &str, want: EnabledFeatures) -> Option<Host> {
+        // SAFETY: loads the system Vulkan loader.
+        let entry = match unsafe { ash::Entry::load() } {
+            Ok(e) => e,
+            Err(e) => return skip(test, &format!("no Vulkan loader: {e}")),
+        };
+        // SAFETY: plain loader queries.
+        let layers = unsafe { entry.enumerate_instance_layer_properties() }.unwrap_or_default();
+        if !layers.iter().any(|l| l.layer_name_as_c_str() == Ok(VALIDATION_LAYER)) {
+            return skip(test, "the validation layer is not installed (vulkan-validationlayers)");
+        }
+        // SAFETY: as above.
+        let layer_exts = unsafe { entry.enumerate_instance_extension_properties(Some(VALIDATION_LAYER)) }
+            .unwrap_or_default();
+        let has = |n: &CStr| layer_exts.iter().any(|e| e.extension_name_as_c_str() == Ok(n));
+        assert!(
+            has(vk::EXT_VALIDATION_FEATURES_NAME),
+            "the validation layer lacks VK_EXT_validation_features"
+        );
+        assert!(has(ash::ext::debug_utils::NAME), "the validation layer lacks VK_EXT_debug_utils");
+
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let messenger_info = || {
+            vk::DebugUtilsMessengerCreateInfoEXT::default()
+                .message_severity(
+                    vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
+                        | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+                )
+                .message_type(
+                    vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
+                        | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
+                        | vk::DebugUtilsMessageTypeFlagsEXT::PERFORMANCE,
+                )
+                .pfn_user_callback(Some(record_message))
+                .user_data(Arc::as_ptr(&log) as *mut c_void)
+        };
+        let layer_names = [VALIDATION_LAYER.as_ptr()];
+        let ext_names = [vk::EXT_VALIDATION_FEATURES_NAME.as_ptr(), ash::ext::debug_utils::NAME.as_ptr()];
+        let app = vk::ApplicationInfo::default()
+            .application_name(c"vkphong embed test")
+            .api_version(vk::API_VERSION_1_2);
+        let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
+        let mut features = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+        let mut instance_messenger = messenger_info();
+        let info = vk::InstanceCreateInfo::default()
+            .application_info(&app)
+            .enabled_layer_names(&layer_names)
+            .enabled_extension_names(&ext_names)
+            .push_next(&mut features)
+            .push_next(&mut instance_messenger);
+        // SAFETY: the create info points at live locals; the callback's log outlives the instance.
+        let instance = match unsafe { entry.create_instance(&info, None) } {
+            Ok(i) => i,
+            Err(r) => return skip(test, &format!("vkCreateInstance: {r}")),
+        };
+        let debug = ash::ext::debug_utils::Instance::new(&entry, &instance);
+        // SAFETY: as above; destroyed in teardown before the instance.
+        let messenger =
+            unsafe { debug.create_debug_utils_messenger(&messenger_info(), None) }.expect("messenger");
+
+        // SAFETY: valid instance.
+        let pds = unsafe { instance.enumerate_physical_devices() }.unwrap_or_default();
+        let mut chosen = None;
+        for pd in pds {
+            // SAFETY: enumerated from this instance.
+            let props = unsafe { instance.get_physical_device_properties(pd) };
+            if props.api_version < vkphong::required_device_features().api_version {
+                continue;
+            }
+            // SAFETY: as above.
+            let families = unsafe { instance.get_physical_device_queue_family_properties(pd) };
+            let want_flags = vk::QueueFlags::GRAPHICS | vk::QueueFlags::COMPUTE;
+            if let Some(f) = families.iter().position(|f| f.queue_flags.contains(want_flags)) {
+                chosen = Some((pd, f as u32));
+                break;
+            }
+        }
+        let Some((physical, family)) = chosen else {
+            // SAFETY: nothing else was created from the instance.
+            unsafe { debug.destroy_debug_utils_messenger(messenger, None) };
+            // SAFETY: as above.
+            unsafe { instance.destroy_instance(None) };
+            return skip(test, "no Vulkan 1.2 device with a graphics + compute queue");
+        };
+        let mut s12 = vk::PhysicalDeviceVulkan12Features::default();
+        let mut s2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut s12);
+        // SAFETY: `physical` belongs to `instance`.
+        unsafe { instance.get_physical_device_features2(physical, &mut s2) };
+        let f64_supported = s2.features.shader_float64 == vk::TRUE;
+        let supported =
+            EnabledFeatures { shader_float16: s12.shader_float16 == vk::TRUE, shader_float64: f64_supported };
+        let enabled = EnabledFeatures {
+            shader_float16: want.shader_float16 && supported.shader_float16,
+            shader_float64: want.shader_float64 && supported.shader_float64,
+        };
+        let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(enabled.shader_float16);
+        let core = vk::PhysicalDeviceFeatures::default().shader_float64(enabled.shader_float64);
+        let priorities = [1.0f32];
+        let queues =
+            [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
+        let dinfo = vk::DeviceCreateInfo::default()
+            .queue_create_infos(&queues)
+            .enabled_features(&core)
+            .push_next(&mut f12);
+        // SAFETY: `physical` belongs to `instance`; the create info points at live locals.
+        let device = unsafe { instance.create_device(physical, &dinfo, None) }.expect("vkCreateDevice");
+        // SAFETY: one queue of `family` was requested.
+        let queue = unsafe { device.get_device_queue(family, 0) };
+        let allocator = Allocator::new(&AllocatorCreateDesc {
+            instance: instance.clone(),
+            device: device.clone(),
+            physical_device: physical,
+            debug_settings: Default::default(),
+            buffer_device_address: false,
+            allocation_sizes: Default::default(),
+        })
+        .expect("allocator");
+        let pinfo = vk::CommandPoolCreateInfo::default()
+            .queue_family_index(family)
+            .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
+        // SAFETY: valid device.
+        let pool = unsafe { device.create_command_pool(&pinfo, None) }.expect("command pool");
+        Some(Host {
+            pool,
+            allocator: Some(Arc::new(Mutex::new(allocator))),
+            queue,
+            device,
+            family,
+            physical,
+            enabled,
+            supported,
+            messenger,
+            debug,
+            instance,
+            _entry: entry,
+            log,
+            alive: true,
+        })
+    }
+
+    /// A host with every optional feature the device supports.
+    fn full(test: &str) -> Option<Host> {
+        Host::new(test, EnabledFeatures { shader_float16: true, shader_float64: true })
+    }
+
+    fn allocator(&self) -> &Arc<Mutex<Allocator>> {
+        self.allocator.as_ref().expect("allocator alive")
+    }
+
+    /// vkphong on this device, sharing the host's allocator.
+    fn vkphong(&self) -> Arc<vkphong::Device> {
+        // SAFETY: the handles are valid and related, the device has Vulkan 1.2 and a queue of
+        // `family`, `enabled` is what was enabled, and every test drops the vkphong device before
+        // `finish` destroys the host device (finish checks the allocator is no longer shared).
+        unsafe {
+            vkphong::gpu::Device::from_host(
+                self.instance.clone(),
+                self.physical,
+                self.device.clone(),
+                self.family,
+                self.enabled,
+                Some(self.allocator().clone()),
+            )
+        }
+        .expect("Device::from_host")
+    }
+
+    fn buffer(&self, size: u64, usage: vk::BufferUsageFlags, location: MemoryLocation) -> HostBuffer {
+        let info = vk::BufferCreateInfo::default().size(size.max(16)).usage(usage);
+        // SAFETY: valid device and create info.
+        let buffer = unsafe { self.device.create_buffer(&info, None) }.expect("vkCreateBuffer");
+        // SAFETY: just created on this device.
+        let requirements = unsafe { self.device.get_buffer_memory_requirements(buffer) };
+        let allocation = self
+            .allocator()
+            .lock()
+            .expect("allocator lock")
+            .allocate(&AllocationCreateDesc {
+                name: "host buffer",
+                requirements,
+                location,
+                linear: true,
+                allocation_scheme: AllocationScheme::GpuAllocatorManaged,
+            })
+            .expect("allocation");
+        // SAFETY: the allocation fits the requirements and is bound nowhere else.
+        unsafe { self.device.bind_buffer_memory(buffer, allocation.memory(), allocation.offset()) }
+            .expect("bind");
+        HostBuffer { buffer, allocation, size }
+    }
+
+    fn destroy_buffer(&self, b: HostBuffer) {
+        // SAFETY: the work using it was waited for.
+        unsafe { self.device.destroy_buffer(b.buffer, None) };
+        self.allocator().lock().expect("allocator lock").free(b.allocation).expect("free");
+    }
+
+    fn texel_view(&self, b: &HostBuffer, format: vk::Format, range: u64) -> vk::BufferView {
+        let info = vk::BufferViewCreateInfo::default().buffer(b.buffer).format(format).offset(0).range(range);
+        // SAFETY: the buffer has UNIFORM_TEXEL_BUFFER usage and holds `range` bytes.
+        unsafe { self.device.create_buffer_view(&info, None) }.expect("vkCreateBufferView")
+    }
+
+    fn destroy_view(&self, v: vk::BufferView) {
+        // SAFETY: the work using it was waited for.
+        unsafe { self.device.destroy_buffer_view(v, None) };
+    }
+
+    /// A new primary command buffer, begun (freed with the pool).
+    fn begin(&self) -> vk::CommandBuffer {
+        let info = vk::CommandBufferAllocateInfo::default()
+            .command_pool(self.pool)
+            .level(vk::CommandBufferLevel::PRIMARY)
+            .command_buffer_count(1);
+        // SAFETY: valid pool, used from one thread at a time.
+        let cmd = unsafe { self.device.allocate_command_buffers(&info) }.expect("allocate")[0];
+        let begin = vk::CommandBufferBeginInfo::default().flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT);
+        // SAFETY: a fresh command buffer.
+        unsafe { self.device.begin_command_buffer(cmd, &begin) }.expect("begin");
+        cmd
+    }
+
+    /// Ends `cmd` with a barrier making compute-shader writes visible to the host.
+    fn end(&self, cmd: vk::CommandBuffer) {
+        let b = [vk::MemoryBarrier::default()
+            .src_access_mask(vk::AccessFlags::SHADER_WRITE)
+            .dst_access_mask(vk::AccessFlags::HOST_READ)];
+        // SAFETY: `cmd` is recording.
+        unsafe {
+            self.device.cmd_pipeline_barrier(
+                cmd,
+                vk::PipelineStageFlags::COMPUTE_SHADER,
+                vk::PipelineStageFlags::HOST,
+                vk::DependencyFlags::empty(),
+                &b,
+                &[],
+                &[],
+            )
+        };
+        // SAFETY: `cmd` is recording.
+        unsafe { self.device.end_command_buffer(cmd) }.expect("end");
+    }
+
+    /// Submits `cmds` on the host's queue with a new fence (not waited for).
+    fn submit(&self, cmds: &[vk::CommandBuffer]) -> vk::Fence {
+        // SAFETY: a plain fence.
+        let fence =
+            unsafe { self.device.create_fence(&vk::FenceCreateInfo::default(), None) }.expect("fence");
+        let submit = [vk::SubmitInfo::default().command_buffers(cmds)];
+        // SAFETY: the command buffers are recorded; the queue is used by this thread only.
+        unsafe { self.device.queue_submit(self.queue, &submit, fence) }.expect("vkQueueSubmit");
+        fence
+    }
+
+    fn wait(&self, fence: vk::Fence) {
+        // SAFETY: the fence was submitted.
+        unsafe { self.device.wait_for_fences(&[fence], true, u64::MAX) }.expect("wait");
+        // SAFETY: signalled, no pending use.
+        unsafe { self.device.destroy_fence(fence, None) };
+    }
+
+    fn submit_and_wait(&self, cmds: &[vk::CommandBuffer]) {
+        let f = self.submit(cmds);
+        self.wait(f);
+    }
+
+    fn messages(&self) -> Vec<String> {
+        self.log.lock().map(|l| l.clone()).unwrap_or_default()
+    }
+
+    /// Destroys the host device (the object tracker reports leftover children here) and instance, and
+    /// returns every validation message of the host's life.
+    fn finish(mut self) -> Vec<String> {
+        let shared = self.allocator.as_ref().map_or(0, Arc::strong_count);
+        assert_eq!(shared, 1, "vkphong still holds the host allocator: drop its Device before finish");
+        self.teardown();
+        self.messages()
+    }
+
+    fn teardown(&mut self) {
+        if !self.alive {
+            return;
+        }
+        self.alive = false;
+        // SAFETY: every test waits for its submissions.
+        unsafe {
+            let _ = self.device.device_wait_idle();
+        }
+        // SAFETY: no command buffer of the pool is pending.
+        unsafe { self.device.destroy_command_pool(self.pool, None) };
+        match self.allocator.take().map(Arc::try_unwrap) {
+            Some(Ok(a)) => drop(a),
+            Some(Err(shared)) => {
+                // vkphong objects still use the device (a test failed half-way): leak rather than free
+                // their memory after the device is gone.
+                std::mem::forget(shared);
+                return;
+            }
+            None => {}
+        }
+        // SAFETY: the allocator freed its memory; every other child was destroyed by the test.
+        unsafe { self.device.destroy_device(None) };
+        // SAFETY: created from this instance.
+        unsafe { self.debug.destroy_debug_utils_messenger(self.messenger, None) };
+        // SAFETY: every child of the instance is gone.
+        unsafe { self.instance.destroy_instance(None) };
+    }
+}
+
+impl Drop for Host {
+    fn drop(&mut self) {
+        self.teardown();
+    }
+}
+
+fn assert_quiet(test: &str, messages: &[String]) {
+    assert!(
+        messages.is_empty(),
+        "{test}: {} validation message(s):\n{}",
+        messages.len(),
+        messages.join("\n")
+    );
+}
+
+/// A buffer of the host's with memory from the host's allocator.
+struct HostBuffer {
+    buffer: vk::Buffer,
+    allocation: Allocation,
+    size: u64,
+}
+
+impl HostBuffer {
+    fn write(&mut self, data: &[u8]) {
+        self.allocation.mapped_slice_mut().expect("host visible")[..data.len()].copy_from_slice(data);
+    }
+
+    fn fill_zero(&mut self) {
+        self.allocation.mapped_slice_mut().expect("host visible").fill(0);
+    }
+
+    fn range(&self) -> BufferRange {
+        BufferRange { buffer: self.buffer, offset: 0, range: self.size }
+    }
+
+    fn pixels(&self, n: usize) -> Vec<[f32; 4]> {
+        let bytes = self.allocation.mapped_slice().expect("host visible");
+        bytemuck::cast_slice::<u8, [f32; 4]>(&bytes[..n * 16]).to_vec()
+    }
+}
+
+/// A G-buffer uploaded into host buffers in the F32 texel layout, with texel views in the formats
+/// `BufferEncoding::F32.formats()` names.
+struct HostGBuffer {
+    position: HostBuffer,
+    normal: HostBuffer,
+    position_view: vk::BufferView,
+    normal_view: vk::BufferView,
+    extent: [u32; 2],
+}
+
+impl HostGBuffer {
+    fn upload(host: &Host, g: &GBuffer) -> HostGBuffer {
+        let e = BufferEncoding::F32;
+        let (pos, nrm) = layout::encode_gbuffer(g, 0..g.height, e, None);
+        let usage = vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER;
+        let mut position = host.buffer(pos.len() as u64, usage, MemoryLocation::CpuToGpu);
+        position.write(&pos);
+        let mut normal = host.buffer(nrm.len() as u64, usage, MemoryLocation::CpuToGpu);
+        normal.write(&nrm);
+        let (pf, nf) = e.formats();
+        let position_view = host.texel_view(&position, pf, pos.len() as u64);
+        let normal_view = host.texel_view(&normal, nf.expect("F32 has a normal binding"), nrm.len() as u64);
+        HostGBuffer { position, normal, position_view, normal_view, extent: [g.width, g.height] }
+    }
+
+    fn inputs<'a>(&self, frame: usize, scene: &'a Scene, out: &HostBuffer) -> FrameInputs<'a> {
+        FrameInputs::buffers(
+            frame,
+            scene,
+            self.extent,
+            self.position_view,
+            Some(self.normal_view),
+            out.range(),
+        )
+    }
+
+    fn destroy(self, host: &Host) {
+        host.destroy_view(self.position_view);
+        host.destroy_view(self.normal_view);
+        host.destroy_buffer(self.position);
+        host.destroy_buffer(self.normal);
+    }
+}
+
+/// An output buffer of `n` vec4 (or `stride`-byte) texels, read back by the host.
+fn output(host: &Host, n: usize, stride: u64) -> HostBuffer {
+    host.buffer(n as u64 * stride, vk::BufferUsageFlags::STORAGE_BUFFER, MemoryLocation::GpuToCpu)
+}
+
+fn synthetic(w: u32, h: u32, points: usize, dirs: usize) -> (GBuffer, Scene) {
+    (vkphong::synthetic::gbuffer(w, h), vkphong::synthetic::scene(points, dirs, w as f64 / h as f64))
+}
+
+/// Resident set size of this process in KiB.
+fn vm_rss_kib() -> u64 {
+    let status = std::fs::read_to_string("/proc/self/status").expect("/proc/self/status");
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS in /proc/self/status")
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The tests.
+// ---------------------------------------------------------------------------------------------------
+
+#[test]
+fn embedded_output_is_bit_identical_to_the_self_contained_engine() {
+    let _serial = serial();
+    let test = "embed_bit_identical";
+    let (g, scene) = synthetic(96, 54, 8, 1);
+    let opts = ShadeOptions::default();
+
+    // The self-contained path: vkphong's own device, upload, shade, readback.
+    let Some(mut engine) = common::engine(test) else { return };
+    let expected = engine.shade(&g, &scene, &opts).expect("Engine::shade");
+    common::assert_no_validation_messages(engine.device());
+    drop(engine);
+
+    // The embedded path: the host's device, buffers, command buffer and queue.
+    let Some(host) = Host::full(test) else { return };
+    let vk = host.vkphong();
+    let mut pass = LightingPass::new(&vk, Engine::desc_for(&opts)).expect("LightingPass::new");
+    let gb = HostGBuffer::upload(&host, &g);
+    let out = output(&host, g.len(), 16);
+    let cmd = host.begin();
+    let info = pass.record(cmd, &gb.inputs(0, &scene, &out)).expect("record");
+    host.end(cmd);
+    host.submit_and_wait(&[cmd]);
+    let got = out.pixels(g.len());
+    println!("{test}: {} chunk(s), {} dispatch(es)", info.chunks, info.dispatches);
+
+    let differing =
+        got.iter().zip(&expected.pixels).filter(|(a, b)| a.map(f32::to_bits) != b.map(f32::to_bits)).count();
+    let lit = got.iter().filter(|p| p[3] > 0.0 && p[0] > 0.0).count();
+    println!("{test}: {differing} of {} pixels differ in any bit ({lit} lit)", g.len());
+    assert!(lit > g.len() / 2, "{test}: the image is mostly dark ({lit} lit pixels)");
+    assert_eq!(differing, 0, "{test}: the embedded and self-contained outputs differ");
+    // And both are right.
+    common::check_image(test, g.width, g.height, &got, &vkphong::reference::shade(&g, &scene), TOL);
+
+    drop(pass);
+    drop(vk);
+    gb.destroy(&host);
+    host.destroy_buffer(out);
+    assert_quiet(test, &host.finish());
+}
+
+#[test]
+fn two_frames_in_flight_with_different_lights_match_their_references() {
+    let _serial = serial();
+    let test = "embed_two_frames";
+    let Some(host) = Host::full(test) else { return };
+    let (g, warm) = synthetic(64, 40, 8, 1);
+    let cool = vkphong::synthetic::scene(3, 2, 64.0 / 40.0);
+    assert_ne!(warm.lights, cool.lights);
+    let scenes = [&warm, &cool];
+    let references = scenes.map(|s| vkphong::reference::shade(&g, s));
+    let vk = host.vkphong();
+    let mut pass =
+        LightingPass::new(&vk, LightingPassDesc { frames_in_flight: 2, ..Default::default() }).expect("pass");
+    for s in scenes {
+        pass.prepare(s).expect("prepare");
+    }
+    let gb = HostGBuffer::upload(&host, &g);
+    let mut outs = [output(&host, g.len(), 16), output(&host, g.len(), 16)];
+
+    // Both frames in one command buffer: frame 1's lights are written while frame 0's are still
+    // unread by the GPU; each frame reads its own slot.
+    let cmd = host.begin();
+    for (k, s) in scenes.iter().enumerate() {
+        pass.record(cmd, &gb.inputs(k, s, &outs[k])).expect("record");
+    }
+    host.end(cmd);
+    host.submit_and_wait(&[cmd]);
+    for (k, out) in outs.iter().enumerate() {
+        common::check_image(
+            &format!("{test}-one-cmd-frame{k}"),
+            g.width,
+            g.height,
+            &out.pixels(g.len()),
+            &references[k],
+            TOL,
+        );
+    }
+
+    // Two command buffers, frame 0 submitted before frame 1 is recorded (truly in flight), twice over
+    // so every slot is reused after its fence.
+    for round in 0..2 {
+        for o in &mut outs {
+            o.fill_zero();
+        }
+        let mut fences = Vec::new();
+        for (k, s) in scenes.iter().enumerate() {
+            let cmd = host.begin();
+            pass.record(cmd, &gb.inputs(k, s, &outs[k])).expect("record");
+            host.end(cmd);
+            fences.push(host.submit(&[cmd]));
+        }
+        for f in fences {
+            host.wait(f);
+        }
+        for (k, out) in outs.iter().enumerate() {
+            let name = format!("{test}-two-cmds-round{round}-frame{k}");
+            common::check_image(&name, g.width, g.height, &out.pixels(g.len()), &references[k], TOL);
+        }
+    }
+
+    drop(pass);
+    drop(vk);
+    gb.destroy(&host);
+    for o in outs {
+        host.destroy_buffer(o);
+    }
+    assert_quiet(test, &host.finish());
+}
+
+#[test]
+fn a_missing_feature_is_a_clear_error() {
+    let _serial = serial();
+    let test = "embed_missing_feature";
+    // The host forgets shaderFloat64 (and shaderFloat16) and says so truthfully.
+    let Some(host) = Host::new(test, EnabledFeatures::default()) else { return };
+    assert_eq!(host.enabled, EnabledFeatures::default());
+    let vk = host.vkphong();
+    for (precision, feature) in [(Precision::F64, "shaderFloat64"), (Precision::F16, "shaderFloat16")] {
+        let desc = LightingPassDesc { precision, ..Default::default() };
+        match LightingPass::new(&vk, desc) {
+            Err(vkphong::Error::MissingFeature { feature: f, device }) => {
+                println!(
+                    "{test}: {} -> {}",
+                    precision.name(),
+                    vkphong::Error::MissingFeature { feature: f.clone(), device: device.clone() }
+                );
+                assert!(f.contains(feature), "{test}: the error names {f:?}, not {feature}");
+            }
+            Err(e) => panic!("{test}: {}: expected MissingFeature({feature}), got {e}", precision.name()),
+            Ok(_) => panic!("{test}: {}: a pass without {feature} was created", precision.name()),
+        }
+        assert_quiet(test, &host.messages());
+    }
+    // The f32 pass needs nothing optional and still works on this device.
+    let (g, scene) = synthetic(16, 9, 2, 1);
+    let mut pass = LightingPass::new(&vk, LightingPassDesc::default()).expect("f32 pass");
+    let gb = HostGBuffer::upload(&host, &g);
+    let out = output(&host, g.len(), 16);
+    let cmd = host.begin();
+    pass.record(cmd, &gb.inputs(0, &scene, &out)).expect("record");
+    host.end(cmd);
+    host.submit_and_wait(&[cmd]);
+    common::check_image(
+        test,
+        g.width,
+        g.height,
+        &out.pixels(g.len()),
+        &vkphong::reference::shade(&g, &scene),
+        TOL,
+    );
+    drop(pass);
+    drop(vk);
+    gb.destroy(&host);
+    host.destroy_buffer(out);
+    assert_quiet(test, &host.finish());
+}
+
+#[test]
+fn dropped_passes_leave_nothing_behind_on_the_host_device() {
+    let _serial = serial();
+    let test = "embed_no_leaks";
+    let Some(host) = Host::full(test) else { return };
+    let vk = host.vkphong();
+    let mut descs = vec![
+        LightingPassDesc::default(),
+        LightingPassDesc { frames_in_flight: 3, ..Default::default() },
+        LightingPassDesc { cull: Some(Epsilon(1.0 / 1024.0)), ..Default::default() },
+        LightingPassDesc { input: InputKind::Buffers(BufferEncoding::OctNormal), ..Default::default() },
+        LightingPassDesc { input: InputKind::Buffers(BufferEncoding::DepthOct), ..Default::default() },
+        LightingPassDesc { input: InputKind::Images, output: OutputKind::Image, ..Default::default() },
+    ];
+    if host.enabled.shader_float64 {
+        descs.push(LightingPassDesc { precision: Precision::F64, ..Default::default() });
+    }
+    if host.enabled.shader_float16 {
+        descs.push(LightingPassDesc { precision: Precision::F16, ..Default::default() });
+    }
+    println!("{test}: supported {:?}, enabled {:?}", host.supported, host.enabled);
+    // Created and dropped, nothing recorded.
+    for d in &descs {
+        drop(LightingPass::new(&vk, *d).expect("LightingPass::new"));
+    }
+    // A full cycle (compile, record every frame slot, submit, wait, drop) for the F32-buffer passes.
+    let (g, scene) = synthetic(48, 27, 20, 1);
+    let gb = HostGBuffer::upload(&host, &g);
+    let reference = vkphong::reference::shade(&g, &scene);
+    for d in descs.iter().filter(|d| d.input == InputKind::Buffers(BufferEncoding::F32)) {
+        let mut pass = LightingPass::new(&vk, *d).expect("LightingPass::new");
+        let stride = if d.precision == Precision::F64 { 32 } else { 16 };
+        let outs: Vec<HostBuffer> = (0..d.frames_in_flight).map(|_| output(&host, g.len(), stride)).collect();
+        let cmd = host.begin();
+        for (k, o) in outs.iter().enumerate() {
+            pass.record(cmd, &gb.inputs(k, &scene, o)).expect("record");
+        }
+        host.end(cmd);
+        host.submit_and_wait(&[cmd]);
+        if d.precision == Precision::F32 && d.cull.is_none() {
+            common::check_image(test, g.width, g.height, &outs[0].pixels(g.len()), &reference, TOL);
+        }
+        drop(pass);
+        for o in outs {
+            host.destroy_buffer(o);
+        }
+    }
+    gb.destroy(&host);
+    assert_quiet(test, &host.messages());
+    drop(vk);
+    // vkDestroyDevice with the object tracker on: it reports any child object vkphong left behind.
+    assert_quiet(test, &host.finish());
+}
+
+#[test]
+fn the_object_tracker_does_report_a_leak() {
+    // Proves the leak test above can fail: a host object left alive at vkDestroyDevice is reported.
+    let _serial = serial();
+    let test = "embed_leak_is_reported";
+    let Some(host) = Host::full(test) else { return };
+    // SAFETY: a plain fence, deliberately never destroyed.
+    let _leaked = unsafe { host.device.create_fence(&vk::FenceCreateInfo::default(), None) }.expect("fence");
+    println!("{test}: a leaked fence; the validation message below is expected");
+    let messages = host.finish();
+    assert!(
+        messages.iter().any(|m| m.contains("VkFence") || m.contains("FENCE") || m.contains("Fence")),
+        "{test}: the leaked fence was not reported: {messages:?}"
+    );
+}
+
+#[test]
+fn a_thousand_passes_do_not_grow_resident_memory() {
+    let _serial = serial();
+    let test = "embed_rss";
+    let Some(host) = Host::full(test) else { return };
+    let vk = host.vkphong();
+    // Compile once (the driver's compiler state is then warm), outside the loop.
+    let (_, scene) = synthetic(16, 9, 8, 1);
+    let mut first = LightingPass::new(&vk, LightingPassDesc::default()).expect("pass");
+    first.prepare(&scene).expect("prepare");
+    drop(first);
+    let t = std::time::Instant::now();
+    let mut after_100 = 0;
+    for i in 1..=1000 {
+        let pass = LightingPass::new(&vk, LightingPassDesc::default()).expect("LightingPass::new");
+        drop(pass);
+        if i == 100 {
+            after_100 = vm_rss_kib();
+        }
+    }
+    let after_1000 = vm_rss_kib();
+    let growth = after_1000 as i64 - after_100 as i64;
+    let secs = t.elapsed().as_secs_f64();
+    println!("{test}: VmRSS after 100 passes {after_100} KiB, after 1000 passes {after_1000} KiB");
+    println!("{test}: growth {growth} KiB over 900 passes ({secs:.1} s for 1000 new + drop)");
+    assert!(growth <= 4096, "{test}: resident memory grew by {growth} KiB over 900 passes");
+    drop(vk);
+    assert_quiet(test, &host.finish());
+}
+
+// `LightingPass` and `Device` may move between threads (compile-time check).
+const _: () = {
+    const fn assert_send<T: Send>() {}
+    assert_send::<LightingPass>();
+    assert_send::<vkphong::gpu::Device>();
+    assert_send::<Arc<vkphong::gpu::Device>>();
+};
+
+#[test]
+fn two_passes_on_one_device_record_into_one_command_buffer() {
+    let _serial = serial();
+    let test = "embed_two_passes";
+    let Some(host) = Host::full(test) else { return };
+    let vk = host.vkphong();
+    let (g, scene_a) = synthetic(64, 36, 8, 1);
+    let scene_b = vkphong::synthetic::scene(4, 2, 64.0 / 36.0);
+    let pass_a = LightingPass::new(&vk, LightingPassDesc::default()).expect("pass a");
+    let mut pass_b =
+        LightingPass::new(&vk, LightingPassDesc { specialize: false, ..Default::default() }).expect("pass b");
+    // Pass a is prepared on another thread and comes back.
+    let scene = scene_a.clone();
+    let mut pass_a = std::thread::spawn(move || {
+        let mut p = pass_a;
+        p.prepare(&scene).expect("prepare on another thread");
+        p
+    })
+    .join()
+    .expect("thread");
+    pass_b.prepare(&scene_b).expect("prepare");
+    let gb = HostGBuffer::upload(&host, &g);
+    let out_a = output(&host, g.len(), 16);
+    let out_b = output(&host, g.len(), 16);
+    let cmd = host.begin();
+    pass_a.record(cmd, &gb.inputs(0, &scene_a, &out_a)).expect("record a");
+    pass_b.record(cmd, &gb.inputs(0, &scene_b, &out_b)).expect("record b");
+    host.end(cmd);
+    host.submit_and_wait(&[cmd]);
+    common::check_image(
+        &format!("{test}-a"),
+        g.width,
+        g.height,
+        &out_a.pixels(g.len()),
+        &vkphong::reference::shade(&g, &scene_a),
+        TOL,
+    );
+    common::check_image(
+        &format!("{test}-b"),
+        g.width,
+        g.height,
+        &out_b.pixels(g.len()),
+        &vkphong::reference::shade(&g, &scene_b),
+        TOL,
+    );
+    drop(pass_a);
+    drop(pass_b);
+    drop(vk);
+    gb.destroy(&host);
+    host.destroy_buffer(out_a);
+    host.destroy_buffer(out_b);
+    assert_quiet(test, &host.finish());
+}

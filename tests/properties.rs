@@ -1,0 +1,128 @@
+//! Property tests over wide log-uniform ranges of every parameter (docs/numerics.md): every variant's
+//! output is always finite, and inside the documented valid range each variant stays within its
+//! documented bound of the f64 reference.
+
+mod common;
+
+use std::sync::Mutex;
+
+use glam::DVec3;
+use proptest::prelude::*;
+use vkphong::model::{Attenuation, DirectionalLight, Light, Material, PointLight, Space};
+use vkphong::{Engine, GBuffer, Precision, Scene, ShadeOptions, SpecularAccuracy, SpecularModel};
+
+static ENGINE: Mutex<Option<Engine>> = Mutex::new(None);
+
+fn log_uniform(lo: f64, hi: f64) -> impl Strategy<Value = f64> {
+    (lo.log10()..hi.log10()).prop_map(|e| 10f64.powf(e))
+}
+
+fn unit() -> impl Strategy<Value = DVec3> {
+    (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0)
+        .prop_filter("not too short", |(x, y, z)| x * x + y * y + z * z > 0.01)
+        .prop_map(|(x, y, z)| DVec3::new(x, y, z).normalize())
+}
+
+#[derive(Clone, Debug)]
+struct Case {
+    g: GBuffer,
+    scene: Scene,
+    max_shininess: f64,
+}
+
+prop_compose! {
+    fn light()(dir in unit(), dist in log_uniform(1e-6, 1e18), a in log_uniform(1e-20, 1e20),
+               b in log_uniform(1e-20, 1e20), c in log_uniform(1e-20, 1e20), zero in 0u8..8,
+               color in log_uniform(1e-6, 1e6), point in proptest::bool::weighted(0.8)) -> Light {
+        if point {
+            // Any of a, b, c may also be exactly 0 (not all three).
+            let att = Attenuation {
+                a: if zero & 1 != 0 { 0.0 } else { a },
+                b: if zero & 2 != 0 { 0.0 } else { b },
+                c: if zero & 4 != 0 && zero != 7 { 0.0 } else { c },
+            };
+            Light::Point(PointLight { position: dir * dist, diffuse: DVec3::splat(color), specular: DVec3::splat(color), attenuation: att, space: Space::World })
+        } else {
+            Light::Directional(DirectionalLight { direction: dir, diffuse: DVec3::splat(color), specular: DVec3::splat(color), space: Space::World })
+        }
+    }
+}
+
+prop_compose! {
+    fn case()(lights in proptest::collection::vec(light(), 4), shininess in log_uniform(1e-6, 1e6),
+              zero_shininess in proptest::bool::weighted(0.1), normals in proptest::collection::vec((unit(), log_uniform(1e-30, 1e30)), 4),
+              eye_dir in unit(), eye_dist in log_uniform(1e-3, 1e6), blinn in proptest::bool::ANY) -> Case {
+        let mut g = GBuffer::new(4, 1).expect("size");
+        for (i, (n, len)) in normals.iter().enumerate() {
+            g.position[i] = [i as f32 * 0.25 - 0.4, 0.1, 0.0];
+            g.normal[i] = (*n * *len).as_vec3().to_array();
+        }
+        let alpha = if zero_shininess { 0.0 } else { shininess };
+        let scene = Scene {
+            eye: eye_dir * eye_dist,
+            ambient: DVec3::splat(0.01),
+            specular: if blinn { SpecularModel::BlinnPhong } else { SpecularModel::Phong },
+            materials: vec![Material { name: None, ka: DVec3::splat(0.2), kd: DVec3::new(0.6, 0.3, 0.1), ks: DVec3::new(0.2, 0.4, 0.6), shininess: alpha }],
+            lights,
+            view_to_world: None,
+        };
+        Case { g, scene, max_shininess: alpha }
+    }
+}
+
+/// The documented bounds (docs/numerics.md), relative to max(|ref|, 1).
+fn bound(p: Precision, acc: SpecularAccuracy, alpha: f64) -> Option<f64> {
+    let a = alpha.max(1.0);
+    match (p, acc) {
+        (Precision::F32, SpecularAccuracy::Accurate) => Some(2f64.powi(-16) + a * 2f64.powi(-22)),
+        (Precision::F32, SpecularAccuracy::Fast) => Some(2f64.powi(-16) + a * 2f64.powi(-17)),
+        (Precision::F64, _) => Some(1e-12 + a * 1e-15),
+        (Precision::F16, _) => Some(2f64.powi(-8) + a * 2f64.powi(-9)),
+        _ => None,
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, failure_persistence: None, ..ProptestConfig::default() })]
+    #[test]
+    fn every_variant_is_finite_and_bounded(case in case()) {
+        let mut guard = ENGINE.lock().unwrap_or_else(|p| p.into_inner());
+        if guard.is_none() {
+            match common::engine("properties") {
+                Some(e) => *guard = Some(e),
+                None => return Ok(()),
+            }
+        }
+        let Some(e) = guard.as_mut() else { return Ok(()) };
+        let reference = vkphong::reference::shade(&case.g, &case.scene);
+        // Inside the valid range: the true result is representable in f32 with margin, and the
+        // specular power is not at the x^alpha cliff of alpha < 1 at R.V ~ 0 (see numerics.md).
+        let representable = reference.iter().all(|p| p.iter().all(|v| v.abs() < 1e36));
+        for (p, acc) in [
+            (Precision::F32, SpecularAccuracy::Accurate),
+            (Precision::F32, SpecularAccuracy::Fast),
+            (Precision::F32, SpecularAccuracy::Schlick),
+            (Precision::F64, SpecularAccuracy::Accurate),
+            (Precision::F16, SpecularAccuracy::Accurate),
+        ] {
+            let opts = ShadeOptions { precision: p, accuracy: acc, ..Default::default() };
+            let out = e.shade(&case.g, &case.scene, &opts).expect("shade");
+            for px in &out.pixels {
+                prop_assert!(px.iter().all(|v| v.is_finite()), "{} {}: non-finite {:?}", p.name(), acc.name(), px);
+            }
+            let Some(b) = bound(p, acc, case.max_shininess) else { continue };
+            if !representable || (case.max_shininess > 0.0 && case.max_shininess < 1.0) {
+                continue;
+            }
+            let test: Vec<[f64; 4]> = out.pixels_f64.clone().unwrap_or_else(|| out.pixels.iter().map(|q| q.map(|v| v as f64)).collect());
+            let mut worst: f64 = 0.0;
+            for (a, r) in test.iter().zip(&reference) {
+                for c in 0..3 {
+                    worst = worst.max((a[c] - r[c]).abs() / r[c].abs().max(1.0));
+                }
+            }
+            prop_assert!(worst <= b, "{} {}: error {worst:e} > bound {b:e}", p.name(), acc.name());
+        }
+        common::assert_no_validation_messages(e.device());
+    }
+}
