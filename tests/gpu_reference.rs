@@ -270,6 +270,29 @@ fn gbuffer_wider_than_one_dispatch_is_split() {
 }
 
 #[test]
+fn staging_path_gives_the_same_image() {
+    // The upload and readback path of discrete GPUs (device-local buffers, staging copies), forced on.
+    if device("staging").is_none() {
+        return;
+    }
+    let d =
+        vkphong::gpu::Device::new(&vkphong::gpu::DeviceOptions { force_staging: true, ..common::options() })
+            .expect("device");
+    assert!(!d.info().limits.unified_memory);
+    let mut e = vkphong::Engine::with_device(d).expect("engine");
+    let g = vkphong::synthetic::gbuffer(96, 54);
+    let scene = vkphong::synthetic::scene(70, 1, 96.0 / 54.0);
+    for band in [None, Some(1000)] {
+        let opts = ShadeOptions { max_band_pixels: band, ..Default::default() };
+        shade_and_check(&mut e, "staging", &g, &scene, &opts, TOL);
+    }
+    let f64 = ShadeOptions { precision: vkphong::Precision::F64, ..Default::default() };
+    let out = e.shade(&g, &scene, &f64).expect("f64 through staging");
+    assert!(out.pixels_f64.is_some());
+    assert_no_validation_messages(e.device());
+}
+
+#[test]
 fn background_pixels_have_zero_coverage_and_are_counted() {
     let Some(mut e) = engine("background") else { return };
     let mut g = GBuffer::new(4, 1).expect("size");

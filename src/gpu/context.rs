@@ -26,6 +26,9 @@ pub struct DeviceOptions {
     pub validation: Option<bool>,
     /// With validation on, also enable synchronization validation.
     pub synchronization_validation: bool,
+    /// Treat the device as having no unified memory even if it has: uploads then go through staging
+    /// buffers and copies, as on a discrete GPU (so that path is tested on CPU drivers too).
+    pub force_staging: bool,
 }
 
 /// Kind of physical device, in the order vkphong prefers them.
@@ -564,6 +567,9 @@ impl Device {
         let debug_utils = debug_utils_ext.then(|| ash::ext::debug_utils::Device::new(&instance, &raw));
         let mut info = describe(&instance, pd, info.index, enabled, info.limits.timestamps);
         info.features = enabled;
+        if options.force_staging {
+            info.limits.unified_memory = false;
+        }
         Ok(Arc::new(Device {
             allocator: ManuallyDrop::new(Arc::new(Mutex::new(allocator))),
             raw,

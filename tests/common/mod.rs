@@ -12,7 +12,12 @@ use vkphong::{Engine, GBuffer, Scene, ShadeOptions, SpecularModel};
 
 /// Device options of every GPU test: validation and synchronization validation on.
 pub fn options() -> DeviceOptions {
-    DeviceOptions { selector: None, validation: Some(true), synchronization_validation: true }
+    DeviceOptions {
+        selector: None,
+        validation: Some(true),
+        synchronization_validation: true,
+        force_staging: false,
+    }
 }
 
 /// A validated device, or `None` (after printing `SKIPPED: reason`) when there is none and
