@@ -275,6 +275,7 @@ fn main() -> anyhow::Result<()> {
     let view_proj = DMat4::from_scale(DVec3::new(1.0, -1.0, 1.0)) * proj * world_to_view;
     let point = |position: DVec3, color: DVec3| {
         Light::Point(PointLight {
+            range: None,
             position,
             diffuse: color,
             specular: color,

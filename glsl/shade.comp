@@ -34,6 +34,7 @@ layout(constant_id = 7) const bool ACCUMULATE = false;   // add to the output in
 layout(constant_id = 8) const bool AMBIENT = true;       // add ka * ia (first chunk only)
 layout(constant_id = 9) const int SPECULAR_MODE = 1;     // 0 fast pow, 1 accurate, 2 Schlick
 layout(constant_id = 10) const bool COMPENSATED = false; // Kahan-compensated light sums
+layout(constant_id = 11) const bool RANGE = false;       // some light has a range cutoff (position.w = range^2)
 
 #define MAX_POINT 64
 #define MAX_DIR 16
@@ -52,7 +53,7 @@ layout(std140, set = 0, binding = 0) uniform Frame {
 } frame;
 
 struct PointLight {
-    gvec4 position;    // xyz
+    gvec4 position;    // xyz; w: squared range cutoff (+inf: none; culling: squared cull radius)
     gvec4 diffuse;     // rgb
     gvec4 specular;    // rgb
     gvec4 attenuation; // a, b, c, 1/c
@@ -117,7 +118,7 @@ layout(std430, set = 0, binding = 8) buffer Out { vec4 out_pixels[]; };
 void point_light(PointLight l, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
-    point_geometry(l.position.xyz, l.attenuation, s.P, L, att);
+    point_geometry(l.position, l.attenuation, s.P, L, att);
     add_light(s, L, att, l.diffuse.xyz, l.specular.xyz, acc);
 }
 
@@ -128,7 +129,7 @@ void dir_light(DirLight l, Surface s, inout Sums acc) {
 void spot_light(SpotLight l, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
-    point_geometry(l.light.position.xyz, l.light.attenuation, s.P, L, att);
+    point_geometry(l.light.position, l.light.attenuation, s.P, L, att);
     att *= spot_falloff(L, l.axis, l.cone);
     add_light(s, L, att, l.light.diffuse.xyz, l.light.specular.xyz, acc);
 }

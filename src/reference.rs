@@ -79,6 +79,9 @@ pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -
                 if d == 0.0 {
                     continue; // L = 0: no diffuse, and no specular since N.L = 0
                 }
+                if pl.range.is_some_and(|r| d > r) {
+                    continue; // beyond the range cutoff
+                }
                 let att = pl.attenuation.at(d);
                 color += light_term(&s, to_light / d, att, pl.diffuse, pl.specular);
             }
@@ -89,7 +92,7 @@ pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -
             Light::Spot(sl) => {
                 let to_light = sl.position - p;
                 let d = to_light.length();
-                if d == 0.0 {
+                if d == 0.0 || sl.range.is_some_and(|r| d > r) {
                     continue;
                 }
                 let l = to_light / d;
@@ -182,6 +185,7 @@ mod tests {
     fn point_light_above_gives_attenuation_and_mirror_specular() {
         // Light straight above P at d = 2, eye straight above too: N.L = 1, R = V, spec = 1.
         let light = Light::Point(PointLight {
+            range: None,
             position: DVec3::new(0.0, 0.0, 2.0),
             diffuse: DVec3::new(1.0, 0.5, 0.25),
             specular: DVec3::new(0.5, 1.0, 2.0),
@@ -199,6 +203,7 @@ mod tests {
     #[test]
     fn light_behind_the_surface_gives_nothing() {
         let light = Light::Point(PointLight {
+            range: None,
             position: DVec3::new(0.0, 0.0, -2.0),
             diffuse: DVec3::ONE,
             specular: DVec3::ONE,
@@ -227,6 +232,7 @@ mod tests {
     #[test]
     fn light_at_the_point_and_eye_at_the_point_stay_finite() {
         let light = Light::Point(PointLight {
+            range: None,
             position: DVec3::ZERO,
             diffuse: DVec3::ONE,
             specular: DVec3::ONE,

@@ -122,6 +122,7 @@ impl View {
 pub fn default_rig() -> Vec<Light> {
     vec![
         Light::Point(PointLight {
+            range: None,
             position: DVec3::ZERO,
             diffuse: DVec3::splat(0.25),
             specular: DVec3::splat(0.2),
@@ -1242,6 +1243,7 @@ pub fn default_scene() -> RenderScene {
     ];
     let mut lights = default_rig();
     lights.push(Light::Point(PointLight {
+        range: None,
         position: DVec3::new(-3.0, 3.0, 2.5),
         diffuse: DVec3::new(0.9, 0.6, 0.35),
         specular: DVec3::new(1.0, 0.8, 0.6),
@@ -1249,6 +1251,7 @@ pub fn default_scene() -> RenderScene {
         space: Space::World,
     }));
     lights.push(Light::Point(PointLight {
+        range: None,
         position: DVec3::new(3.5, 2.0, 2.5),
         diffuse: DVec3::new(0.3, 0.45, 0.9),
         specular: DVec3::new(0.6, 0.7, 1.0),

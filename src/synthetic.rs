@@ -129,6 +129,7 @@ pub fn spread_scene(points: usize, aspect: f64, scale: f64) -> Scene {
         let y = rng.range(-half_y, half_y);
         let color = DVec3::new(rng.range(1.5, 3.0), rng.range(1.5, 3.0), rng.range(1.5, 3.0));
         lights.push(Light::Point(PointLight {
+            range: None,
             position: DVec3::new(x, y, height(x / scale, y / scale).0 * scale + rng.range(0.05, 0.3)),
             diffuse: color,
             specular: color,
@@ -175,6 +176,7 @@ pub fn scene(points: usize, directional: usize, aspect: f64) -> Scene {
         let y = rng.range(-half_y, half_y);
         let color = DVec3::new(rng.range(0.4, 1.0), rng.range(0.4, 1.0), rng.range(0.4, 1.0)) * level;
         lights.push(Light::Point(PointLight {
+            range: None,
             position: DVec3::new(x, y, height(x, y).0 + rng.range(1.0, 4.0)),
             diffuse: color,
             specular: color,

@@ -58,6 +58,7 @@ fn scene1(m: Material, lights: Vec<Light>, eye: DVec3, model: SpecularModel) -> 
 
 fn point_at(p: DVec3, color: f64, att: Attenuation) -> Light {
     Light::Point(PointLight {
+        range: None,
         position: p,
         diffuse: DVec3::splat(color),
         specular: DVec3::splat(color),

@@ -152,6 +152,7 @@ fn random_case(seed: u64) -> (GBuffer, Scene) {
                 rgb(&mut r, 0.5),
             ),
             _ => Light::Spot(SpotLight {
+                range: None,
                 position: pos,
                 direction: DVec3::new(r.range(-0.5, 0.5), r.range(-0.5, 0.5), -1.0),
                 diffuse: rgb(&mut r, 1.0),
@@ -220,6 +221,7 @@ fn many_lights_are_shaded_in_chunks() {
     for k in 0..20 {
         let t = k as f64;
         scene.lights.push(Light::Spot(SpotLight {
+            range: None,
             position: DVec3::new(t - 10.0, 0.0, 5.0),
             direction: DVec3::new(0.0, 0.1, -1.0),
             diffuse: DVec3::splat(0.2),
@@ -267,6 +269,39 @@ fn gbuffer_wider_than_one_dispatch_is_split() {
         check_image("wide", w, h, &out.pixels, &reference, TOL);
     }
     assert_no_validation_messages(e.device());
+}
+
+#[test]
+fn range_cutoff_matches_the_reference() {
+    // glTF-style range: a point and a spot light that stop at 3 units, on a row of points 0 to 6 away.
+    let Some(mut e) = engine("range") else { return };
+    let mut g = GBuffer::new(64, 1).expect("size");
+    for i in 0..64 {
+        g.position[i] = [i as f32 * 0.1, 0.0, 0.0];
+        g.normal[i] = [0.0, 0.0, 1.0];
+    }
+    let mut lights =
+        vec![point(DVec3::new(0.0, 0.0, 0.5), DVec3::ONE, DVec3::ONE, Attenuation::INVERSE_SQUARE)];
+    if let Light::Point(p) = &mut lights[0] {
+        p.range = Some(3.0);
+    }
+    lights.push(Light::Spot(SpotLight {
+        range: Some(2.0),
+        position: DVec3::new(1.0, 0.0, 1.0),
+        direction: DVec3::new(0.3, 0.0, -1.0),
+        diffuse: DVec3::splat(0.5),
+        specular: DVec3::splat(0.5),
+        attenuation: Attenuation { a: 0.1, b: 0.0, c: 1.0 },
+        inner_cone: 0.4,
+        outer_cone: 1.2,
+        space: Space::World,
+    }));
+    let s = scene(material(16.0), lights, DVec3::new(3.0, -4.0, 4.0));
+    assert!(vkphong::shade::SceneTerms::of(&s).range);
+    let (px, _) = shade_and_check(&mut e, "range", &g, &s, &ShadeOptions::default(), TOL);
+    // Beyond both ranges only the ambient term is left.
+    let ambient = px[63];
+    assert!((ambient[0] - px[62][0]).abs() < 1e-7 && px[10][0] > ambient[0] + 0.1);
 }
 
 #[test]

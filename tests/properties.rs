@@ -41,7 +41,7 @@ prop_compose! {
                 b: if zero & 2 != 0 { 0.0 } else { b },
                 c: if zero & 4 != 0 && zero != 7 { 0.0 } else { c },
             };
-            Light::Point(PointLight { position: dir * dist, diffuse: DVec3::splat(color), specular: DVec3::splat(color), attenuation: att, space: Space::World })
+            Light::Point(PointLight { range: None, position: dir * dist, diffuse: DVec3::splat(color), specular: DVec3::splat(color), attenuation: att, space: Space::World })
         } else {
             Light::Directional(DirectionalLight { direction: dir, diffuse: DVec3::splat(color), specular: DVec3::splat(color), space: Space::World })
         }

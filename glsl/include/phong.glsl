@@ -134,8 +134,8 @@ greal flush_att(greal att) {
 // Unit vector from P towards a point light and the attenuation 1/(a d^2 + b d + c).
 // Returns L = 0 for a light exactly at P. The denominator is evaluated as (a d + b) d + c, which
 // never forms d^2 (it overflows only when the true denominator does, and then att = 0 is right).
-void point_geometry(gvec3 light_pos, gvec4 att_coef, gvec3 P, out rvec3 L, out greal att) {
-    gvec3 lv = light_pos - P;
+void point_geometry(gvec4 light_pos, gvec4 att_coef, gvec3 P, out rvec3 L, out greal att) {
+    gvec3 lv = light_pos.xyz - P;
     greal d2 = dot(lv, lv);
     greal inv = d2 > greal(0.0) ? inversesqrt(d2) : greal(0.0);
 #if defined(PRECISION_F16)
@@ -150,6 +150,9 @@ void point_geometry(gvec3 light_pos, gvec4 att_coef, gvec3 P, out rvec3 L, out g
         att = flush_att(min(greal(1.0) / den, GREAL_MAX));
     } else {
         att = att_coef.w; // 1 / c, computed on the host: no distance needed
+    }
+    if (RANGE) {
+        att = d2 <= light_pos.w ? att : greal(0.0); // glTF range cutoff (w = range^2)
     }
 }
 

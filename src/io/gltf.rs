@@ -49,8 +49,9 @@
 //! physical falloff. A directional light shines along the node's world -Z axis, and so does a spot;
 //! a spot's cone angles come from the file (glTF's defaults are 0 and pi/4), the outer one clamped to
 //! (0, pi/2] and the inner one to [0, outer - 1e-4]. Diffuse and specular intensity are both
-//! color x intensity x [`GltfScene::light_scale`]. The `range` property is ignored: the engine has
-//! no range cutoff, so a light with a range still lights everything (with inverse-square falloff).
+//! color x intensity x [`GltfScene::light_scale`]. The `range` property becomes the light's range
+//! cutoff: beyond it the light contributes nothing (glTF lets implementations choose how a light fades
+//! before its range; vkphong keeps the inverse-square falloff up to it and cuts there).
 //!
 //! **Units and exposure.** glTF (and Blender's exporter) give point and spot intensities in candela
 //! and directional ones in lux, so a Blender lamp arrives with an intensity in the thousands; on a
@@ -1036,6 +1037,13 @@ impl<'a> Loader<'a> {
                     value
                 }
             };
+            let range = match light.range() {
+                None => None,
+                Some(r) if r.is_finite() && r > 0.0 => Some(r as f64),
+                Some(r) => {
+                    return Err(self.bad(field("range"), format!("must be a finite distance > 0, got {r}")))
+                }
+            };
             let (l, contribution) = match light.kind() {
                 Kind::Directional => (
                     Light::Directional(DirectionalLight {
@@ -1048,6 +1056,7 @@ impl<'a> Loader<'a> {
                 ),
                 Kind::Point => (
                     Light::Point(PointLight {
+                        range,
                         position,
                         diffuse: radiant,
                         specular: radiant,
@@ -1068,6 +1077,7 @@ impl<'a> Loader<'a> {
                     let inner = inner.clamp(0.0, outer - MIN_CONE_GAP);
                     (
                         Light::Spot(SpotLight {
+                            range,
                             position,
                             direction: axis,
                             diffuse: radiant,

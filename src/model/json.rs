@@ -231,6 +231,13 @@ impl SceneOverlay {
     }
 }
 
+fn with_range(mut v: Value, range: Option<f64>) -> Value {
+    if let (Some(r), Some(o)) = (range, v.as_object_mut()) {
+        o.insert("range".into(), serde_json::json!(r));
+    }
+    v
+}
+
 /// The scene as scene JSON (the schema `parse_scene` reads). View-space lights are written resolved
 /// into world space, so the file reproduces the shading without the camera.
 pub fn scene_to_json(scene: &Scene) -> Value {
@@ -253,15 +260,19 @@ pub fn scene_to_json(scene: &Scene) -> Value {
         .lights
         .iter()
         .map(|l| match l {
-            Light::Point(p) => json!({"type": "point", "position": v3(p.position), "diffuse": v3(p.diffuse),
+            Light::Point(p) => with_range(
+                json!({"type": "point", "position": v3(p.position), "diffuse": v3(p.diffuse),
                 "specular": v3(p.specular), "attenuation": att(&p.attenuation)}),
+                p.range,
+            ),
             Light::Directional(d) => json!({"type": "directional", "direction": v3(d.direction),
                 "diffuse": v3(d.diffuse), "specular": v3(d.specular)}),
-            Light::Spot(s) => {
+            Light::Spot(s) => with_range(
                 json!({"type": "spot", "position": v3(s.position), "direction": v3(s.direction),
                 "diffuse": v3(s.diffuse), "specular": v3(s.specular), "attenuation": att(&s.attenuation),
-                "inner_cone_angle": s.inner_cone, "outer_cone_angle": s.outer_cone})
-            }
+                "inner_cone_angle": s.inner_cone, "outer_cone_angle": s.outer_cone}),
+                s.range,
+            ),
             Light::Ambient(c) => json!({"type": "ambient", "color": v3(*c)}),
         })
         .collect();
@@ -418,9 +429,14 @@ impl Parser<'_> {
         };
         match ty {
             "point" => {
-                self.allowed(m, path, &["type", "position", "diffuse", "specular", "attenuation", "space"])?;
+                self.allowed(
+                    m,
+                    path,
+                    &["type", "position", "diffuse", "specular", "attenuation", "range", "space"],
+                )?;
                 let (diffuse, specular) = colors(m)?;
                 Ok(Light::Point(PointLight {
+                    range: self.number(m, path, "range")?,
                     position: self.required_vec3(m, path, "position")?,
                     diffuse,
                     specular,
@@ -450,12 +466,14 @@ impl Parser<'_> {
                         "specular",
                         "attenuation",
                         "inner_cone_angle",
+                        "range",
                         "outer_cone_angle",
                         "space",
                     ],
                 )?;
                 let (diffuse, specular) = colors(m)?;
                 Ok(Light::Spot(SpotLight {
+                    range: self.number(m, path, "range")?,
                     position: self.required_vec3(m, path, "position")?,
                     direction: self.required_vec3(m, path, "direction")?,
                     diffuse,

@@ -103,6 +103,9 @@ pub struct PointLight {
     pub specular: DVec3,
     /// Distance attenuation.
     pub attenuation: Attenuation,
+    /// Range cutoff (glTF's `range`): beyond this distance the light contributes nothing. `None`: no
+    /// cutoff.
+    pub range: Option<f64>,
     /// Coordinate frame of `position`.
     pub space: Space,
 }
@@ -139,6 +142,8 @@ pub struct SpotLight {
     pub inner_cone: f64,
     /// Outer cone half-angle in radians: nothing outside. inner < outer <= pi/2.
     pub outer_cone: f64,
+    /// Range cutoff: beyond this distance the light contributes nothing.
+    pub range: Option<f64>,
     /// Coordinate frame.
     pub space: Space,
 }
@@ -326,6 +331,7 @@ impl Scene {
                     check_color(file, &f("diffuse"), p.diffuse)?;
                     check_color(file, &f("specular"), p.specular)?;
                     check_attenuation(file, &f("attenuation"), p.attenuation)?;
+                    check_range(file, &f("range"), p.range)?;
                 }
                 Light::Directional(d) => {
                     check_direction(file, &f("direction"), d.direction)?;
@@ -338,6 +344,7 @@ impl Scene {
                     check_color(file, &f("diffuse"), s.diffuse)?;
                     check_color(file, &f("specular"), s.specular)?;
                     check_attenuation(file, &f("attenuation"), s.attenuation)?;
+                    check_range(file, &f("range"), s.range)?;
                     let ok = s.inner_cone.is_finite()
                         && s.outer_cone.is_finite()
                         && s.inner_cone >= 0.0
@@ -400,6 +407,15 @@ fn check_direction(file: &str, field: &str, v: DVec3) -> Result<()> {
     Ok(())
 }
 
+fn check_range(file: &str, field: &str, r: Option<f64>) -> Result<()> {
+    match r {
+        Some(r) if !(r.is_finite() && r > 0.0) => {
+            Err(Error::input(file, field, format!("a range must be a finite distance > 0, got {r}")))
+        }
+        _ => Ok(()),
+    }
+}
+
 fn check_attenuation(file: &str, field: &str, a: Attenuation) -> Result<()> {
     for (v, name) in [(a.a, "a"), (a.b, "b"), (a.c, "c")] {
         if !v.is_finite() || v < 0.0 {
@@ -422,6 +438,7 @@ mod tests {
 
     fn point(att: Attenuation) -> Light {
         Light::Point(PointLight {
+            range: None,
             position: DVec3::new(1.0, 2.0, 3.0),
             diffuse: DVec3::ONE,
             specular: DVec3::ONE,
@@ -454,6 +471,7 @@ mod tests {
     fn view_lights_move_with_the_camera() {
         let mut s = Scene { eye: DVec3::new(5.0, 0.0, 0.0), ..Scene::default() };
         s.lights.push(Light::Point(PointLight {
+            range: None,
             position: DVec3::new(0.0, 1.0, 0.0),
             diffuse: DVec3::ONE,
             specular: DVec3::ONE,
@@ -473,6 +491,7 @@ mod tests {
     #[test]
     fn spot_falloff_is_smooth_between_the_cones() {
         let s = SpotLight {
+            range: None,
             position: DVec3::ZERO,
             direction: DVec3::NEG_Z,
             diffuse: DVec3::ONE,

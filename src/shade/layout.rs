@@ -119,6 +119,11 @@ pub fn sort_lights(scene: &Scene) -> SortedLights<'_> {
     s
 }
 
+/// The squared range cutoff stored in position.w (+inf without a range).
+fn range_squared(range: Option<f64>) -> f64 {
+    range.map_or(f64::INFINITY, |r| r * r)
+}
+
 /// The packed light blocks: one block per chunk and type, each `stride` bytes apart.
 pub struct PackedLights {
     /// All point blocks.
@@ -149,7 +154,7 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
         points.pad_to(ci * point_stride as usize);
         for l in &lights.points[chunk.points.clone()] {
             let a = l.attenuation;
-            points.v3(l.position, 0.0);
+            points.v3(l.position, range_squared(l.range));
             points.v3(l.diffuse, 0.0);
             points.v3(l.specular, 0.0);
             points.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
@@ -163,7 +168,7 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
         spots.pad_to(ci * spot_stride as usize);
         for l in &lights.spots[chunk.spots.clone()] {
             let a = l.attenuation;
-            spots.v3(l.position, 0.0);
+            spots.v3(l.position, range_squared(l.range));
             spots.v3(l.diffuse, 0.0);
             spots.v3(l.specular, 0.0);
             spots.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
@@ -196,6 +201,8 @@ pub fn pack_cull_lights(scene: &Scene, epsilon: f64) -> Vec<u8> {
         let coef = super::variant::max_contribution(scene, l.diffuse, l.specular);
         let r = super::variant::cull_radius(a, coef, epsilon);
         let r2 = if r.is_finite() { (r * r).min(f32::MAX as f64) } else { f64::INFINITY };
+        // A range cutoff shrinks the cull sphere too (the kernel tests d^2 <= w per pixel with ranges).
+        let r2 = r2.min(range_squared(l.range));
         w.v3(l.position, r2);
         w.v3(l.diffuse, 0.0);
         w.v3(l.specular, 0.0);

@@ -209,7 +209,7 @@ pub fn cull_radius(att: crate::model::Attenuation, coefficient: f64, epsilon: f6
     } else {
         f64::INFINITY // constant attenuation above epsilon: never culled
     };
-    if r.is_finite() {
+    if r.is_finite() && r > 0.0 {
         r * (1.0 + 1e-5) + f64::MIN_POSITIVE
     } else {
         r
@@ -227,6 +227,8 @@ pub struct SceneTerms {
     pub constant_attenuation: bool,
     /// The material table has one entry: no per-pixel material fetch.
     pub single_material: bool,
+    /// Some point or spot light has a range cutoff.
+    pub range: bool,
 }
 
 impl SceneTerms {
@@ -244,17 +246,29 @@ impl SceneTerms {
             Light::Spot(s) => s.attenuation.is_constant(),
             _ => true,
         });
+        let range = scene.lights.iter().any(|l| match l {
+            Light::Point(p) => p.range.is_some(),
+            Light::Spot(s) => s.range.is_some(),
+            _ => false,
+        });
         SceneTerms {
             specular: any_ks && any_is,
             blinn: scene.specular == SpecularModel::BlinnPhong,
             constant_attenuation,
             single_material: scene.materials.len() == 1,
+            range,
         }
     }
 
     /// The terms of the general kernel: everything on.
     pub fn general() -> Self {
-        SceneTerms { specular: true, blinn: false, constant_attenuation: false, single_material: false }
+        SceneTerms {
+            specular: true,
+            blinn: false,
+            constant_attenuation: false,
+            single_material: false,
+            range: true,
+        }
     }
 }
 
@@ -292,6 +306,7 @@ impl KernelSpec {
             .set_bool(8, !self.accumulate)
             .set(9, self.accuracy.spec_value())
             .set_bool(10, self.compensated)
+            .set_bool(11, self.terms.range)
     }
 
     /// The specs of every chunk of `plan`.
@@ -416,11 +431,13 @@ mod tests {
         let att = Attenuation { a: 0.05, b: 0.1, c: 1.0 };
         let (coef, eps) = (0.8, 1.0 / 1024.0);
         let r = cull_radius(att, coef, eps);
-        assert!((coef * att.at(r) - eps).abs() < 1e-7 * eps, "att(r) * coef = {}", coef * att.at(r));
+        let exact = r / (1.0 + 1e-5); // the radius is enlarged by 1e-5 for the f32 test
+        assert!((coef * att.at(exact) - eps).abs() < 1e-7 * eps, "att(r) * coef = {}", coef * att.at(exact));
+        assert!(coef * att.at(r) < eps);
         assert!(coef * att.at(r * 1.001) < eps);
         // Linear only, constant only, nothing to cull, no contribution at all.
         let lin = Attenuation { a: 0.0, b: 2.0, c: 1.0 };
-        let r = cull_radius(lin, 1.0, 0.01);
+        let r = cull_radius(lin, 1.0, 0.01) / (1.0 + 1e-5);
         assert!((lin.at(r) - 0.01).abs() < 1e-8);
         assert_eq!(cull_radius(Attenuation { a: 0.0, b: 0.0, c: 1.0 }, 1.0, 0.5), f64::INFINITY);
         assert_eq!(cull_radius(Attenuation { a: 0.0, b: 0.0, c: 4.0 }, 1.0, 0.5), 0.0);
@@ -432,6 +449,7 @@ mod tests {
     fn terms_follow_the_scene() {
         let mut s = Scene::default();
         s.lights.push(Light::Point(PointLight {
+            range: None,
             position: DVec3::ONE,
             diffuse: DVec3::ONE,
             specular: DVec3::ZERO,

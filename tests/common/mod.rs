@@ -167,7 +167,7 @@ pub fn material(shininess: f64) -> Material {
 
 /// A point light.
 pub fn point(position: DVec3, diffuse: DVec3, specular: DVec3, attenuation: Attenuation) -> Light {
-    Light::Point(PointLight { position, diffuse, specular, attenuation, space: Space::World })
+    Light::Point(PointLight { position, diffuse, specular, attenuation, range: None, space: Space::World })
 }
 
 /// A directional light.

@@ -211,6 +211,7 @@ fn render_bench_scene() -> vkphong::render::RenderScene {
             let t = k as f64 / 8.0 * std::f64::consts::TAU;
             let c = DVec3::new(rng.range(0.3, 0.8), rng.range(0.3, 0.8), rng.range(0.3, 0.8));
             Light::Point(PointLight {
+                range: None,
                 position: DVec3::new(3.0 * t.cos(), 3.0 * t.sin(), 2.5),
                 diffuse: c,
                 specular: c,
