@@ -43,6 +43,8 @@ pub struct ShadeOptions {
     pub cull_always: bool,
     /// Kahan-compensated light sums (see [`LightingPassDesc::compensated`]).
     pub compensated: bool,
+    /// Fixed per-dispatch light counts (see [`LightingPassDesc::light_budget`]).
+    pub light_budget: Option<crate::shade::LightBudget>,
 }
 
 impl Default for ShadeOptions {
@@ -57,6 +59,7 @@ impl Default for ShadeOptions {
             cull_epsilon: 0.0,
             cull_always: false,
             compensated: false,
+            light_budget: None,
         }
     }
 }
@@ -241,6 +244,7 @@ impl Engine {
             specialize: opts.specialize,
             cull: (opts.cull_epsilon > 0.0).then_some(crate::shade::Epsilon(opts.cull_epsilon)),
             compensated: opts.compensated,
+            light_budget: opts.light_budget,
         }
     }
 

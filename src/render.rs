@@ -799,6 +799,7 @@ impl Renderer {
             specialize: true,
             cull: None,
             compensated: false,
+            light_budget: None,
         };
         let device = self.device.clone();
         let pass = if gouraud {

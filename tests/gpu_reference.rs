@@ -272,6 +272,42 @@ fn gbuffer_wider_than_one_dispatch_is_split() {
 }
 
 #[test]
+fn a_light_budget_reuses_pipelines_across_light_counts() {
+    // Hosts whose light counts change every frame: with a budget, frames of 5, 17 or 40 point lights
+    // and 1 to 3 directional lights all reuse the pipelines compiled once, and stay exact.
+    let Some(mut e) = engine("budget") else { return };
+    let budget = vkphong::shade::LightBudget { points: 16, dirs: 4, spots: 0 };
+    let opts = ShadeOptions { light_budget: Some(budget), ..Default::default() };
+    let g = vkphong::synthetic::gbuffer(48, 27);
+    let mut compiled = Vec::new();
+    for (n, d) in [(5, 1), (17, 3), (40, 2), (16, 4)] {
+        let scene = vkphong::synthetic::scene(n, d, 48.0 / 27.0);
+        compiled.push(e.prepare(&scene, &opts).expect("prepare"));
+        shade_and_check(&mut e, &format!("budget-{n}"), &g, &scene, &opts, TOL);
+    }
+    println!("pipelines compiled per frame: {compiled:?}");
+    assert!(compiled[0] >= 1);
+    assert!(compiled[2..].iter().all(|&c| c == 0), "{compiled:?}");
+    let spot_scene = {
+        let mut s = vkphong::synthetic::scene(2, 0, 1.0);
+        s.lights.push(Light::Spot(SpotLight {
+            range: None,
+            position: DVec3::Z,
+            direction: DVec3::NEG_Z,
+            diffuse: DVec3::ONE,
+            specular: DVec3::ONE,
+            attenuation: Attenuation::NONE,
+            inner_cone: 0.1,
+            outer_cone: 0.5,
+            space: Space::World,
+        }));
+        s
+    };
+    let err = e.shade(&g, &spot_scene, &opts).map(|_| ()).expect_err("no room for spot lights");
+    assert!(err.to_string().contains("no room for the scene's 1 spot"), "{err}");
+}
+
+#[test]
 fn range_cutoff_matches_the_reference() {
     // glTF-style range: a point and a spot light that stop at 3 units, on a row of points 0 to 6 away.
     let Some(mut e) = engine("range") else { return };

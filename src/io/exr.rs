@@ -59,6 +59,55 @@ fn find_vector(names: &[String], short: &str, blender: &str) -> Option<[String; 
     bare.iter().all(|n| names.contains(n)).then_some(bare)
 }
 
+/// Most decoded bytes one byte of a file can hold under `compression`, rounded up generously: RLE packs a
+/// run of 128 bytes into 2; zlib (ZIP, and PXR24 after its 32-to-24-bit step) at most about 1032 into
+/// 1, 1376 for PXR24; PIZ's Huffman codes with run lengths about 400; B44 32 bytes of f16 into 3; DWA
+/// an 8 x 8 block into a DC and an end-of-block code, then zlib, about 33000.
+fn max_compression_ratio(compression: Compression) -> u64 {
+    match compression {
+        Compression::Uncompressed => 1,
+        Compression::RLE => 64,
+        Compression::B44 | Compression::B44A => 16,
+        Compression::ZIP1 | Compression::ZIP16 | Compression::PXR24 | Compression::PIZ => 2048,
+        _ => 1 << 16,
+    }
+}
+
+/// Refuses a file whose headers declare more pixel data (largest level, every channel) than its size can
+/// hold under the best ratio of its compression. The decoder allocates, and for f16 channels fills, every
+/// channel of the image before it reads a block, so without this check a file of a few hundred bytes
+/// that declares an 8192 x 8192 image with many channels makes it write gigabytes.
+fn check_declared_bytes(path: &Path, headers: &[::exr::meta::header::Header]) -> Result<()> {
+    let file_bytes = std::fs::metadata(path).map_err(|e| VkError::io(path, e))?.len();
+    let (mut declared, mut limit) = (0u64, 0u64);
+    for h in headers {
+        let (w, hh) = (h.layer_size.0 as u64, h.layer_size.1 as u64);
+        let bytes: u64 = h
+            .channels
+            .list
+            .iter()
+            .map(|c| {
+                let (sx, sy) = (c.sampling.0.max(1) as u64, c.sampling.1.max(1) as u64);
+                (w / sx) * (hh / sy) * c.sample_type.bytes_per_sample() as u64
+            })
+            .fold(0, u64::saturating_add);
+        declared = declared.saturating_add(bytes);
+        limit = limit.max(max_compression_ratio(h.compression));
+    }
+    let limit = file_bytes.saturating_mul(limit);
+    if declared > limit {
+        return Err(VkError::Limit {
+            what: format!("{}: the pixel data the header declares, in bytes,", path.display()),
+            value: declared,
+            limit,
+            hint: format!(
+                " (the {file_bytes}-byte file cannot hold more with its compression: it is truncated or corrupt)"
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Reads a G-buffer EXR. Sizes are checked from the header before any pixel is read.
 pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
     let file = path.display().to_string();
@@ -87,6 +136,7 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
             hint: String::new(),
         });
     }
+    check_declared_bytes(path, &meta.headers)?;
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -255,4 +305,102 @@ pub fn read_rgba(path: &Path) -> Result<(u32, u32, Vec<[f32; 4]>)> {
     let (r, g, b, a) = (find("R")?, find("G")?, find("B")?, find("A")?);
     let pixels = (0..w * h).map(|i| [r[i], g[i], b[i], a[i]]).collect();
     Ok((w as u32, h as u32, pixels))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Writes `bytes` to a file of this test process and returns its path.
+    fn file(name: &str, bytes: &[u8]) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("vkphong-exr-tests-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).unwrap();
+        path
+    }
+
+    /// Overwrites the `box2i` attribute `name` of an EXR header with (0, 0)..=`max`.
+    fn patch_box(bytes: &mut [u8], name: &str, max: i32) {
+        let key = [name.as_bytes(), b"\0box2i\0", &16u32.to_le_bytes()].concat();
+        let at = bytes.windows(key.len()).position(|w| w == key).unwrap() + key.len();
+        bytes[at..at + 16].copy_from_slice(&[0, 0, max, max].map(i32::to_le_bytes).concat());
+    }
+
+    /// A `side` x `side` G-buffer EXR (all background) with `encoding` and `extra` f16 channels.
+    fn encode(side: usize, encoding: Encoding, extra: usize) -> Vec<u8> {
+        let n = side * side;
+        let mut list: Vec<AnyChannel<FlatSamples>> = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "M"]
+            .into_iter()
+            .map(|name| AnyChannel::new(name, FlatSamples::F32(vec![0.0; n])))
+            .collect();
+        for k in 0..extra {
+            list.push(AnyChannel::new(format!("X{k:02}").as_str(), FlatSamples::F16(vec![f16::ZERO; n])));
+        }
+        let channels = AnyChannels::sort(SmallVec::from_vec(list));
+        let image =
+            Image::from_layer(Layer::new((side, side), LayerAttributes::default(), encoding, channels));
+        let mut out = Cursor::new(Vec::new());
+        image.write().to_buffered(&mut out).unwrap();
+        out.into_inner()
+    }
+
+    #[test]
+    fn a_100000_square_header_is_refused_from_the_header() {
+        let mut bytes = encode_gbuffer(&GBuffer::new(2, 2).unwrap()).unwrap();
+        patch_box(&mut bytes, "dataWindow", 99_999);
+        patch_box(&mut bytes, "displayWindow", 99_999);
+        let path = file("huge-window.exr", &bytes);
+        match read_gbuffer(&path) {
+            Err(e @ VkError::Limit { .. }) => {
+                let e = e.to_string();
+                assert!(e.contains("huge-window.exr") && e.contains("100000x100000"), "{e}");
+                assert!(e.contains(&format!("above the limit of {}", crate::gbuffer::MAX_PIXELS)), "{e}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_tiny_file_declaring_a_large_image_is_refused_before_decoding() {
+        // One tile as large as the largest image allowed, and 32 f16 channels the decoder would fill with
+        // zeros (4 GiB) before it finds that the file holds one 1 x 1 tile.
+        let side = (crate::gbuffer::MAX_PIXELS as f64).sqrt() as usize;
+        let tile = Encoding {
+            compression: Compression::RLE,
+            blocks: Blocks::Tiles(Vec2(side, side)),
+            line_order: LineOrder::Increasing,
+        };
+        let mut bytes = encode(1, tile, 32);
+        patch_box(&mut bytes, "dataWindow", side as i32 - 1);
+        patch_box(&mut bytes, "displayWindow", side as i32 - 1);
+        let path = file("tiny-huge.exr", &bytes);
+        match read_gbuffer(&path) {
+            Err(e @ VkError::Limit { .. }) => {
+                let e = e.to_string();
+                let limit = 64 * bytes.len();
+                assert!(e.contains("the pixel data the header declares"), "{e}");
+                assert!(e.contains(&format!("above the limit of {limit} ")), "{e}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn highly_compressed_files_still_load() {
+        // All zeros: as compressible as a G-buffer gets.
+        for compression in [Compression::RLE, Compression::ZIP16, Compression::PIZ, Compression::PXR24] {
+            let encoding =
+                Encoding { compression, blocks: Blocks::ScanLines, line_order: LineOrder::Increasing };
+            let bytes = encode(256, encoding, 2);
+            for (side, blocks) in [(2048usize, Blocks::ScanLines), (2048, Blocks::Tiles(Vec2(2048, 2048)))] {
+                let e2 = Encoding { compression, blocks, line_order: LineOrder::Increasing };
+                let b = encode(side, e2, 0);
+                eprintln!("RATIO {compression:?} {blocks:?}: {}", (side * side * 28) as f64 / b.len() as f64);
+            }
+            let path = file("zeros.exr", &bytes);
+            let g = read_gbuffer(&path).unwrap_or_else(|e| panic!("{compression:?}: {e}"));
+            assert_eq!((g.width, g.height, g.background_count()), (256, 256, 256 * 256));
+        }
+    }
 }

@@ -10,6 +10,7 @@ pub use pass::{
     OutputTarget, RecordInfo,
 };
 pub use variant::{
-    cull_radius, explain, max_contribution, Chunk, ChunkPlan, Epsilon, KernelSpec, Precision, SceneTerms,
-    SpecularAccuracy, MAX_CULLED_PER_CHUNK, MAX_DIR_PER_CHUNK, MAX_POINT_PER_CHUNK, MAX_SPOT_PER_CHUNK,
+    cull_radius, explain, max_contribution, Chunk, ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision,
+    SceneTerms, SpecularAccuracy, MAX_CULLED_PER_CHUNK, MAX_DIR_PER_CHUNK, MAX_POINT_PER_CHUNK,
+    MAX_SPOT_PER_CHUNK,
 };

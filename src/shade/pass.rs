@@ -10,7 +10,7 @@ use ash::vk;
 use glam::DMat4;
 
 use super::layout::{self, BufferEncoding};
-use super::variant::{ChunkPlan, Epsilon, KernelSpec, Precision, SceneTerms, SpecularAccuracy};
+use super::variant::{ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision, SceneTerms, SpecularAccuracy};
 use crate::error::{Error, Result, VkContext};
 use crate::gpu::{
     Buffer, ComputePipeline, Device, EnabledFeatures, Location, PipelineCache, ShaderModule, TexelView,
@@ -59,6 +59,10 @@ pub struct LightingPassDesc {
     /// Kahan-compensated accumulation of the light terms within each dispatch (the chunk sums are then
     /// added to the output plainly). See docs/numerics.md for what it buys.
     pub compensated: bool,
+    /// Fixed per-dispatch light counts (and the general terms), so that frames with any light counts
+    /// reuse the same pipelines. `None` specialises every frame to its scene's exact counts and terms
+    /// (fastest, but a new count compiles a new pipeline the first time it is seen).
+    pub light_budget: Option<LightBudget>,
 }
 
 impl Default for LightingPassDesc {
@@ -72,6 +76,7 @@ impl Default for LightingPassDesc {
             specialize: true,
             cull: None,
             compensated: false,
+            light_budget: None,
         }
     }
 }
@@ -555,23 +560,55 @@ impl LightingPass {
         &self.device
     }
 
-    fn specs(&self, scene: &Scene) -> (ChunkPlan, Vec<KernelSpec>) {
-        let terms = if self.desc.specialize { SceneTerms::of(scene) } else { SceneTerms::general() };
+    fn specs(&self, scene: &Scene) -> Result<(ChunkPlan, Vec<KernelSpec>)> {
         let c = scene.light_counts();
         let culled = self.desc.cull.is_some();
+        if let Some(b) = self.desc.light_budget {
+            let budget = LightBudget { points: if culled { 0 } else { b.points }, ..b };
+            let plan = if culled {
+                // Points go through the per-tile list; the budget fixes the unrolled types.
+                let mut p = budget.plan(0, c.directional, c.spot).map_err(Error::Usage)?;
+                let culled_plan = ChunkPlan::culled(c.point, 0, 0);
+                while p.chunks.len() < culled_plan.chunks.len() {
+                    let n = c.directional;
+                    let s = c.spot;
+                    p.chunks.push(super::variant::Chunk { points: 0..0, dirs: n..n, spots: s..s });
+                }
+                for (chunk, cp) in p.chunks.iter_mut().zip(&culled_plan.chunks) {
+                    chunk.points = cp.points.clone();
+                }
+                p
+            } else {
+                budget.plan(c.point, c.directional, c.spot).map_err(Error::Usage)?
+            };
+            let mut specs = KernelSpec::for_plan(
+                &plan,
+                SceneTerms::general(),
+                self.desc.accuracy,
+                culled,
+                self.desc.compensated,
+            );
+            for s in &mut specs {
+                s.points = budget.points;
+                s.dirs = budget.dirs;
+                s.spots = budget.spots;
+            }
+            return Ok((plan, specs));
+        }
+        let terms = if self.desc.specialize { SceneTerms::of(scene) } else { SceneTerms::general() };
         let plan = if culled {
             ChunkPlan::culled(c.point, c.directional, c.spot)
         } else {
             ChunkPlan::new(c.point, c.directional, c.spot)
         };
         let specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy, culled, self.desc.compensated);
-        (plan, specs)
+        Ok((plan, specs))
     }
 
     /// Compiles every pipeline `scene` needs, so that `record` compiles nothing. Returns how many were
     /// compiled.
     pub fn prepare(&mut self, scene: &Scene) -> Result<usize> {
-        let (_, specs) = self.specs(scene);
+        let (_, specs) = self.specs(scene)?;
         let mut compiled = 0;
         for s in &specs {
             self.kernels.pipeline(s, &mut compiled)?;
@@ -611,7 +648,7 @@ impl LightingPass {
                 hint: String::new(),
             });
         }
-        let (plan, specs) = self.specs(&scene);
+        let (plan, specs) = self.specs(&scene)?;
         let mut info = RecordInfo { chunks: plan.chunks.len(), ..Default::default() };
         let pipelines =
             specs.iter().map(|s| self.kernels.pipeline(s, &mut info.compiled)).collect::<Result<Vec<_>>>()?;

@@ -216,6 +216,54 @@ pub fn cull_radius(att: crate::model::Attenuation, coefficient: f64, epsilon: f6
     }
 }
 
+/// Fixed per-dispatch light counts for hosts whose light counts change every frame: every frame then
+/// uses the same pipelines (compiled for these counts, with the general terms), padding each dispatch
+/// with zero lights, so nothing is compiled after [`crate::LightingPass::prepare`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct LightBudget {
+    /// Point lights per dispatch (at most [`MAX_POINT_PER_CHUNK`]).
+    pub points: u32,
+    /// Directional lights per dispatch (at most [`MAX_DIR_PER_CHUNK`]).
+    pub dirs: u32,
+    /// Spot lights per dispatch (at most [`MAX_SPOT_PER_CHUNK`]).
+    pub spots: u32,
+}
+
+impl LightBudget {
+    /// Plans chunks of exactly this budget (the last ones partly empty), or explains why it cannot.
+    pub fn plan(&self, points: usize, dirs: usize, spots: usize) -> Result<ChunkPlan, String> {
+        let caps = [
+            (self.points as usize, points, MAX_POINT_PER_CHUNK, "point"),
+            (self.dirs as usize, dirs, MAX_DIR_PER_CHUNK, "directional"),
+            (self.spots as usize, spots, MAX_SPOT_PER_CHUNK, "spot"),
+        ];
+        let mut n = 1;
+        for (cap, count, max, name) in caps {
+            if cap > max {
+                return Err(format!(
+                    "a budget of {cap} {name} lights per dispatch is above the maximum of {max}"
+                ));
+            }
+            if count > 0 && cap == 0 {
+                return Err(format!("the light budget has no room for the scene's {count} {name} lights"));
+            }
+            if cap > 0 {
+                n = n.max(count.div_ceil(cap));
+            }
+        }
+        let take = |cap: usize, count: usize, i: usize| (i * cap).min(count)..((i + 1) * cap).min(count);
+        Ok(ChunkPlan {
+            chunks: (0..n)
+                .map(|i| Chunk {
+                    points: take(self.points as usize, points, i),
+                    dirs: take(self.dirs as usize, dirs, i),
+                    spots: take(self.spots as usize, spots, i),
+                })
+                .collect(),
+        })
+    }
+}
+
 /// What a scene uses, which decides the specialisation constants.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct SceneTerms {
