@@ -40,12 +40,20 @@ fn exr_bytes(g: &GBuffer, encoding: Encoding, mixed: bool, layer: Option<&str>) 
 }
 
 /// [`exr_bytes`] plus `extra` f16 channels `X00`, `X01`, ... (a G-buffer file may carry other passes).
-fn exr_bytes_with(g: &GBuffer, encoding: Encoding, mixed: bool, layer: Option<&str>, extra: usize) -> Vec<u8> {
+fn exr_bytes_with(
+    g: &GBuffer,
+    encoding: Encoding,
+    mixed: bool,
+    layer: Option<&str>,
+    extra: usize,
+) -> Vec<u8> {
     let n = g.len();
     let f32s = |v: &[[f32; 3]], k: usize| FlatSamples::F32((0..n).map(|i| v[i][k]).collect());
     let f16s = |v: &[[f32; 3]], k: usize| FlatSamples::F16((0..n).map(|i| f16::from_f32(v[i][k])).collect());
     let (pos, nrm, mat) = match layer {
-        Some(_) => (["Position.X", "Position.Y", "Position.Z"], ["Normal.X", "Normal.Y", "Normal.Z"], "IndexMA.X"),
+        Some(_) => {
+            (["Position.X", "Position.Y", "Position.Z"], ["Normal.X", "Normal.Y", "Normal.Z"], "IndexMA.X")
+        }
         None => (["P.X", "P.Y", "P.Z"], ["N.X", "N.Y", "N.Z"], "M"),
     };
     let mut list = Vec::new();
@@ -301,6 +309,10 @@ fn main() {
     for entry in std::fs::read_dir(corpus.join("exr_gbuffer")).expect("the EXR corpus") {
         let path = entry.expect("a seed").path();
         let result = vkphong::io::exr::read_gbuffer(&path);
-        println!("{}: {}", path.display(), result.map_or_else(|e| e.to_string(), |g| format!("{}x{}", g.width, g.height)));
+        println!(
+            "{}: {}",
+            path.display(),
+            result.map_or_else(|e| e.to_string(), |g| format!("{}x{}", g.width, g.height))
+        );
     }
 }

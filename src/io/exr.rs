@@ -59,15 +59,17 @@ fn find_vector(names: &[String], short: &str, blender: &str) -> Option<[String; 
     bare.iter().all(|n| names.contains(n)).then_some(bare)
 }
 
-/// Most decoded bytes one byte of a file can hold under `compression`, rounded up generously: RLE packs a
-/// run of 128 bytes into 2; zlib (ZIP, and PXR24 after its 32-to-24-bit step) at most about 1032 into
-/// 1, 1376 for PXR24; PIZ's Huffman codes with run lengths about 400; B44 32 bytes of f16 into 3; DWA
-/// an 8 x 8 block into a DC and an end-of-block code, then zlib, about 33000.
+/// Most decoded bytes one byte of a file can hold under `compression`, about twice the best ratio each
+/// codec reaches: RLE packs a run of 128 bytes into 2 (64); zlib (ZIP) at most about 1032 bytes into 1,
+/// PXR24 4/3 of that after its 32-to-24-bit step; PIZ's Huffman codes with run lengths about 410; B44
+/// 32 bytes of f16 into 3; DWA an 8 x 8 block into a DC value and an end-of-block code before zlib,
+/// about 33000. (Measured on all-zero images: RLE 64, ZIP 1025, PIZ 409, PXR24 1364, B44A 10.7,
+/// DWAB 9600.)
 fn max_compression_ratio(compression: Compression) -> u64 {
     match compression {
         Compression::Uncompressed => 1,
-        Compression::RLE => 64,
-        Compression::B44 | Compression::B44A => 16,
+        Compression::RLE => 128,
+        Compression::B44 | Compression::B44A => 32,
         Compression::ZIP1 | Compression::ZIP16 | Compression::PXR24 | Compression::PIZ => 2048,
         _ => 1 << 16,
     }
@@ -378,7 +380,7 @@ mod tests {
         match read_gbuffer(&path) {
             Err(e @ VkError::Limit { .. }) => {
                 let e = e.to_string();
-                let limit = 64 * bytes.len();
+                let limit = 128 * bytes.len();
                 assert!(e.contains("the pixel data the header declares"), "{e}");
                 assert!(e.contains(&format!("above the limit of {limit} ")), "{e}");
             }
@@ -393,11 +395,6 @@ mod tests {
             let encoding =
                 Encoding { compression, blocks: Blocks::ScanLines, line_order: LineOrder::Increasing };
             let bytes = encode(256, encoding, 2);
-            for (side, blocks) in [(2048usize, Blocks::ScanLines), (2048, Blocks::Tiles(Vec2(2048, 2048)))] {
-                let e2 = Encoding { compression, blocks, line_order: LineOrder::Increasing };
-                let b = encode(side, e2, 0);
-                eprintln!("RATIO {compression:?} {blocks:?}: {}", (side * side * 28) as f64 / b.len() as f64);
-            }
             let path = file("zeros.exr", &bytes);
             let g = read_gbuffer(&path).unwrap_or_else(|e| panic!("{compression:?}: {e}"));
             assert_eq!((g.width, g.height, g.background_count()), (256, 256, 256 * 256));

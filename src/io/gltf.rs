@@ -400,16 +400,33 @@ fn read_uri(path: &Path, file: &str, field: &str, uri: &str) -> Result<Vec<u8>> 
     let cannot = |e: std::io::Error| {
         Error::input(file, field, format!("cannot read the buffer file `{uri}` ({}): {e}", full.display()))
     };
-    let len = std::fs::metadata(&full).map_err(cannot)?.len();
-    if len > MAX_FILE_BYTES {
-        return Err(Error::Limit {
-            what: format!("{file}: {field}: the size of `{uri}`"),
-            value: len,
-            limit: MAX_FILE_BYTES,
-            hint: String::new(),
-        });
+    let too_large = |len: u64| Error::Limit {
+        what: format!("{file}: {field}: the size of `{uri}`"),
+        value: len,
+        limit: MAX_FILE_BYTES,
+        hint: String::new(),
+    };
+    // Only regular files: a device such as /dev/zero never ends, and opening a FIFO blocks.
+    let meta = std::fs::metadata(&full).map_err(cannot)?;
+    if !meta.is_file() {
+        return Err(Error::input(
+            file,
+            field,
+            format!("the buffer `{uri}` ({}) is not a regular file", full.display()),
+        ));
     }
-    std::fs::read(&full).map_err(cannot)
+    if meta.len() > MAX_FILE_BYTES {
+        return Err(too_large(meta.len()));
+    }
+    // A file that grows, or reports a size of 0 and streams on (as some under /proc do), stops at the limit.
+    let mut bytes = Vec::new();
+    std::fs::File::open(&full)
+        .and_then(|f| std::io::Read::read_to_end(&mut std::io::Read::take(f, MAX_FILE_BYTES + 1), &mut bytes))
+        .map_err(cannot)?;
+    if bytes.len() as u64 > MAX_FILE_BYTES {
+        return Err(too_large(bytes.len() as u64));
+    }
+    Ok(bytes)
 }
 
 /// True when `uri` starts with an RFC 3986 scheme (`letter *(letter / digit / + / - / .)` then `:`).
@@ -1280,6 +1297,24 @@ mod tests {
         assert_eq!(percent_decode("%FF"), None, "not UTF-8");
         assert!(has_scheme("https://x") && has_scheme("file:///x") && has_scheme("c:x"));
         assert!(!has_scheme("dir/file.bin") && !has_scheme("../a:b") && !has_scheme("1a:b"));
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn buffer_uris_must_name_regular_files() {
+        // A relative URI may climb out of the file's folder; one that reaches /dev/zero must not read
+        // forever (found by reading the fuzz target's URI handling), nor may a folder be read.
+        let dir = std::env::temp_dir().join(format!("vkphong-gltf-tests-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let depth = dir.canonicalize().unwrap().components().count() - 1;
+        let doc = square(4, None, json!([{ "mesh": 0 }]));
+        for uri in [format!("{}dev/zero", "../".repeat(depth)), ".".into()] {
+            let mut d = doc.clone();
+            d["buffers"][0]["uri"] = json!(uri);
+            let e = parse(&dir.join("t.gltf"), d.to_string().as_bytes(), &ImportOptions::default());
+            let e = e.unwrap_err().to_string();
+            assert!(e.contains("buffers[0].uri") && e.contains("is not a regular file"), "{e}");
+        }
     }
 
     #[test]

@@ -72,6 +72,13 @@ pub(crate) struct BenchArgs {
 pub(crate) enum Sweep {
     /// The point-light count, unculled against culled.
     Lights,
+    /// Shininess 1 to 10^4: error of the specular term and kernel time, fast against accurate pow.
+    Shininess,
+    /// A scene with only directional lights and no specular: the specialised kernel against the
+    /// general one.
+    Specialisation,
+    /// Lights whose attenuated contributions fall below 2^-126 (denormal range) against ordinary ones.
+    Denormals,
 }
 
 #[derive(Args)]
@@ -270,11 +277,175 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// Median kernel time of `repeat` interleaved runs of each (scene, options) pair, after a warm-up each.
+fn interleaved(
+    engine: &mut Engine,
+    g: &vkphong::GBuffer,
+    runs: &[(&vkphong::Scene, vkphong::ShadeOptions)],
+    repeat: usize,
+) -> Result<Vec<(f64, vkphong::Shaded)>> {
+    let mut last = Vec::new();
+    for (s, o) in runs {
+        engine.prepare(s, o)?;
+        last.push(engine.shade(g, s, o)?);
+    }
+    let mut times = vec![Vec::new(); runs.len()];
+    for _ in 0..repeat.max(1) {
+        for (i, (s, o)) in runs.iter().enumerate() {
+            let out = engine.shade(g, s, o)?;
+            times[i].push(out.timings.kernel_ms);
+            last[i] = out;
+        }
+    }
+    Ok(times.iter().map(|t| bench::median(t)).zip(last).collect())
+}
+
+fn sweep_shininess(a: &BenchArgs, size: [u32; 2]) -> Result<()> {
+    use vkphong::SpecularAccuracy;
+    let mut engine = Engine::new(&device_options(&a.device))?;
+    let g = vkphong::synthetic::gbuffer(size[0], size[1]);
+    let mut rows = Vec::new();
+    for alpha in [1.0, 10.0, 100.0, 1e3, 1e4] {
+        // Specular only: kd = ka = 0, so the image is the specular term itself.
+        let mut scene = vkphong::synthetic::scene(8, 1, size[0] as f64 / size[1] as f64);
+        for m in &mut scene.materials {
+            m.kd = glam::DVec3::ZERO;
+            m.ka = glam::DVec3::ZERO;
+            m.ks = glam::DVec3::ONE;
+            m.shininess = alpha;
+        }
+        let reference = vkphong::reference::shade(&g, &scene);
+        let fast = vkphong::ShadeOptions { accuracy: SpecularAccuracy::Fast, ..Default::default() };
+        let accurate = vkphong::ShadeOptions::default();
+        let r = interleaved(&mut engine, &g, &[(&scene, fast), (&scene, accurate)], a.repeat)?;
+        let err = |px: &[[f32; 4]]| {
+            let mut worst: f64 = 0.0;
+            for (t, r) in px.iter().zip(&reference) {
+                for c in 0..3 {
+                    if r[c] > 1e-3 {
+                        worst = worst.max((t[c] as f64 - r[c]).abs() / r[c]);
+                    }
+                }
+            }
+            worst
+        };
+        let (ef, ea) = (err(&r[0].1.pixels), err(&r[1].1.pixels));
+        rows.push(
+            serde_json::json!({"shininess": alpha, "fast_kernel_ms": r[0].0, "accurate_kernel_ms": r[1].0,
+            "fast_max_rel_error": ef, "accurate_max_rel_error": ea}),
+        );
+        if !a.json {
+            println!(
+                "shininess {alpha:>7}: fast {:8.2} ms, error {ef:.2e} | accurate {:8.2} ms, error {ea:.2e} | error ratio {:7.1}x, cost {:.2}x",
+                r[0].0,
+                r[1].0,
+                ef / ea.max(1e-300),
+                r[1].0 / r[0].0
+            );
+        }
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({"device": engine.device().info().name, "size": size, "rows": rows})
+            )?
+        );
+    } else {
+        println!("(max relative error of the specular term where it exceeds 1e-3; 8 point + 1 directional lights; {}x{} on {})", size[0], size[1], engine.device().info().name);
+    }
+    Ok(())
+}
+
+fn sweep_specialisation(a: &BenchArgs, size: [u32; 2]) -> Result<()> {
+    let mut engine = Engine::new(&device_options(&a.device))?;
+    let g = vkphong::synthetic::gbuffer(size[0], size[1]);
+    let mut scene = vkphong::synthetic::scene(0, 16, size[0] as f64 / size[1] as f64);
+    for m in &mut scene.materials {
+        m.ks = glam::DVec3::ZERO;
+    }
+    let specialised = vkphong::ShadeOptions::default();
+    let general = vkphong::ShadeOptions { specialize: false, ..Default::default() };
+    let r = interleaved(&mut engine, &g, &[(&scene, specialised), (&scene, general)], a.repeat)?;
+    let terms = vkphong::shade::SceneTerms::of(&scene);
+    let text =
+        vkphong::shade::explain(&scene, terms, vkphong::Precision::F32, vkphong::SpecularAccuracy::Accurate);
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({"device": engine.device().info().name, "size": size,
+            "specialised_kernel_ms": r[0].0, "general_kernel_ms": r[1].0, "speedup": r[1].0 / r[0].0})
+            )?
+        );
+    } else {
+        print!("{text}");
+        println!(
+            "16 directional lights, no specular, {}x{}: specialised {:.2} ms, general {:.2} ms: {:.2}x faster",
+            size[0],
+            size[1],
+            r[0].0,
+            r[1].0,
+            r[1].0 / r[0].0
+        );
+    }
+    Ok(())
+}
+
+fn sweep_denormals(a: &BenchArgs, size: [u32; 2]) -> Result<()> {
+    use vkphong::model::{Attenuation, Light};
+    let mut engine = Engine::new(&device_options(&a.device))?;
+    let g = vkphong::synthetic::gbuffer(size[0], size[1]);
+    let near = vkphong::synthetic::scene(64, 0, size[0] as f64 / size[1] as f64);
+    // The same lights pushed 1e15 away with inverse-square falloff and dim colours: every attenuated
+    // contribution is ~1e-40, in f32's denormal range.
+    let mut far = near.clone();
+    for l in &mut far.lights {
+        if let Light::Point(p) = l {
+            p.position.z += 1e15;
+            p.attenuation = Attenuation::INVERSE_SQUARE;
+            p.diffuse *= 1e-10;
+            p.specular *= 1e-10;
+        }
+    }
+    let opts = vkphong::ShadeOptions::default();
+    let r = interleaved(&mut engine, &g, &[(&near, opts), (&far, opts)], a.repeat)?;
+    let reference = vkphong::reference::shade(&g, &far);
+    let stats = vkphong::metrics::compare(&r[1].1.pixels, &reference);
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({"device": engine.device().info().name, "size": size,
+            "ordinary_kernel_ms": r[0].0, "denormal_kernel_ms": r[1].0, "ratio": r[1].0 / r[0].0, "denormal_error": stats})
+            )?
+        );
+    } else {
+        println!(
+            "64 point lights, {}x{}: ordinary contributions {:.2} ms, contributions below 2^-126 {:.2} ms ({:.2}x); error of the latter: max rel {:.2e}, non-finite {}",
+            size[0],
+            size[1],
+            r[0].0,
+            r[1].0,
+            r[1].0 / r[0].0,
+            stats.max_rel,
+            stats.non_finite
+        );
+    }
+    Ok(())
+}
+
 pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
     if a.render {
         return bench_render(a);
     }
     let size = parse_size(&a.size)?;
+    match a.sweep {
+        Some(Sweep::Shininess) => return sweep_shininess(a, size),
+        Some(Sweep::Specialisation) => return sweep_specialisation(a, size),
+        Some(Sweep::Denormals) => return sweep_denormals(a, size),
+        _ => {}
+    }
     if let Some(Sweep::Lights) = a.sweep {
         return sweep_lights(a, size);
     }
