@@ -134,3 +134,26 @@ impl<T> VkContext<T> for std::result::Result<T, vk::Result> {
         self.map_err(|r| Error::vk(what, r))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vulkan_results_map_to_what_failed() {
+        assert!(matches!(Error::vk("x", vk::Result::ERROR_DEVICE_LOST), Error::DeviceLost(_)));
+        assert!(matches!(
+            Error::vk("x", vk::Result::ERROR_OUT_OF_DEVICE_MEMORY),
+            Error::OutOfMemory { kind: "device", .. }
+        ));
+        assert!(matches!(
+            Error::vk("x", vk::Result::ERROR_OUT_OF_HOST_MEMORY),
+            Error::OutOfMemory { kind: "host", .. }
+        ));
+        let e = Error::vk("vkQueueSubmit (the lighting pass)", vk::Result::ERROR_DEVICE_LOST).to_string();
+        assert_eq!(e, "the Vulkan device was lost while vkQueueSubmit (the lighting pass)");
+        assert!(Error::vk("vkCreateBuffer", vk::Result::ERROR_INITIALIZATION_FAILED)
+            .to_string()
+            .contains("vkCreateBuffer"));
+    }
+}

@@ -534,6 +534,37 @@ mod tests {
     }
 
     #[test]
+    fn overlay_overrides_materials_by_name_and_adds_or_replaces_lights() {
+        let mut s = parse_scene(EXAMPLE, "s.json").unwrap();
+        s.materials[0].name = Some("grey".into());
+        let o = parse_overlay(
+            r#"{"materials": [{"name": "grey", "kd": [0.9, 0.1, 0.1], "shininess": 8}],
+                "lights": [{"type": "point", "position": [0, 0, 5], "diffuse": [1, 1, 1], "range": 4, "space": "view"}]}"#,
+            "o.json",
+        )
+        .unwrap();
+        let mut added = s.clone();
+        o.apply(&mut added, "o.json").unwrap();
+        assert_eq!(added.materials[0].kd, glam::DVec3::new(0.9, 0.1, 0.1));
+        assert_eq!(added.materials[0].shininess, 8.0);
+        assert_eq!(added.materials[0].ks, s.materials[0].ks, "unset fields stay");
+        assert_eq!(added.lights.len(), s.lights.len() + 1);
+        let r = parse_overlay(
+            r#"{"lights_mode": "replace", "lights": [{"type": "ambient", "color": [1, 1, 1]}]}"#,
+            "r.json",
+        )
+        .unwrap();
+        let mut replaced = s.clone();
+        r.apply(&mut replaced, "r.json").unwrap();
+        assert_eq!(replaced.lights.len(), 1);
+        let bad = parse_overlay(r#"{"materials": [{"name": "gold", "kd": [1, 1, 0]}]}"#, "b.json").unwrap();
+        let e = bad.apply(&mut s.clone(), "b.json").unwrap_err().to_string();
+        assert!(e.contains("b.json: materials[0].name: no material named \"gold\""), "{e}");
+        let e = parse_overlay(r#"{"lights_mode": "merge"}"#, "m.json").unwrap_err().to_string();
+        assert!(e.contains("lights_mode"), "{e}");
+    }
+
+    #[test]
     fn scene_json_round_trips() {
         let s = parse_scene(EXAMPLE, "s.json").unwrap();
         let text = serde_json::to_string(&scene_to_json(&s)).unwrap();
