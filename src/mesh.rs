@@ -275,6 +275,32 @@ mod tests {
     }
 
     #[test]
+    fn fine_sphere_normals_are_within_1e_3_of_the_analytic_ones() {
+        // The 1e-3: at 512 x 256 the equator-ward bias h^2/4 |cot theta| is below 1e-3 on every
+        // ring but the three nearest each pole (where it is h / 4k for ring k), and the poles are exact.
+        let (segments, rings) = (512u32, 256u32);
+        let m = uv_sphere([0.0; 3], 1.0, segments, rings, 0);
+        let generated = vertex_normals(&positions(&m), &m.indices);
+        let last = m.vertices.len() - 1;
+        let mut worst: f64 = 0.0;
+        for (k, (v, n)) in m.vertices.iter().zip(&generated).enumerate() {
+            let ring = if k == 0 {
+                0
+            } else if k == last {
+                rings as usize
+            } else {
+                (k - 1) / segments as usize + 1
+            };
+            if (1..=3).contains(&ring) || (rings as usize - 3..rings as usize).contains(&ring) {
+                continue;
+            }
+            let e = dist(*n, to_f32(to_f64(v.position)));
+            worst = worst.max(e);
+        }
+        assert!(worst < 1e-3, "worst deviation {worst}");
+    }
+
+    #[test]
     fn sphere_generated_normals_match_the_analytic_ones() {
         // Area weighting on a UV sphere is biased towards the equator: at polar angle theta the faces
         // just above a vertex are smaller than those just below, which tilts the sum by about
