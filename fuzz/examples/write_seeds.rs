@@ -294,10 +294,10 @@ fn gltf_seeds(dir: &Path) {
     let loaded = vkphong::io::gltf::load(&dir.join("features.gltf"), &options).expect("features.gltf loads");
     assert_eq!((loaded.lights.len(), loaded.cameras.len(), loaded.materials.len()), (3, 1, 3));
 
-    // Limit probe: an accessor of 2^24 + 1 vertices (no buffer view, so all zeros) is refused from the
-    // document, before anything is allocated.
+    // Limit probe: an accessor of 2^24 + 1 vertices over the 48-byte view is refused from the document
+    // (the vertex limit), before any accessor is read.
     let mut huge = square_doc(json!({ "byteLength": bytes.len(), "uri": data_uri(&bytes) }));
-    huge["accessors"][0] = json!({ "componentType": 5126, "count": (1u64 << 24) + 1, "type": "VEC3" });
+    huge["accessors"][0]["count"] = json!((1u64 << 24) + 1);
     write(dir, "limit-vertices.gltf", huge.to_string().as_bytes());
 }
 

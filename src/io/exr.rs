@@ -110,6 +110,38 @@ fn check_declared_bytes(path: &Path, headers: &[::exr::meta::header::Header]) ->
     Ok(())
 }
 
+/// Refuses a tiled file whose full-resolution chunks declare another resolution level. exr 1.74 trusts
+/// the tile coordinates a chunk declares, and a chunk in a level-0 slot of the offset table that names
+/// level 1 trips a `debug_assert!` in its decoder ("line should have been filtered": a panic in debug
+/// builds; release builds place the samples inside the image). The chunks are read, not decoded.
+fn check_tile_levels(path: &Path, headers: &[::exr::meta::header::Header]) -> Result<()> {
+    if !headers.iter().any(|h| matches!(h.blocks, ::exr::meta::BlockDescription::Tiles(_))) {
+        return Ok(());
+    }
+    let file = std::fs::File::open(path).map_err(|e| VkError::io(path, e))?;
+    let chunks = ::exr::block::read(std::io::BufReader::new(file), false)
+        .and_then(|r| r.filter_chunks(false, |_, tile, _| tile.level_index == Vec2(0, 0)))
+        .map_err(|e| exr_error(path, e))?;
+    for chunk in chunks {
+        let chunk = chunk.map_err(|e| exr_error(path, e))?;
+        if let ::exr::block::chunk::CompressedBlock::Tile(tile) = &chunk.compressed_block {
+            let level = tile.coordinates.level_index;
+            if level != Vec2(0, 0) {
+                return Err(bad(
+                    path,
+                    "file",
+                    format!(
+                        "a chunk of layer {} in the full-resolution part of the offset table declares \
+                         resolution level ({}, {}): corrupt offset table or chunk",
+                        chunk.layer_index, level.0, level.1
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Reads a G-buffer EXR. Sizes are checked from the header before any pixel is read.
 pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
     let file = path.display().to_string();
@@ -139,6 +171,7 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
         });
     }
     check_declared_bytes(path, &meta.headers)?;
+    check_tile_levels(path, &meta.headers)?;
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -386,6 +419,51 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn a_tile_chunk_declaring_another_level_is_refused() {
+        // A 4 x 3 image in 2 x 2 ZIP tiles whose first chunk says it is tile (0, 0) of level (1, 0): the
+        // same byte size, so exr decodes it and, in a debug build, panicked.
+        let encoding = Encoding {
+            compression: Compression::ZIP1,
+            blocks: Blocks::Tiles(Vec2(2, 2)),
+            line_order: LineOrder::Increasing,
+        };
+        let mut g = GBuffer::new(4, 3).unwrap();
+        g.normal.fill([0.0, 0.0, 1.0]);
+        let (w, h) = (g.width as usize, g.height as usize);
+        let comp = |v: &[[f32; 3]], k: usize| FlatSamples::F32(v.iter().map(|p| p[k]).collect());
+        let list = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z"]
+            .iter()
+            .enumerate()
+            .map(|(i, name)| AnyChannel::new(*name, comp(if i < 3 { &g.position } else { &g.normal }, i % 3)))
+            .collect();
+        let channels = AnyChannels::sort(SmallVec::from_vec(list));
+        let image = Image::from_layer(Layer::new((w, h), LayerAttributes::default(), encoding, channels));
+        let mut out = Cursor::new(Vec::new());
+        image.write().to_buffered(&mut out).unwrap();
+        let mut bytes = out.into_inner();
+        let valid = file("tiles.exr", &bytes);
+        assert_eq!(read_gbuffer(&valid).unwrap().background_count(), 0);
+        // The header (attributes: name, type, size, value; then a zero byte) is followed by the offset
+        // table; the first offset names the chunk of tile (0, 0): tile x, tile y, level x, level y.
+        let offsets_at = {
+            let mut at = 8;
+            while bytes[at] != 0 {
+                let name_end = at + bytes[at..].iter().position(|&b| b == 0).unwrap();
+                let type_end = name_end + 1 + bytes[name_end + 1..].iter().position(|&b| b == 0).unwrap();
+                let size = u32::from_le_bytes(bytes[type_end + 1..type_end + 5].try_into().unwrap()) as usize;
+                at = type_end + 5 + size;
+            }
+            at + 1
+        };
+        let chunk = u64::from_le_bytes(bytes[offsets_at..offsets_at + 8].try_into().unwrap()) as usize;
+        assert_eq!(&bytes[chunk..chunk + 16], &[0u8; 16], "tile (0, 0) of level (0, 0)");
+        bytes[chunk + 8] = 1;
+        let path = file("tile-level.exr", &bytes);
+        let e = read_gbuffer(&path).unwrap_err().to_string();
+        assert!(e.contains("tile-level.exr: file: a chunk of layer 0") && e.contains("level (1, 0)"), "{e}");
     }
 
     #[test]

@@ -593,4 +593,16 @@ mod tests {
         let e = err("{\"eye\": [0,0,0], \"materials\": 3}");
         assert!(e.contains("materials: expected an array"), "{e}");
     }
+
+    #[test]
+    fn light_counts_past_the_limit_are_refused_naming_it() {
+        let light = r#"{"type": "ambient", "color": [0, 0, 0]}"#;
+        let lights = vec![light; crate::model::MAX_LIGHTS + 1].join(",");
+        let text = format!(
+            r#"{{"eye": [0, 0, 0], "materials": [{{"name": "m", "kd": [1, 1, 1]}}], "lights": [{lights}]}}"#
+        );
+        for e in [err(&text), parse_overlay(&text, "bad.json").unwrap_err().to_string()] {
+            assert!(e.contains("bad.json: the light count is 65537, above the limit of 65536"), "{e}");
+        }
+    }
 }
