@@ -101,9 +101,23 @@ pub struct Shaded {
     /// Dispatches in total.
     pub dispatches: usize,
     /// With culling requested: the estimated share of (pixel, point light) pairs the cull radii keep,
-    /// and whether culling ran. The culling kernel reads its lights in a loop, which on lavapipe costs
-    /// about 3x an unrolled light, so it is skipped when it would keep more than a third of the pairs.
+    /// and whether culling ran. The culling kernel has a fixed cost and reads its lights in a loop,
+    /// so it is skipped where [`cull_pays`] expects it to be slower: a few lights, or a large share kept.
     pub culling: Option<(f64, bool)>,
+}
+
+/// The culling kernel's fixed cost (tile bounds, light tests, barriers) in unrolled-light units: on
+/// lavapipe it costs about as much as 20 unculled point lights (`vkphong bench --sweep lights`).
+pub const CULL_FLOOR_LIGHTS: f64 = 24.0;
+/// What a light the culling kernel keeps costs against an unrolled one (it is read in a loop).
+pub const CULL_LOOP_COST: f64 = 3.0;
+
+/// Whether culling `points` point lights of which it keeps the share `coverage` (see [`cull_coverage`])
+/// is expected to be faster than evaluating them all: the culled kernel's cost, its floor plus the kept
+/// lights at [`CULL_LOOP_COST`], is set against `points` unrolled lights.
+pub fn cull_pays(points: usize, coverage: f64) -> bool {
+    let n = points as f64;
+    CULL_FLOOR_LIGHTS + CULL_LOOP_COST * coverage * n < n
 }
 
 /// Estimates the share of (pixel, point light) pairs within the lights' cull radii for `epsilon`, on a
@@ -355,7 +369,8 @@ impl Engine {
         }
         if opts.cull_epsilon > 0.0 {
             let coverage = cull_coverage(g, scene, opts.cull_epsilon);
-            let used = opts.cull_always || coverage <= 1.0 / 3.0;
+            let points = scene.lights.iter().filter(|l| matches!(l, crate::model::Light::Point(_))).count();
+            let used = opts.cull_always || cull_pays(points, coverage);
             if !used {
                 opts.cull_epsilon = 0.0;
             }
@@ -596,5 +611,16 @@ mod tests {
         assert!(b.iter().all(|b| b.rows == 1 && b.cols <= 300));
         let covered: u64 = b.iter().map(|b| b.cols as u64).sum();
         assert_eq!(covered, 3000);
+    }
+
+    #[test]
+    fn culling_pays_only_past_its_floor() {
+        // Nothing kept: worth it once the lights outweigh the fixed cost.
+        assert!(!cull_pays(16, 0.0));
+        assert!(cull_pays(32, 0.0));
+        // Many lights: worth it while less than a third of the pairs are kept.
+        assert!(cull_pays(1024, 0.3));
+        assert!(!cull_pays(1024, 0.34));
+        assert!(!cull_pays(0, 0.0));
     }
 }

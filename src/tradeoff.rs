@@ -75,6 +75,10 @@ pub struct Row {
     pub error: ErrorStats,
     /// On the Pareto front of (kernel time, max relative error).
     pub pareto: bool,
+    /// Culling variants: the estimated share of (pixel, point light) pairs the cull radii keep, and
+    /// whether the engine culled (it runs the unculled kernel where [`crate::engine::cull_pays`] says
+    /// culling would be slower).
+    pub culling: Option<(f64, bool)>,
 }
 
 /// The whole report.
@@ -116,6 +120,7 @@ pub fn run(
     let total = variants.len() * (repeat + 1);
     let mut done = 0;
     let mut errors = Vec::with_capacity(variants.len());
+    let mut culling = Vec::with_capacity(variants.len());
     for v in variants {
         progress(done, total, &format!("{} (compile and warm up)", v.name));
         engine.prepare(scene, &v.options)?;
@@ -124,6 +129,7 @@ pub fn run(
             Some(p) => metrics::compare_f64(p, &reference),
             None => metrics::compare(&out.pixels, &reference),
         });
+        culling.push(out.culling);
         done += 1;
     }
     let mut times = vec![Vec::with_capacity(repeat); variants.len()];
@@ -143,7 +149,8 @@ pub fn run(
         .iter()
         .zip(errors)
         .zip(&times)
-        .map(|((v, error), t)| {
+        .zip(culling)
+        .map(|(((v, error), t), culling)| {
             let kernel_ms = median(t);
             let ratios: Vec<f64> = base.iter().zip(t).map(|(b, x)| b / x).collect();
             Row {
@@ -153,6 +160,7 @@ pub fn run(
                 mevals_per_s: evals / kernel_ms / 1e3,
                 error,
                 pareto: false,
+                culling,
             }
         })
         .collect();
@@ -229,6 +237,19 @@ impl Report {
                 e.non_finite,
                 if r.pareto { " *" } else { "" }
             ));
+        }
+        for r in &self.rows {
+            if let Some((share, used)) = r.culling {
+                let kept = format!(
+                    "{:.2}% of the (pixel, point light) pairs are within the cull radii",
+                    share * 100.0
+                );
+                if used {
+                    s.push_str(&format!("{}: culled; {kept}\n", r.variant));
+                } else {
+                    s.push_str(&format!("{}: not culled (it would be slower); {kept}\n", r.variant));
+                }
+            }
         }
         s
     }

@@ -15,6 +15,7 @@ fn row(name: &str, kernel_ms: f64, max_rel: f64, pareto: bool) -> Row {
         mevals_per_s: 1.0,
         error: ErrorStats { max_rel, ..Default::default() },
         pareto,
+        culling: None,
     }
 }
 

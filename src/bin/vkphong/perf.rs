@@ -98,6 +98,10 @@ pub(crate) struct TradeoffArgs {
     /// Size of the default synthetic G-buffer.
     #[arg(long, default_value = "1920x1080")]
     size: String,
+    /// Default scene with the point lights spread out over the terrain scaled 10x, each reaching a
+    /// small part of it (the `bench --sweep lights` scene), so that culling has lights to cull.
+    #[arg(long, conflicts_with = "gbuffer")]
+    spread: bool,
     /// Write tradeoff.csv and tradeoff.json (and the plots) into this folder.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -677,9 +681,16 @@ pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
         }
         _ => {
             let [w, h] = parse_size(&a.size)?;
-            let g = vkphong::synthetic::gbuffer(w, h);
-            let s = vkphong::synthetic::scene(a.lights, 1, w as f64 / h as f64);
-            (g, s, Some(vkphong::synthetic::view_proj(w, h, 1.0)))
+            let aspect = w as f64 / h as f64;
+            if a.spread {
+                let g = vkphong::synthetic::scaled_gbuffer(w, h, 10.0);
+                let s = vkphong::synthetic::spread_scene(a.lights, aspect, 10.0);
+                (g, s, Some(vkphong::synthetic::view_proj(w, h, 10.0)))
+            } else {
+                let g = vkphong::synthetic::gbuffer(w, h);
+                let s = vkphong::synthetic::scene(a.lights, 1, aspect);
+                (g, s, Some(vkphong::synthetic::view_proj(w, h, 1.0)))
+            }
         }
     };
     let mut engine = Engine::new(&device_options(&a.device))?;
