@@ -14,6 +14,9 @@
 #include "precision.glsl"
 
 #if defined(CULL)
+#extension GL_KHR_shader_subgroup_arithmetic : require
+#extension GL_KHR_shader_subgroup_basic : require
+#extension GL_KHR_shader_subgroup_vote : require
 // Tiled culling: one 16x16 tile per workgroup (see main()).
 layout(local_size_x = 16, local_size_y = 16, local_size_z = 1) in;
 #define TILE_THREADS 256u
@@ -200,10 +203,16 @@ void main() {
         tile_count = 0u;
     }
     barrier();
-    if (inside && valid) {
+    // The subgroup's bounds first (a vector reduction), then one atomic per subgroup and axis: shared
+    // atomics run lane by lane on lavapipe.
+    bool covered = inside && valid;
+    vec3 sub_lo = subgroupMin(covered ? P32 : vec3(uintBitsToFloat(0x7f800000u)));
+    vec3 sub_hi = subgroupMax(covered ? P32 : vec3(-uintBitsToFloat(0x7f800000u)));
+    bool any_covered = subgroupAny(covered);
+    if (subgroupElect() && any_covered) {
         for (int k = 0; k < 3; ++k) {
-            atomicMin(tile_min[k], float_key(P32[k]));
-            atomicMax(tile_max[k], float_key(P32[k]));
+            atomicMin(tile_min[k], float_key(sub_lo[k]));
+            atomicMax(tile_max[k], float_key(sub_hi[k]));
         }
     }
     barrier();

@@ -107,8 +107,9 @@ pub struct Shaded {
 }
 
 /// The culling kernel's fixed cost (tile bounds, light tests, barriers) in unrolled-light units: on
-/// lavapipe it costs about as much as 20 unculled point lights (`vkphong bench --sweep lights`).
-pub const CULL_FLOOR_LIGHTS: f64 = 24.0;
+/// lavapipe it costs about as much as 8 to 10 unculled point lights (`vkphong bench --sweep lights`:
+/// 60 ms against 23 ms for one light at 1080p, 5 ms per further light).
+pub const CULL_FLOOR_LIGHTS: f64 = 12.0;
 /// What a light the culling kernel keeps costs against an unrolled one (it is read in a loop).
 pub const CULL_LOOP_COST: f64 = 3.0;
 
@@ -616,8 +617,8 @@ mod tests {
     #[test]
     fn culling_pays_only_past_its_floor() {
         // Nothing kept: worth it once the lights outweigh the fixed cost.
-        assert!(!cull_pays(16, 0.0));
-        assert!(cull_pays(32, 0.0));
+        assert!(!cull_pays(8, 0.0));
+        assert!(cull_pays(16, 0.0));
         // Many lights: worth it while less than a third of the pairs are kept.
         assert!(cull_pays(1024, 0.3));
         assert!(!cull_pays(1024, 0.34));

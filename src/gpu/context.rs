@@ -93,6 +93,9 @@ pub struct DeviceLimits {
     /// True when device-local memory is also host visible (CPU drivers, integrated GPUs with UMA):
     /// uploads then write the device buffers directly.
     pub unified_memory: bool,
+    /// Compute shaders support subgroup basic, vote and arithmetic operations
+    /// (`VkPhysicalDeviceSubgroupProperties`): the culling kernel reduces its tile bounds with them.
+    pub subgroup_arithmetic: bool,
 }
 
 /// Which optional features the device has enabled.
@@ -139,7 +142,9 @@ pub struct RequiredDeviceFeatures {
 }
 
 /// What a host must enable on its device before it creates it (see [`Device::from_host`]). The f32
-/// kernels need nothing beyond Vulkan 1.2 core.
+/// kernels need nothing beyond Vulkan 1.2 core. Light culling also needs subgroup basic, vote and
+/// arithmetic operations in compute shaders: a device property, nothing to enable
+/// ([`DeviceLimits::subgroup_arithmetic`]; every Vulkan 1.2 GPU driver and lavapipe have them).
 pub fn required_device_features() -> RequiredDeviceFeatures {
     RequiredDeviceFeatures {
         api_version: vk::API_VERSION_1_2,
@@ -293,10 +298,16 @@ fn describe(
     timestamps: bool,
 ) -> DeviceInfo {
     let mut driver = vk::PhysicalDeviceDriverProperties::default();
-    let mut props2 = vk::PhysicalDeviceProperties2::default().push_next(&mut driver);
+    let mut subgroup = vk::PhysicalDeviceSubgroupProperties::default();
+    let mut props2 = vk::PhysicalDeviceProperties2::default().push_next(&mut driver).push_next(&mut subgroup);
     // SAFETY: `pd` belongs to `instance`; the chain holds valid structs (Vulkan 1.1+).
     unsafe { instance.get_physical_device_properties2(pd, &mut props2) };
     let props = props2.properties;
+    let subgroup_ops = vk::SubgroupFeatureFlags::BASIC
+        | vk::SubgroupFeatureFlags::VOTE
+        | vk::SubgroupFeatureFlags::ARITHMETIC;
+    let subgroup_arithmetic = subgroup.supported_stages.contains(vk::ShaderStageFlags::COMPUTE)
+        && subgroup.supported_operations.contains(subgroup_ops);
     let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
     let mut f2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut f12);
     // SAFETY: as above.
@@ -338,6 +349,7 @@ fn describe(
             timestamps: timestamps && (l.timestamp_compute_and_graphics == vk::TRUE),
             device_heap,
             unified_memory: unified && props.device_type != vk::PhysicalDeviceType::DISCRETE_GPU,
+            subgroup_arithmetic,
         },
         features: enabled,
         supported,
@@ -807,6 +819,7 @@ mod tests {
                     timestamps: true,
                     device_heap: 1 << 31,
                     unified_memory: true,
+                    subgroup_arithmetic: true,
                 },
                 features: EnabledFeatures::default(),
                 supported: EnabledFeatures::default(),

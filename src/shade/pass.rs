@@ -273,6 +273,13 @@ impl Kernels {
                 desc.precision.name()
             )));
         }
+        if desc.cull.is_some() && !device.info().limits.subgroup_arithmetic {
+            return Err(Error::MissingFeature {
+                device: device.info().name.clone(),
+                feature: "subgroup basic, vote and arithmetic operations in compute shaders (needed by light culling)"
+                    .into(),
+            });
+        }
         let name = format!(
             "shade.{}.{input_tag}.{output_tag}{}",
             desc.precision.name(),
