@@ -53,6 +53,7 @@ layout(std140, set = 0, binding = 0) uniform Frame {
     gvec4 eye;           // xyz
     mat4 inv_view_proj;  // depth layout only: NDC -> world
     vec4 viewport;       // full image: width, height, 1/width, 1/height
+    vec4 eye_lo;         // xyz: eye - eye.xyz, the rounding residual (0 in f64)
 } frame;
 
 struct PointLight {
@@ -60,6 +61,7 @@ struct PointLight {
     gvec4 diffuse;     // rgb
     gvec4 specular;    // rgb
     gvec4 attenuation; // a, b, c, 1/c
+    gvec4 position_lo; // xyz: light position - position.xyz, the rounding residual (0 in f64)
 };
 struct DirLight {
     gvec4 direction;   // xyz: unit vector towards the light (-normalize(travel direction))
@@ -121,7 +123,7 @@ layout(std430, set = 0, binding = 8) buffer Out { vec4 out_pixels[]; };
 void point_light(PointLight l, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
-    point_geometry(l.position, l.attenuation, s.P, L, att);
+    point_geometry(l.position, l.position_lo, l.attenuation, s.P, L, att);
     add_light(s, L, att, l.diffuse.xyz, l.specular.xyz, acc);
 }
 
@@ -132,7 +134,7 @@ void dir_light(DirLight l, Surface s, inout Sums acc) {
 void spot_light(SpotLight l, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
-    point_geometry(l.light.position, l.light.attenuation, s.P, L, att);
+    point_geometry(l.light.position, l.light.position_lo, l.light.attenuation, s.P, L, att);
     att *= spot_falloff(L, l.axis, l.cone);
     add_light(s, L, att, l.light.diffuse.xyz, l.light.specular.xyz, acc);
 }
@@ -168,7 +170,7 @@ void main() {
     Surface s;
     s.P = gvec3(P32);
     s.N = rvec3(safe_normalize(gvec3(N32)));
-    s.V = rvec3(normalize0(frame.eye.xyz - s.P));
+    s.V = rvec3(normalize0(offset_from(frame.eye.xyz, gvec3(frame.eye_lo.xyz), s.P)));
     real n_dot_v = dot(s.N, s.V);
     s.t_min = dot(s.V, s.V) > real(0.0) ? real(0.0) : real(1.0);
     s.Rv = real(2.0) * n_dot_v * s.N - s.V;

@@ -164,9 +164,16 @@ pub fn run(
             }
         })
         .collect();
-    let points: Vec<(f64, f64)> = rows.iter().map(|r| (r.kernel_ms, r.error.max_rel)).collect();
-    for (r, p) in rows.iter_mut().zip(mark_pareto(&points)) {
-        r.pareto = p;
+    // A culling variant the engine ran unculled is the f32 exact kernel again, not a point of its
+    // own: it takes no part in the front (it would only sit beside f32 exact by timing noise).
+    let distinct = |r: &Row| !matches!(r.culling, Some((_, false)));
+    let points: Vec<(f64, f64)> =
+        rows.iter().filter(|r| distinct(r)).map(|r| (r.kernel_ms, r.error.max_rel)).collect();
+    let mut front = mark_pareto(&points).into_iter();
+    for r in rows.iter_mut() {
+        if distinct(r) {
+            r.pareto = front.next().unwrap_or(false);
+        }
     }
     Ok(Report {
         device: engine.device().info().name.clone(),
@@ -247,7 +254,10 @@ impl Report {
                 if used {
                     s.push_str(&format!("{}: culled; {kept}\n", r.variant));
                 } else {
-                    s.push_str(&format!("{}: not culled (it would be slower); {kept}\n", r.variant));
+                    s.push_str(&format!(
+                        "{}: not culled (it would be slower), so the f32 exact kernel again, left off the front; {kept}\n",
+                        r.variant
+                    ));
                 }
             }
         }

@@ -213,6 +213,30 @@ fn synthetic_bench_scene_meets_the_f32_bar() {
 }
 
 #[test]
+fn a_scene_far_from_the_origin_meets_the_f32_bar() {
+    // The spread-light terrain moved 2e4 units away, lights 1 to 4 units above it. Light and eye
+    // positions rounded to f32 there are off by up to 1e-3, a 1e-3 relative error in every distance;
+    // the kernel adds back the rounding residual, so the offsets to the pixels stay accurate.
+    let Some(mut e) = engine("far_from_origin") else { return };
+    let shift = DVec3::new(2.0e4 + 0.3, -1.5e4 - 0.7, 3.0e3 + 0.1);
+    let mut g = vkphong::synthetic::scaled_gbuffer(240, 135, 10.0);
+    for p in &mut g.position {
+        *p = (DVec3::from_array(p.map(f64::from)) + shift).as_vec3().to_array();
+    }
+    let mut scene = vkphong::synthetic::spread_scene(64, 240.0 / 135.0, 10.0);
+    scene.eye += shift;
+    for l in &mut scene.lights {
+        match l {
+            Light::Point(p) => p.position += shift,
+            Light::Spot(s) => s.position += shift,
+            _ => {}
+        }
+    }
+    let (_, stats) = shade_and_check(&mut e, "far_from_origin", &g, &scene, &ShadeOptions::default(), TOL);
+    println!("far from the origin: max rel {:.3e} (tolerance {TOL:.3e})", stats.max_rel);
+}
+
+#[test]
 fn many_lights_are_shaded_in_chunks() {
     // 150 point + 20 directional + 20 spot lights: three accumulating dispatches.
     let Some(mut e) = engine("chunks") else { return };

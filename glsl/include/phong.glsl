@@ -131,11 +131,25 @@ greal flush_att(greal att) {
 #endif
 }
 
+// hi + lo - P for a position stored as hi + lo (lo: the residual of rounding it to the storage
+// precision). hi - P is exact for hi and P within a factor 2 of each other (Sterbenz), which is where
+// the precision matters, so the offset is as accurate as if the position had twice the bits. f64
+// stores no residual.
+gvec3 offset_from(gvec3 hi, gvec3 lo, gvec3 P) {
+#if defined(PRECISION_F64)
+    return hi - P;
+#else
+    precise gvec3 d = hi - P;
+    precise gvec3 r = d + lo;
+    return r;
+#endif
+}
+
 // Unit vector from P towards a point light and the attenuation 1/(a d^2 + b d + c).
 // Returns L = 0 for a light exactly at P. The denominator is evaluated as (a d + b) d + c, which
 // never forms d^2 (it overflows only when the true denominator does, and then att = 0 is right).
-void point_geometry(gvec4 light_pos, gvec4 att_coef, gvec3 P, out rvec3 L, out greal att) {
-    gvec3 lv = light_pos.xyz - P;
+void point_geometry(gvec4 light_pos, gvec4 light_lo, gvec4 att_coef, gvec3 P, out rvec3 L, out greal att) {
+    gvec3 lv = offset_from(light_pos.xyz, light_lo.xyz, P);
     greal d2 = dot(lv, lv);
     greal inv = d2 > greal(0.0) ? inversesqrt(d2) : greal(0.0);
 #if defined(PRECISION_F16)

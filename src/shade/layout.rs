@@ -13,11 +13,11 @@ use crate::gbuffer::{is_background, GBuffer};
 use crate::model::{Light, Scene};
 
 /// vec4s per struct, as in the GLSL.
-pub const POINT_VEC4S: usize = 4;
+pub const POINT_VEC4S: usize = 5;
 /// vec4s per directional light.
 pub const DIR_VEC4S: usize = 3;
 /// vec4s per spot light.
-pub const SPOT_VEC4S: usize = 6;
+pub const SPOT_VEC4S: usize = 7;
 /// vec4s per material.
 pub const MATERIAL_VEC4S: usize = 3;
 
@@ -52,11 +52,22 @@ pub fn max_materials(p: Precision) -> usize {
 pub fn material_block_bytes(p: Precision) -> usize {
     max_materials(p) * MATERIAL_VEC4S * 4 * scalar_bytes(p)
 }
-/// Byte size of the `frame` block (std140: eye, mat4, vec4; eye is a dvec4 in f64).
+/// Byte size of the `frame` block (std140: eye, mat4, vec4, vec4 eye residual; eye is a dvec4 in f64).
 pub fn frame_block_bytes(p: Precision) -> usize {
     match p {
         Precision::F64 => 128,
-        _ => 96,
+        _ => 112,
+    }
+}
+
+/// What rounding `v` to the storage precision loses: v - round(v), itself rounded (0 in f64). The
+/// kernel forms a light's offset from the pixel as (round(light) - P) + residual, so a light or eye
+/// position far from the origin keeps about twice the storage precision where it matters, in its
+/// difference from nearby pixels (docs/numerics.md, "Positions").
+pub fn residual(v: DVec3, p: Precision) -> DVec3 {
+    match p {
+        Precision::F64 => DVec3::ZERO,
+        _ => v - v.as_vec3().as_dvec3(),
     }
 }
 
@@ -158,6 +169,7 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
             points.v3(l.diffuse, 0.0);
             points.v3(l.specular, 0.0);
             points.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
+            points.v3(residual(l.position, p), 0.0);
         }
         dirs.pad_to(ci * dir_stride as usize);
         for l in &lights.dirs[chunk.dirs.clone()] {
@@ -172,6 +184,7 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
             spots.v3(l.diffuse, 0.0);
             spots.v3(l.specular, 0.0);
             spots.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
+            spots.v3(residual(l.position, p), 0.0);
             let (ci_, co) = (l.inner_cone.cos(), l.outer_cone.cos());
             spots.v3(l.direction.normalize(), co);
             spots.vec4([ci_, 1.0 / (ci_ - co), 0.0, 0.0]);
@@ -207,8 +220,9 @@ pub fn pack_cull_lights(scene: &Scene, epsilon: f64) -> Vec<u8> {
         w.v3(l.diffuse, 0.0);
         w.v3(l.specular, 0.0);
         w.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
+        w.v3(residual(l.position, Precision::F32), 0.0);
     }
-    w.pad_to(64);
+    w.pad_to(80);
     w.bytes
 }
 
@@ -243,6 +257,10 @@ pub fn pack_frame(eye: DVec3, inv_view_proj: Option<DMat4>, full: (u32, u32), p:
     }
     let (w, h) = (full.0.max(1) as f32, full.1.max(1) as f32);
     for x in [w, h, 1.0 / w, 1.0 / h] {
+        bytes.extend_from_slice(&x.to_le_bytes());
+    }
+    let lo = residual(eye, p).as_vec3();
+    for x in [lo.x, lo.y, lo.z, 0.0] {
         bytes.extend_from_slice(&x.to_le_bytes());
     }
     bytes.resize(frame_block_bytes(p), 0);
@@ -536,13 +554,28 @@ mod tests {
     #[test]
     fn block_sizes_match_the_glsl() {
         // std140 sizes of the blocks declared in glsl/shade.comp.
-        assert_eq!(point_block_bytes(Precision::F32), 64 * 64);
+        assert_eq!(point_block_bytes(Precision::F32), 64 * 80);
         assert_eq!(dir_block_bytes(Precision::F32), 16 * 48);
-        assert_eq!(spot_block_bytes(Precision::F32), 16 * 96);
+        assert_eq!(spot_block_bytes(Precision::F32), 16 * 112);
         assert_eq!(material_block_bytes(Precision::F32), 1024 * 48);
-        assert_eq!(point_block_bytes(Precision::F64), 64 * 128);
+        assert_eq!(point_block_bytes(Precision::F64), 64 * 160);
+        assert_eq!(frame_block_bytes(Precision::F32), 16 + 64 + 16 + 16);
         assert_eq!(material_block_bytes(Precision::F64), 512 * 96);
         assert!(material_block_bytes(Precision::F64) <= 65536);
+    }
+
+    #[test]
+    fn residual_restores_the_position() {
+        for v in [DVec3::new(123.456789012345, -98765.4321, 1e-3), DVec3::new(1e7 + 0.3, 0.1, -7.77e12)] {
+            let hi = v.as_vec3().as_dvec3();
+            let lo = residual(v, Precision::F32);
+            assert!(lo.abs().cmple(hi.abs() * 2f64.powi(-24)).all(), "{lo}");
+            // hi + lo (lo rounded to f32) recovers v to about 2^-48 relative.
+            let back = hi + lo.as_vec3().as_dvec3();
+            assert!((back - v).abs().cmple(v.abs() * 2f64.powi(-46)).all(), "{back} against {v}");
+            assert!((hi - v).abs().max_element() > (back - v).abs().max_element());
+        }
+        assert_eq!(residual(DVec3::new(0.1, 0.2, 0.3), Precision::F64), DVec3::ZERO);
     }
 
     #[test]
