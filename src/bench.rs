@@ -300,8 +300,13 @@ impl SimpleKernels {
             TexelView::new(device, "bench position texels", position.raw(), f, 0, pos.len() as u64)?;
         let nrm_view = TexelView::new(device, "bench normal texels", normal.raw(), f, 0, nrm.len() as u64)?;
         let output = Buffer::new(device, "bench output", g.len() as u64 * 16, usage, Location::Readback)?;
-        let frame =
-            Buffer::new(device, "bench frame", 96, vk::BufferUsageFlags::UNIFORM_BUFFER, Location::Upload)?;
+        let frame = Buffer::new(
+            device,
+            "bench frame",
+            layout::frame_block_bytes(crate::shade::Precision::F32) as u64,
+            vk::BufferUsageFlags::UNIFORM_BUFFER,
+            Location::Upload,
+        )?;
         let materials = Buffer::new(device, "bench materials", 48 * 1024, usage, Location::Upload)?;
         Ok(SimpleKernels {
             timestamps: Timestamps::new(device, 2)?,

@@ -446,3 +446,48 @@ fn devices_lists_lavapipe() {
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.starts_with("0: "), "{s}");
 }
+
+#[test]
+fn bench_and_tradeoff_run_and_report() {
+    if !have_gpu("bench_and_tradeoff_run_and_report") {
+        return;
+    }
+    // bench with the baseline and copy kernels, as JSON.
+    let o = bin()
+        .args([
+            "bench",
+            "--size",
+            "64x36",
+            "--lights",
+            "1,8",
+            "--repeat",
+            "1",
+            "--baseline",
+            "--roofline",
+            "--json",
+        ])
+        .output()
+        .expect("run vkphong");
+    assert!(o.status.success(), "bench failed: {}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("bench --json prints JSON");
+    let rows = v["rows"].as_array().expect("rows");
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        for key in ["kernel_ms", "baseline_kernel_ms", "copy_kernel_ms", "mevals_per_s"] {
+            assert!(r[key].as_f64().is_some_and(|x| x > 0.0), "{key} in {r}");
+        }
+    }
+    // tradeoff on a small input, writing its files.
+    let dir = tmp("tradeoff");
+    let o = bin()
+        .args(["tradeoff", "--size", "64x36", "--lights", "16", "--repeat", "1", "--spread", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("run vkphong");
+    assert!(o.status.success(), "tradeoff failed: {}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("f32 exact") && out.contains("f32 cull E=1/1024"), "{out}");
+    for f in ["tradeoff.csv", "tradeoff.json", "tradeoff.svg", "tradeoff.png"] {
+        assert!(std::fs::metadata(dir.join(f)).is_ok_and(|m| m.len() > 0), "{f} missing");
+    }
+}
