@@ -10,7 +10,7 @@ use glam::DMat4;
 
 use crate::error::{Error, Result};
 use crate::gbuffer::GBuffer;
-use crate::gpu::{Buffer, Commands, Device, DeviceOptions, Location, TexelView, Timestamps};
+use crate::gpu::{memory_barrier, Buffer, Commands, Device, DeviceOptions, Location, TexelView, Timestamps};
 use crate::model::Scene;
 use crate::shade::layout::{self, BufferEncoding};
 use crate::shade::{
@@ -494,45 +494,18 @@ impl Engine {
             if let Some(ts) = &self.timestamps {
                 ts.write(cmd, 1);
             }
-            let host_barrier = |dst_stage, dst_access| {
-                let b = [vk::MemoryBarrier::default()
-                    .src_access_mask(vk::AccessFlags::SHADER_WRITE)
-                    .dst_access_mask(dst_access)];
-                // SAFETY: `cmd` is recording.
-                unsafe {
-                    raw.cmd_pipeline_barrier(
-                        cmd,
-                        vk::PipelineStageFlags::COMPUTE_SHADER,
-                        dst_stage,
-                        vk::DependencyFlags::empty(),
-                        &b,
-                        &[],
-                        &[],
-                    )
-                };
-            };
+            let shader_write = (vk::PipelineStageFlags::COMPUTE_SHADER, vk::AccessFlags::SHADER_WRITE);
+            let host_read = (vk::PipelineStageFlags::HOST, vk::AccessFlags::HOST_READ);
             if let Some(rb) = &bufs.readback {
-                host_barrier(vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_READ);
+                let transfer_read = (vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_READ);
+                memory_barrier(raw, cmd, shader_write, transfer_read);
                 let c = [vk::BufferCopy { src_offset: 0, dst_offset: 0, size: n * out_stride }];
                 // SAFETY: both buffers hold the band's output.
                 unsafe { raw.cmd_copy_buffer(cmd, bufs.output.raw(), rb.raw(), &c) };
-                let b = [vk::MemoryBarrier::default()
-                    .src_access_mask(vk::AccessFlags::TRANSFER_WRITE)
-                    .dst_access_mask(vk::AccessFlags::HOST_READ)];
-                // SAFETY: `cmd` is recording.
-                unsafe {
-                    raw.cmd_pipeline_barrier(
-                        cmd,
-                        vk::PipelineStageFlags::TRANSFER,
-                        vk::PipelineStageFlags::HOST,
-                        vk::DependencyFlags::empty(),
-                        &b,
-                        &[],
-                        &[],
-                    )
-                };
+                let transfer_write = (vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_WRITE);
+                memory_barrier(raw, cmd, transfer_write, host_read);
             } else {
-                host_barrier(vk::PipelineStageFlags::HOST, vk::AccessFlags::HOST_READ);
+                memory_barrier(raw, cmd, shader_write, host_read);
             }
             self.commands.submit_and_wait("the lighting pass")?;
             if let Some(ts) = &self.timestamps {

@@ -17,7 +17,9 @@ use glam::{DMat4, DVec3};
 
 use crate::error::{Error, Result, VkContext};
 use crate::gbuffer::GBuffer;
-use crate::gpu::{Buffer, Commands, Device, Image, Location, ShaderModule, TexelView, Timestamps};
+use crate::gpu::{
+    memory_barrier, Buffer, Commands, Device, Image, Location, ShaderModule, TexelView, Timestamps,
+};
 use crate::mesh::{Mesh, Vertex};
 use crate::model::{DirectionalLight, Light, PointLight, Scene, Space};
 use crate::shade::{
@@ -837,21 +839,12 @@ impl Renderer {
             let inputs =
                 FrameInputs::buffers(0, &scene, gb.extent, gb.pos_view.raw(), Some(gb.nrm_view.raw()), range);
             pass.record(cmd, &inputs)?;
-            let b = [vk::MemoryBarrier::default()
-                .src_access_mask(vk::AccessFlags::SHADER_WRITE)
-                .dst_access_mask(vk::AccessFlags::VERTEX_ATTRIBUTE_READ)];
-            // SAFETY: `cmd` is recording.
-            unsafe {
-                raw.cmd_pipeline_barrier(
-                    cmd,
-                    vk::PipelineStageFlags::COMPUTE_SHADER,
-                    vk::PipelineStageFlags::VERTEX_INPUT,
-                    vk::DependencyFlags::empty(),
-                    &b,
-                    &[],
-                    &[],
-                )
-            };
+            memory_barrier(
+                raw,
+                cmd,
+                (vk::PipelineStageFlags::COMPUTE_SHADER, vk::AccessFlags::SHADER_WRITE),
+                (vk::PipelineStageFlags::VERTEX_INPUT, vk::AccessFlags::VERTEX_ATTRIBUTE_READ),
+            );
             // 2. Rasterise the colours straight into the output image.
             let clears = [
                 vk::ClearValue { color: vk::ClearColorValue { float32: [0.0; 4] } },
@@ -966,21 +959,12 @@ impl Renderer {
                 }
             }
         }
-        let host = [vk::MemoryBarrier::default()
-            .src_access_mask(vk::AccessFlags::TRANSFER_WRITE)
-            .dst_access_mask(vk::AccessFlags::HOST_READ)];
-        // SAFETY: `cmd` is recording.
-        unsafe {
-            raw.cmd_pipeline_barrier(
-                cmd,
-                vk::PipelineStageFlags::TRANSFER,
-                vk::PipelineStageFlags::HOST,
-                vk::DependencyFlags::empty(),
-                &host,
-                &[],
-                &[],
-            )
-        };
+        memory_barrier(
+            raw,
+            cmd,
+            (vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_WRITE),
+            (vk::PipelineStageFlags::HOST, vk::AccessFlags::HOST_READ),
+        );
         if let Some(ts) = &self.timestamps {
             ts.write(cmd, 3);
         }

@@ -11,6 +11,9 @@ use vkphong::io::exr::read_gbuffer;
 use vkphong::io::gltf::{load, ImportOptions};
 use vkphong::model::{parse_overlay, parse_scene, scene_to_json};
 
+#[path = "../fuzz/src/checks.rs"]
+mod checks;
+
 fn corpus(target: &str) -> Vec<PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus").join(target);
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
@@ -79,16 +82,7 @@ fn exr_gbuffer_corpus() {
 #[test]
 fn gltf_corpus() {
     replay("gltf", |path| match load(path, &ImportOptions::default()) {
-        Ok(s) => {
-            let n = s.mesh.vertices.len();
-            assert_eq!(s.mesh.indices.len() % 3, 0, "a partial triangle");
-            assert!(s.mesh.indices.iter().all(|&i| (i as usize) < n), "an index past the vertices");
-            let m = s.materials.len();
-            for v in &s.mesh.vertices {
-                assert!((v.material as usize) < m, "material {} of {m}", v.material);
-                assert!(v.position.iter().chain(&v.normal).all(|c| c.is_finite()), "{v:?}");
-            }
-        }
+        Ok(s) => checks::check_gltf_scene(&s),
         Err(e) => names_file(&e, path),
     });
 }

@@ -132,3 +132,16 @@ impl Drop for Timestamps {
         unsafe { self.device.raw().destroy_query_pool(self.pool, None) };
     }
 }
+
+/// Records one global memory barrier: everything `src` (stage, access) did before it is made available
+/// to and ordered before what `dst` (stage, access) does after it. `cmd` must be recording on `raw`.
+pub fn memory_barrier(
+    raw: &ash::Device,
+    cmd: vk::CommandBuffer,
+    src: (vk::PipelineStageFlags, vk::AccessFlags),
+    dst: (vk::PipelineStageFlags, vk::AccessFlags),
+) {
+    let b = [vk::MemoryBarrier::default().src_access_mask(src.1).dst_access_mask(dst.1)];
+    // SAFETY: `cmd` is recording on `raw` (caller contract); a global memory barrier has no handles.
+    unsafe { raw.cmd_pipeline_barrier(cmd, src.0, dst.0, vk::DependencyFlags::empty(), &b, &[], &[]) };
+}

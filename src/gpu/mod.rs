@@ -5,7 +5,7 @@ mod context;
 mod memory;
 mod pipeline;
 
-pub use commands::{Commands, Timestamps};
+pub use commands::{memory_barrier, Commands, Timestamps};
 pub use context::{
     list_devices, required_device_features, Device, DeviceInfo, DeviceKind, DeviceLimits, DeviceOptions,
     EnabledFeatures, RequiredDeviceFeatures, ValidationLog,

@@ -13,7 +13,8 @@ use super::layout::{self, BufferEncoding};
 use super::variant::{ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision, SceneTerms, SpecularAccuracy};
 use crate::error::{Error, Result, VkContext};
 use crate::gpu::{
-    Buffer, ComputePipeline, Device, EnabledFeatures, Location, PipelineCache, ShaderModule, TexelView,
+    memory_barrier, Buffer, ComputePipeline, Device, EnabledFeatures, Location, PipelineCache, ShaderModule,
+    TexelView,
 };
 use crate::model::Scene;
 
@@ -794,42 +795,22 @@ impl LightingPass {
         unsafe { device.raw().update_descriptor_sets(&writes, &[]) };
 
         let raw = device.raw();
-        if let Some((stage, access)) = inputs.wait {
-            let barrier = [vk::MemoryBarrier::default()
-                .src_access_mask(access)
-                .dst_access_mask(vk::AccessFlags::SHADER_READ)];
-            // SAFETY: `cmd` is recording (caller contract); a global memory barrier.
-            unsafe {
-                raw.cmd_pipeline_barrier(
-                    cmd,
-                    stage,
-                    vk::PipelineStageFlags::COMPUTE_SHADER,
-                    vk::DependencyFlags::empty(),
-                    &barrier,
-                    &[],
-                    &[],
-                )
-            };
+        if let Some(wait) = inputs.wait {
+            memory_barrier(
+                raw,
+                cmd,
+                wait,
+                (vk::PipelineStageFlags::COMPUTE_SHADER, vk::AccessFlags::SHADER_READ),
+            );
         }
         let tile = if self.desc.cull.is_some() { 16 } else { 8 };
         let slices = dispatch_slices(inputs, device.info().limits.max_workgroups, tile);
         for (ci, pipeline) in pipelines.iter().enumerate() {
             if ci > 0 {
-                let barrier = [vk::MemoryBarrier::default()
-                    .src_access_mask(vk::AccessFlags::SHADER_WRITE)
-                    .dst_access_mask(vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE)];
-                // SAFETY: as above; orders the previous chunk's writes before this chunk's accumulation.
-                unsafe {
-                    raw.cmd_pipeline_barrier(
-                        cmd,
-                        vk::PipelineStageFlags::COMPUTE_SHADER,
-                        vk::PipelineStageFlags::COMPUTE_SHADER,
-                        vk::DependencyFlags::empty(),
-                        &barrier,
-                        &[],
-                        &[],
-                    )
-                };
+                // Orders the previous chunk's writes before this chunk's accumulation.
+                let compute = vk::PipelineStageFlags::COMPUTE_SHADER;
+                let read_write = vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE;
+                memory_barrier(raw, cmd, (compute, vk::AccessFlags::SHADER_WRITE), (compute, read_write));
             }
             // SAFETY: pipeline of this device, compatible with the layout the set uses.
             unsafe { raw.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, *pipeline) };

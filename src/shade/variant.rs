@@ -118,8 +118,13 @@ impl ChunkPlan {
     /// maxima allow, with each type spread evenly over them (so at most two distinct counts per type,
     /// hence few distinct pipelines).
     pub fn new(points: usize, dirs: usize, spots: usize) -> Self {
+        Self::with_point_max(points, dirs, spots, MAX_POINT_PER_CHUNK)
+    }
+
+    /// As [`ChunkPlan::new`], with at most `point_max` point lights per chunk.
+    fn with_point_max(points: usize, dirs: usize, spots: usize, point_max: usize) -> Self {
         let n = points
-            .div_ceil(MAX_POINT_PER_CHUNK)
+            .div_ceil(point_max)
             .max(dirs.div_ceil(MAX_DIR_PER_CHUNK))
             .max(spots.div_ceil(MAX_SPOT_PER_CHUNK))
             .max(1);
@@ -143,20 +148,7 @@ impl ChunkPlan {
     /// Plans for the culling kernel: point lights go through the per-tile list, up to
     /// [`MAX_CULLED_PER_CHUNK`] per dispatch; directional and spot lights are unrolled as usual.
     pub fn culled(points: usize, dirs: usize, spots: usize) -> Self {
-        let n = points
-            .div_ceil(MAX_CULLED_PER_CHUNK)
-            .max(dirs.div_ceil(MAX_DIR_PER_CHUNK))
-            .max(spots.div_ceil(MAX_SPOT_PER_CHUNK))
-            .max(1);
-        ChunkPlan {
-            chunks: (0..n)
-                .map(|i| Chunk {
-                    points: split(points, n, i),
-                    dirs: split(dirs, n, i),
-                    spots: split(spots, n, i),
-                })
-                .collect(),
-        }
+        Self::with_point_max(points, dirs, spots, MAX_CULLED_PER_CHUNK)
     }
 }
 
