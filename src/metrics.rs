@@ -101,6 +101,29 @@ pub fn compare_f64(test: &[[f64; 4]], reference: &[[f64; 4]]) -> ErrorStats {
     s
 }
 
+/// The error measure of the numerical guarantee (docs/numerics.md): the largest
+/// |test - ref| / max(magnitude, 1) over covered RGB channels, where `magnitude` is
+/// [`crate::reference::magnitude`] of the same input. Infinite where a test value is not finite.
+///
+/// It differs from [`ErrorStats::max_rel`] only at pixels whose sum cancels, such as a bright light at
+/// grazing incidence: there the rounding error of the cosine is relative to 1, not to the cosine, and
+/// no finite-precision evaluation bounds the error relative to the small result.
+pub fn error_against_magnitude(test: &[[f64; 4]], reference: &[[f64; 4]], magnitude: &[[f64; 4]]) -> f64 {
+    let mut worst: f64 = 0.0;
+    for ((t, r), m) in test.iter().zip(reference).zip(magnitude) {
+        if r[3] <= 0.0 {
+            continue;
+        }
+        for c in 0..3 {
+            let err = if t[c].is_finite() { (t[c] - r[c]).abs() } else { f64::INFINITY };
+            // A non-finite magnitude (outside the valid range) falls back to the result's own scale.
+            let scale = if m[c].is_finite() { m[c].abs().max(r[c].abs()) } else { r[c].abs() };
+            worst = worst.max(err / scale.max(1.0));
+        }
+    }
+    worst
+}
+
 impl ErrorStats {
     /// True when the comparison is within `tolerance` (max relative error), every value is finite and
     /// coverage matches.
@@ -127,6 +150,20 @@ mod tests {
         assert_eq!(srgb8(2.0), 255);
         assert_eq!(srgb8(-1.0), 0);
         assert_eq!(srgb8(0.5), 188);
+    }
+
+    #[test]
+    fn error_against_magnitude_scales_by_the_larger_of_magnitude_and_result() {
+        let r = vec![[0.5, 4.0, 2.0, 1.0], [9.0, 9.0, 9.0, 0.0]];
+        let m = vec![[100.0, 2.0, f64::INFINITY, 1.0], [1.0; 4]];
+        let t = vec![[1.5, 5.0, 3.0, 1.0], [0.0; 4]];
+        // Channel 0: 1 / 100; channel 1: 1 / max(2, 4); channel 2: 1 / max(|ref| = 2, 1) (M is not finite);
+        // the uncovered pixel is not compared.
+        assert_eq!(error_against_magnitude(&t, &r, &m), 0.5);
+        let t2 = vec![[1.5, 4.0, 2.0, 1.0], [0.0; 4]];
+        assert_eq!(error_against_magnitude(&t2, &r, &m), 0.01);
+        let t3 = vec![[f64::NAN, 4.0, 2.0, 1.0], [0.0; 4]];
+        assert_eq!(error_against_magnitude(&t3, &r, &m), f64::INFINITY);
     }
 
     #[test]

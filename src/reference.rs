@@ -118,6 +118,59 @@ pub fn shade_texel(scene: &Scene, p: [f32; 3], n: [f32; 3], material: u32) -> [f
     [c.x, c.y, c.z, 1.0]
 }
 
+/// The magnitude of one surface point's Phong sum: the sum with every angular factor (max(N.L, 0), the
+/// specular power and a spot light's cone) replaced by its largest value, 1. It is
+/// ka ia + sum over lights of att (kd id + ks is), the largest value the sum can take for any
+/// orientation of the surface, the eye and the spot lights.
+///
+/// It is the scale of the rounding error of any finite-precision evaluation. Each cosine is a dot
+/// product of unit vectors, and its rounding error is a few units in the last place of 1, not of the
+/// cosine. So a light at grazing incidence (N.L ~ 0) that dominates the pixel brings an error of order
+/// u x att x kd x id, however small its own contribution. docs/numerics.md states every variant's bound
+/// relative to max(magnitude, 1). `scene` must already be resolved to world space ([`Scene::resolved`]).
+pub fn magnitude_point(scene: &Scene, p: DVec3, material: &Material) -> DVec3 {
+    let mut sum = material.ka * scene.ambient_intensity();
+    for light in &scene.lights {
+        let (att, id, is) = match light {
+            Light::Point(pl) => {
+                let d = (pl.position - p).length();
+                if d == 0.0 || pl.range.is_some_and(|r| d > r) {
+                    continue;
+                }
+                (pl.attenuation.at(d), pl.diffuse, pl.specular)
+            }
+            Light::Spot(sl) => {
+                let d = (sl.position - p).length();
+                if d == 0.0 || sl.range.is_some_and(|r| d > r) {
+                    continue;
+                }
+                (sl.attenuation.at(d), sl.diffuse, sl.specular)
+            }
+            Light::Directional(dl) => (1.0, dl.diffuse, dl.specular),
+            Light::Ambient(_) => continue, // part of ia
+        };
+        sum += att * (material.kd * id + material.ks * is);
+    }
+    sum
+}
+
+/// [`magnitude_point`] for every texel of a G-buffer, 0 for background. Returns row-major RGBA with
+/// the coverage in the fourth channel, as [`shade`] does.
+pub fn magnitude(gbuffer: &GBuffer, scene: &Scene) -> Vec<[f64; 4]> {
+    let scene = scene.resolved();
+    (0..gbuffer.len())
+        .map(|i| {
+            let (p, n) = (gbuffer.position[i], gbuffer.normal[i]);
+            if is_background(p, n) {
+                return [0.0; 4];
+            }
+            let m = &scene.materials[(gbuffer.material[i] as usize).min(scene.materials.len() - 1)];
+            let c = magnitude_point(&scene, DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64), m);
+            [c.x, c.y, c.z, 1.0]
+        })
+        .collect()
+}
+
 /// Shades a whole G-buffer on the CPU in f64, using every core. Returns row-major RGBA.
 pub fn shade(gbuffer: &GBuffer, scene: &Scene) -> Vec<[f64; 4]> {
     let scene = scene.resolved();
@@ -243,6 +296,29 @@ mod tests {
         s.eye = DVec3::ZERO;
         let c = shade_point(&s, DVec3::ZERO, DVec3::Z, &s.materials[0]);
         assert_eq!(c, DVec3::ZERO);
+    }
+
+    #[test]
+    fn magnitude_bounds_the_sum_and_is_reached_head_on() {
+        // Head on (N = L = V direction, Phong): every angular factor is 1 and the sum is the magnitude.
+        let light = Light::Point(PointLight {
+            range: None,
+            position: DVec3::new(0.0, 0.0, 2.0),
+            diffuse: DVec3::new(1.0, 0.5, 0.25),
+            specular: DVec3::new(0.5, 1.0, 2.0),
+            attenuation: Attenuation { a: 0.25, b: 0.5, c: 1.0 },
+            space: Space::World,
+        });
+        let mut s = scene_with(light, 64.0);
+        s.ambient = DVec3::splat(0.5);
+        let m = s.materials[0].clone();
+        let head_on = shade_point(&s, DVec3::ZERO, DVec3::Z, &m);
+        assert!((head_on - magnitude_point(&s, DVec3::ZERO, &m)).abs().max_element() < 1e-15);
+        // At grazing incidence the sum is small and the magnitude is not.
+        let grazing = DVec3::new(1.0, 0.0, 1e-3).normalize();
+        let g = shade_point(&s, DVec3::ZERO, grazing, &m);
+        let mag = magnitude_point(&s, DVec3::ZERO, &m);
+        assert!(g.cmple(mag).all() && mag.x > 100.0 * (g.x - m.ka.x * 0.5), "{g} vs {mag}");
     }
 
     #[test]
