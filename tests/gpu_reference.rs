@@ -178,8 +178,13 @@ fn random_case(seed: u64) -> (GBuffer, Scene) {
 
 static ENGINE: std::sync::Mutex<Option<vkphong::Engine>> = std::sync::Mutex::new(None);
 
+fn cases() -> u32 {
+    std::env::var("PROPTEST_CASES").ok().and_then(|c| c.parse().ok()).unwrap_or(24)
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 24, failure_persistence: None, ..ProptestConfig::default() })]
+    // 24 random scenes per run; PROPTEST_CASES overrides it for longer local runs.
+    #![proptest_config(ProptestConfig { cases: cases(), failure_persistence: None, ..ProptestConfig::default() })]
     /// Random scenes: GPU f32 within 2^-16 of the f64 reference (relative to max(|ref|, 1)).
     #[test]
     fn random_scenes_match_the_reference(seed in any::<u64>()) {
