@@ -67,7 +67,9 @@ fn point_at(p: DVec3, color: f64, att: Attenuation) -> Light {
     })
 }
 
-/// The variants and their documented bounds (docs/numerics.md): error relative to max(magnitude, 1).
+/// The variants and their documented bounds (docs/numerics.md). The table holds every row to the
+/// stricter measure, error relative to max(|ref|, 1), not max(magnitude, 1): its cases have no bright
+/// light at grazing incidence, and issue 5's bar is stated over max(|ref|, 1).
 fn bound(p: Precision, acc: SpecularAccuracy, e: Expect) -> f64 {
     let alpha = match e {
         Expect::Shininess(a) => a,
@@ -324,6 +326,16 @@ fn cases() -> Vec<Case> {
     v
 }
 
+fn max_rel(test: &[[f64; 4]], reference: &[[f64; 4]]) -> f64 {
+    let mut worst: f64 = 0.0;
+    for (a, b) in test.iter().zip(reference) {
+        for c in 0..3 {
+            worst = worst.max((a[c] - b[c]).abs() / b[c].abs().max(1.0));
+        }
+    }
+    worst
+}
+
 #[test]
 fn extremes_table() {
     let Some(mut e) = engine("extremes") else { return };
@@ -338,7 +350,6 @@ fn extremes_table() {
     println!("{:<44} {:<14} {:>11} {:>11} {:>5}", "case", "variant", "error", "bound", "ok");
     for case in cases() {
         let reference = vkphong::reference::shade(&case.g, &case.scene);
-        let magnitude = vkphong::reference::magnitude(&case.g, &case.scene);
         for &(p, acc) in &variants {
             let opts = ShadeOptions { precision: p, accuracy: acc, ..Default::default() };
             let out = run(&mut e, &case, &opts);
@@ -347,7 +358,7 @@ fn extremes_table() {
                 None => out.pixels.iter().map(|px| px.map(|v| v as f64)).collect(),
             };
             let finite = out.pixels.iter().all(|px| px.iter().all(|v| v.is_finite()));
-            let err = vkphong::metrics::error_against_magnitude(&test, &reference, &magnitude);
+            let err = max_rel(&test, &reference);
             let (ok, shown_bound) = match case.expect {
                 Expect::Background => {
                     (out.pixels.iter().all(|px| *px == [0.0; 4]) && out.background == case.g.len(), 0.0)

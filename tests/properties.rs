@@ -97,6 +97,46 @@ fn with_engine(f: impl FnOnce(&mut Engine) -> Result<(), TestCaseError>) -> Resu
     guard.as_mut().map_or(Ok(()), f)
 }
 
+/// How close to grazing (|N.L|) a light may be before the variant's cosine error can put it on the
+/// other side of N.L = 0: there the specular term, on only where N.L > 0, jumps by
+/// ks is att max(-L.V, 0)^alpha (all of ks is att at alpha = 0), so no bound on the error holds
+/// (docs/numerics.md, "Ill-conditioned beyond any precision").
+fn grazing_limit(p: Precision) -> f64 {
+    match p {
+        Precision::F16 => 2f64.powi(-7),
+        Precision::F32 => 2f64.powi(-20),
+        Precision::F64 => 2f64.powi(-45),
+    }
+}
+
+/// The reference with the pixels that have a light within `limit` of grazing marked uncovered, so
+/// that the error measure leaves them out (their output must still be finite).
+fn without_grazing(case: &Case, reference: &[[f64; 4]], limit: f64) -> Vec<[f64; 4]> {
+    let scene = case.scene.resolved();
+    reference
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let p = DVec3::from_array(case.g.position[i].map(f64::from));
+            let n = DVec3::from_array(case.g.normal[i].map(f64::from)).normalize_or_zero();
+            let grazes = scene.lights.iter().any(|l| {
+                let to_light = match l {
+                    Light::Point(pl) => (pl.position - p).normalize_or_zero(),
+                    Light::Spot(sl) => (sl.position - p).normalize_or_zero(),
+                    Light::Directional(dl) => -dl.direction.normalize(),
+                    Light::Ambient(_) => return false,
+                };
+                n.dot(to_light).abs() < limit
+            });
+            if grazes {
+                [0.0; 4]
+            } else {
+                *r
+            }
+        })
+        .collect()
+}
+
 /// Every variant's output is finite; inside the valid range each one is within its bound.
 fn check(e: &mut Engine, case: &Case) -> Result<(), TestCaseError> {
     let reference = vkphong::reference::shade(&case.g, &case.scene);
@@ -130,7 +170,8 @@ fn check(e: &mut Engine, case: &Case) -> Result<(), TestCaseError> {
             .pixels_f64
             .clone()
             .unwrap_or_else(|| out.pixels.iter().map(|q| q.map(|v| v as f64)).collect());
-        let worst = vkphong::metrics::error_against_magnitude(&test, &reference, &magnitude);
+        let judged = without_grazing(case, &reference, grazing_limit(p));
+        let worst = vkphong::metrics::error_against_magnitude(&test, &judged, &magnitude);
         prop_assert!(worst <= b, "{} {}: error {worst:e} > bound {b:e}", p.name(), acc.name());
     }
     common::assert_no_validation_messages(e.device());
@@ -190,5 +231,54 @@ fn a_bright_light_at_grazing_incidence_is_within_the_bound() {
         view_to_world: None,
     };
     let case = Case { g, scene, max_shininess: 1.0 };
+    with_engine(|e| check(e, &case)).unwrap_or_else(|err| panic!("{err}"));
+}
+
+/// The minimal case of a long local run (100000 cases; f16: error 0.21 against the bound 5.9e-3):
+/// shininess 0, where the specular term is ks is wherever N.L > 0, and a far point light at
+/// N.L = -2e-3 on pixel 2. f16's cosine error puts the light on the lit side, and the whole specular
+/// term appears. Such a pixel is outside the bound (see `grazing_limit`); the others must meet it, and
+/// every output must be finite.
+#[test]
+fn a_light_at_grazing_incidence_with_shininess_zero_is_finite_and_the_rest_bounded() {
+    let mut g = GBuffer::new(4, 1).expect("size");
+    let normals =
+        [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.657_320_14, -0.233_936_44, -0.716_382_56], [0.0, 1.0, 0.0]];
+    for (i, n) in normals.iter().enumerate() {
+        g.position[i] = [i as f32 * 0.25 - 0.4, 0.1, 0.0];
+        g.normal[i] = *n;
+    }
+    let scene = Scene {
+        eye: DVec3::new(0.0, 0.0, -1.0),
+        ambient: DVec3::splat(0.01),
+        specular: SpecularModel::Phong,
+        materials: vec![Material {
+            name: None,
+            ka: DVec3::splat(0.2),
+            kd: DVec3::new(0.6, 0.3, 0.1),
+            ks: DVec3::new(0.2, 0.4, 0.6),
+            shininess: 0.0,
+        }],
+        lights: vec![
+            directional(-DVec3::Z, 1.0),
+            directional(-DVec3::Z, 1.0),
+            Light::Point(PointLight {
+                range: None,
+                position: DVec3::new(-15_921.531_021_954_346, 61_889.403_302_245_25, -34_825.999_949_516_72),
+                diffuse: DVec3::ONE,
+                specular: DVec3::ONE,
+                attenuation: Attenuation { a: 0.0, b: 0.0, c: 1.0 },
+                space: Space::World,
+            }),
+            directional(DVec3::Z, 1.0),
+        ],
+        view_to_world: None,
+    };
+    let case = Case { g, scene, max_shininess: 0.0 };
+    // The case is what the test says: pixel 2 grazes within f16's limit (and pixel 3, whose normal is
+    // +y, has N.L = 0 exactly for the two lights along z); pixels 0 and 1 are judged.
+    let reference = vkphong::reference::shade(&case.g, &case.scene);
+    let judged = without_grazing(&case, &reference, grazing_limit(Precision::F16));
+    assert_eq!(judged.iter().map(|r| r[3]).collect::<Vec<_>>(), [1.0, 1.0, 0.0, 0.0]);
     with_engine(|e| check(e, &case)).unwrap_or_else(|err| panic!("{err}"));
 }
