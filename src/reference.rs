@@ -65,6 +65,13 @@ fn light_term(s: &Surface<'_>, l: DVec3, att: f64, id: DVec3, is: DVec3) -> DVec
     att * (diffuse + m.ks * spec * is)
 }
 
+/// The distance from `p` to a light at `position`, or `None` where the light does not reach `p`: it
+/// lies exactly at `p` (L = 0: no diffuse, and no specular since N.L = 0) or beyond its range cutoff.
+fn reach(position: DVec3, range: Option<f64>, p: DVec3) -> Option<f64> {
+    let d = (position - p).length();
+    (d > 0.0 && !range.is_some_and(|r| d > r)).then_some(d)
+}
+
 /// Shades one surface point. `scene` must already be resolved to world space ([`Scene::resolved`]).
 /// Returns linear RGB.
 pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -> DVec3 {
@@ -74,28 +81,17 @@ pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -
     for light in &scene.lights {
         match light {
             Light::Point(pl) => {
-                let to_light = pl.position - p;
-                let d = to_light.length();
-                if d == 0.0 {
-                    continue; // L = 0: no diffuse, and no specular since N.L = 0
-                }
-                if pl.range.is_some_and(|r| d > r) {
-                    continue; // beyond the range cutoff
-                }
+                let Some(d) = reach(pl.position, pl.range, p) else { continue };
                 let att = pl.attenuation.at(d);
-                color += light_term(&s, to_light / d, att, pl.diffuse, pl.specular);
+                color += light_term(&s, (pl.position - p) / d, att, pl.diffuse, pl.specular);
             }
             Light::Directional(dl) => {
                 let l = -dl.direction.normalize();
                 color += light_term(&s, l, 1.0, dl.diffuse, dl.specular);
             }
             Light::Spot(sl) => {
-                let to_light = sl.position - p;
-                let d = to_light.length();
-                if d == 0.0 || sl.range.is_some_and(|r| d > r) {
-                    continue;
-                }
-                let l = to_light / d;
+                let Some(d) = reach(sl.position, sl.range, p) else { continue };
+                let l = (sl.position - p) / d;
                 let cos_angle = (-l).dot(sl.direction.normalize());
                 let att = sl.attenuation.at(d) * sl.falloff(cos_angle);
                 color += light_term(&s, l, att, sl.diffuse, sl.specular);
@@ -106,14 +102,19 @@ pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -
     color
 }
 
-/// Shades one G-buffer texel: RGB plus coverage (0 for background).
-pub fn shade_texel(scene: &Scene, p: [f32; 3], n: [f32; 3], material: u32) -> [f64; 4] {
+/// A G-buffer texel as the reference sees it: position, normal and material (an index past the table
+/// takes the last material), or `None` for background.
+fn texel(scene: &Scene, p: [f32; 3], n: [f32; 3], material: u32) -> Option<(DVec3, DVec3, &Material)> {
     if is_background(p, n) {
-        return [0.0; 4];
+        return None;
     }
     let m = &scene.materials[(material as usize).min(scene.materials.len() - 1)];
-    let pd = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-    let nd = DVec3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+    Some((DVec3::from_array(p.map(f64::from)), DVec3::from_array(n.map(f64::from)), m))
+}
+
+/// Shades one G-buffer texel: RGB plus coverage (0 for background).
+pub fn shade_texel(scene: &Scene, p: [f32; 3], n: [f32; 3], material: u32) -> [f64; 4] {
+    let Some((pd, nd, m)) = texel(scene, p, n, material) else { return [0.0; 4] };
     let c = shade_point(scene, pd, nd, m);
     [c.x, c.y, c.z, 1.0]
 }
@@ -133,17 +134,11 @@ pub fn magnitude_point(scene: &Scene, p: DVec3, material: &Material) -> DVec3 {
     for light in &scene.lights {
         let (att, id, is) = match light {
             Light::Point(pl) => {
-                let d = (pl.position - p).length();
-                if d == 0.0 || pl.range.is_some_and(|r| d > r) {
-                    continue;
-                }
+                let Some(d) = reach(pl.position, pl.range, p) else { continue };
                 (pl.attenuation.at(d), pl.diffuse, pl.specular)
             }
             Light::Spot(sl) => {
-                let d = (sl.position - p).length();
-                if d == 0.0 || sl.range.is_some_and(|r| d > r) {
-                    continue;
-                }
+                let Some(d) = reach(sl.position, sl.range, p) else { continue };
                 (sl.attenuation.at(d), sl.diffuse, sl.specular)
             }
             Light::Directional(dl) => (1.0, dl.diffuse, dl.specular),
@@ -160,12 +155,9 @@ pub fn magnitude(gbuffer: &GBuffer, scene: &Scene) -> Vec<[f64; 4]> {
     let scene = scene.resolved();
     (0..gbuffer.len())
         .map(|i| {
-            let (p, n) = (gbuffer.position[i], gbuffer.normal[i]);
-            if is_background(p, n) {
-                return [0.0; 4];
-            }
-            let m = &scene.materials[(gbuffer.material[i] as usize).min(scene.materials.len() - 1)];
-            let c = magnitude_point(&scene, DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64), m);
+            let t = texel(&scene, gbuffer.position[i], gbuffer.normal[i], gbuffer.material[i]);
+            let Some((p, _, m)) = t else { return [0.0; 4] };
+            let c = magnitude_point(&scene, p, m);
             [c.x, c.y, c.z, 1.0]
         })
         .collect()
@@ -234,18 +226,22 @@ mod tests {
         assert!((c - expect).abs().max_element() < 1e-15, "{c} vs {expect}");
     }
 
-    #[test]
-    fn point_light_above_gives_attenuation_and_mirror_specular() {
-        // Light straight above P at d = 2, eye straight above too: N.L = 1, R = V, spec = 1.
-        let light = Light::Point(PointLight {
+    /// A coloured point light 2 units above the origin, att = 1/(0.25 d^2 + 0.5 d + 1).
+    fn light_above() -> Light {
+        Light::Point(PointLight {
             range: None,
             position: DVec3::new(0.0, 0.0, 2.0),
             diffuse: DVec3::new(1.0, 0.5, 0.25),
             specular: DVec3::new(0.5, 1.0, 2.0),
             attenuation: Attenuation { a: 0.25, b: 0.5, c: 1.0 },
             space: Space::World,
-        });
-        let s = scene_with(light, 64.0);
+        })
+    }
+
+    #[test]
+    fn point_light_above_gives_attenuation_and_mirror_specular() {
+        // Light straight above P at d = 2, eye straight above too: N.L = 1, R = V, spec = 1.
+        let s = scene_with(light_above(), 64.0);
         let m = &s.materials[0];
         let c = shade_point(&s, DVec3::ZERO, DVec3::Z * 3.0, m);
         let att = 1.0 / (0.25 * 4.0 + 0.5 * 2.0 + 1.0);
@@ -301,15 +297,7 @@ mod tests {
     #[test]
     fn magnitude_bounds_the_sum_and_is_reached_head_on() {
         // Head on (N = L = V direction, Phong): every angular factor is 1 and the sum is the magnitude.
-        let light = Light::Point(PointLight {
-            range: None,
-            position: DVec3::new(0.0, 0.0, 2.0),
-            diffuse: DVec3::new(1.0, 0.5, 0.25),
-            specular: DVec3::new(0.5, 1.0, 2.0),
-            attenuation: Attenuation { a: 0.25, b: 0.5, c: 1.0 },
-            space: Space::World,
-        });
-        let mut s = scene_with(light, 64.0);
+        let mut s = scene_with(light_above(), 64.0);
         s.ambient = DVec3::splat(0.5);
         let m = s.materials[0].clone();
         let head_on = shade_point(&s, DVec3::ZERO, DVec3::Z, &m);

@@ -52,22 +52,41 @@ prop_compose! {
     fn case()(lights in proptest::collection::vec(light(), 4), shininess in log_uniform(1e-6, 1e6),
               zero_shininess in proptest::bool::weighted(0.1), normals in proptest::collection::vec((unit(), log_uniform(1e-30, 1e30)), 4),
               eye_dir in unit(), eye_dist in log_uniform(1e-3, 1e6), blinn in proptest::bool::ANY) -> Case {
-        let mut g = GBuffer::new(4, 1).expect("size");
-        for (i, (n, len)) in normals.iter().enumerate() {
-            g.position[i] = [i as f32 * 0.25 - 0.4, 0.1, 0.0];
-            g.normal[i] = (*n * *len).as_vec3().to_array();
-        }
+        let normals = [0, 1, 2, 3].map(|i| (normals[i].0 * normals[i].1).as_vec3().to_array());
         let alpha = if zero_shininess { 0.0 } else { shininess };
-        let scene = Scene {
-            eye: eye_dir * eye_dist,
-            ambient: DVec3::splat(0.01),
-            specular: if blinn { SpecularModel::BlinnPhong } else { SpecularModel::Phong },
-            materials: vec![Material { name: None, ka: DVec3::splat(0.2), kd: DVec3::new(0.6, 0.3, 0.1), ks: DVec3::new(0.2, 0.4, 0.6), shininess: alpha }],
-            lights,
-            view_to_world: None,
-        };
-        Case { g, scene, max_shininess: alpha }
+        let model = if blinn { SpecularModel::BlinnPhong } else { SpecularModel::Phong };
+        make_case(normals, eye_dir * eye_dist, model, alpha, lights)
     }
+}
+
+/// Four pixels in a row with these normals, one material of shininess `alpha`, and `lights`.
+fn make_case(
+    normals: [[f32; 3]; 4],
+    eye: DVec3,
+    model: SpecularModel,
+    alpha: f64,
+    lights: Vec<Light>,
+) -> Case {
+    let mut g = GBuffer::new(4, 1).expect("size");
+    for (i, n) in normals.iter().enumerate() {
+        g.position[i] = [i as f32 * 0.25 - 0.4, 0.1, 0.0];
+        g.normal[i] = *n;
+    }
+    let scene = Scene {
+        eye,
+        ambient: DVec3::splat(0.01),
+        specular: model,
+        materials: vec![Material {
+            name: None,
+            ka: DVec3::splat(0.2),
+            kd: DVec3::new(0.6, 0.3, 0.1),
+            ks: DVec3::new(0.2, 0.4, 0.6),
+            shininess: alpha,
+        }],
+        lights,
+        view_to_world: None,
+    };
+    Case { g, scene, max_shininess: alpha }
 }
 
 /// The documented bounds (docs/numerics.md), relative to max(magnitude, 1): see
@@ -189,12 +208,7 @@ proptest! {
 }
 
 fn directional(direction: DVec3, color: f64) -> Light {
-    Light::Directional(DirectionalLight {
-        direction,
-        diffuse: DVec3::splat(color),
-        specular: DVec3::splat(color),
-        space: Space::World,
-    })
+    common::directional(direction, DVec3::splat(color), DVec3::splat(color))
 }
 
 /// The minimal case of a CI failure (f16: error 7.4e-3 against the bound 5.9e-3 when measured relative
@@ -202,24 +216,12 @@ fn directional(direction: DVec3, color: f64) -> Light {
 /// ~2^-11 of 1, which is 0.9% of 0.049; relative to the pixel's magnitude it is inside the bound.
 #[test]
 fn a_bright_light_at_grazing_incidence_is_within_the_bound() {
-    let mut g = GBuffer::new(4, 1).expect("size");
-    let normals = [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.839_836_66, 0.542_839_17], [0.0, 0.0, -1.0]];
-    for (i, n) in normals.iter().enumerate() {
-        g.position[i] = [i as f32 * 0.25 - 0.4, 0.1, 0.0];
-        g.normal[i] = *n;
-    }
-    let scene = Scene {
-        eye: DVec3::new(0.0, 0.0, 0.007_589_107_037_071_182),
-        ambient: DVec3::splat(0.01),
-        specular: SpecularModel::BlinnPhong,
-        materials: vec![Material {
-            name: None,
-            ka: DVec3::splat(0.2),
-            kd: DVec3::new(0.6, 0.3, 0.1),
-            ks: DVec3::new(0.2, 0.4, 0.6),
-            shininess: 1.0,
-        }],
-        lights: vec![
+    let case = make_case(
+        [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.839_836_66, 0.542_839_17], [0.0, 0.0, -1.0]],
+        DVec3::new(0.0, 0.0, 0.007_589_107_037_071_182),
+        SpecularModel::BlinnPhong,
+        1.0,
+        vec![
             directional(DVec3::Z, 1.0),
             directional(-DVec3::Z, 1.0),
             directional(
@@ -228,9 +230,7 @@ fn a_bright_light_at_grazing_incidence_is_within_the_bound() {
             ),
             directional(-DVec3::Z, 1.0),
         ],
-        view_to_world: None,
-    };
-    let case = Case { g, scene, max_shininess: 1.0 };
+    );
     with_engine(|e| check(e, &case)).unwrap_or_else(|err| panic!("{err}"));
 }
 
@@ -241,25 +241,12 @@ fn a_bright_light_at_grazing_incidence_is_within_the_bound() {
 /// every output must be finite.
 #[test]
 fn a_light_at_grazing_incidence_with_shininess_zero_is_finite_and_the_rest_bounded() {
-    let mut g = GBuffer::new(4, 1).expect("size");
-    let normals =
-        [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.657_320_14, -0.233_936_44, -0.716_382_56], [0.0, 1.0, 0.0]];
-    for (i, n) in normals.iter().enumerate() {
-        g.position[i] = [i as f32 * 0.25 - 0.4, 0.1, 0.0];
-        g.normal[i] = *n;
-    }
-    let scene = Scene {
-        eye: DVec3::new(0.0, 0.0, -1.0),
-        ambient: DVec3::splat(0.01),
-        specular: SpecularModel::Phong,
-        materials: vec![Material {
-            name: None,
-            ka: DVec3::splat(0.2),
-            kd: DVec3::new(0.6, 0.3, 0.1),
-            ks: DVec3::new(0.2, 0.4, 0.6),
-            shininess: 0.0,
-        }],
-        lights: vec![
+    let case = make_case(
+        [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.657_320_14, -0.233_936_44, -0.716_382_56], [0.0, 1.0, 0.0]],
+        DVec3::new(0.0, 0.0, -1.0),
+        SpecularModel::Phong,
+        0.0,
+        vec![
             directional(-DVec3::Z, 1.0),
             directional(-DVec3::Z, 1.0),
             Light::Point(PointLight {
@@ -272,9 +259,7 @@ fn a_light_at_grazing_incidence_with_shininess_zero_is_finite_and_the_rest_bound
             }),
             directional(DVec3::Z, 1.0),
         ],
-        view_to_world: None,
-    };
-    let case = Case { g, scene, max_shininess: 0.0 };
+    );
     // The case is what the test says: pixel 2 grazes within f16's limit (and pixel 3, whose normal is
     // +y, has N.L = 0 exactly for the two lights along z); pixels 0 and 1 are judged.
     let reference = vkphong::reference::shade(&case.g, &case.scene);
