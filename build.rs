@@ -47,8 +47,24 @@ fn variants() -> Vec<Variant> {
                     out.push(Variant {
                         name: format!("shade.{precision}.{input}.{output}.cull"),
                         file: "shade.comp",
-                        defines: d,
+                        defines: d.clone(),
                     });
+                    // ... with the culled lights' tail estimated (shared float atomics), and its
+                    // per-supertile prepass (which writes no output, so one per input is enough).
+                    d.push(("CULL_TAIL".to_string(), "1".to_string()));
+                    out.push(Variant {
+                        name: format!("shade.{precision}.{input}.{output}.cull.tail"),
+                        file: "shade.comp",
+                        defines: d.clone(),
+                    });
+                    if output == "buf" {
+                        d.push(("TAIL_PREPASS".to_string(), "1".to_string()));
+                        out.push(Variant {
+                            name: format!("shade.{precision}.{input}.tailpre"),
+                            file: "shade.comp",
+                            defines: d,
+                        });
+                    }
                 }
             }
         }

@@ -39,11 +39,7 @@ fn main() {
     println!("device: {} ({})", info.name, info.driver);
     println!("G-buffer {w}x{h}; sample = GPU kernel time (timestamp queries)");
 
-    let variants = vkphong::tradeoff::variants(
-        Some(vkphong::synthetic::view_proj(w, h, 1.0)),
-        info.features.shader_float16,
-        info.features.shader_float64,
-    );
+    let variants = vkphong::tradeoff::variants(Some(vkphong::synthetic::view_proj(w, h, 1.0)), info.features);
     let g = vkphong::synthetic::gbuffer(w, h);
     let c = Criterion::default()
         .sample_size(10)

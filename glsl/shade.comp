@@ -21,6 +21,9 @@
 layout(local_size_x = 16, local_size_y = 16, local_size_z = 1) in;
 #define TILE_THREADS 256u
 #define CULL_CAPACITY 1024u
+#if defined(CULL_TAIL)
+#extension GL_EXT_shader_atomic_float : require
+#endif
 #else
 layout(local_size_x = 8, local_size_y = 8, local_size_z = 1) in;
 #endif
@@ -101,6 +104,58 @@ shared uint tile_max[3];
 shared uint tile_count;
 shared uint tile_list[CULL_CAPACITY];
 
+#if defined(CULL_TAIL)
+// The culled lights' summed contribution, estimated (docs/numerics.md, "Culling at E"). Culled lights are
+// binned by their direction from a reference point (an 8 x 8 octahedral grid) and each bin becomes one
+// aggregate light. Far lights are binned once per 64 x 64-pixel supertile by a prepass (TAIL_PREPASS,
+// into `tail_data`); each tile moves those bins to its own centre and adds the culled lights the
+// supertile did not take. Per bin, with w = att(D) id and s = att(D) is at the reference point, q the
+// light's offset from it, L = q / |q| and lum the sum of w and s:
+//   sum w (rgb), sum s (rgb), sum lum L (the resultant), sum lum q and sum lum.
+#define TAIL_K 8
+#define TAIL_BINS 64
+#define TAIL_SUPER 4u               // tiles per supertile side
+#define TAIL_RECORD 258u            // vec4s per supertile: lo, hi, then 4 per bin
+layout(std430, set = 0, binding = 11) buffer TailData { vec4 tail_data[]; };
+shared float bin_w[TAIL_BINS * 3];
+shared float bin_s[TAIL_BINS * 3];
+shared float bin_r[TAIL_BINS * 3];
+shared float bin_q[TAIL_BINS * 4];  // xyz: sum lum q; w: sum lum
+
+uint tail_bin(vec3 L) {
+    // Octahedral map of the unit vector L onto [-1, 1]^2, then a TAIL_K x TAIL_K grid.
+    vec2 e = L.xy / (abs(L.x) + abs(L.y) + abs(L.z));
+    if (L.z < 0.0) {
+        e = (1.0 - abs(e.yx)) * vec2(e.x >= 0.0 ? 1.0 : -1.0, e.y >= 0.0 ? 1.0 : -1.0);
+    }
+    uvec2 g = uvec2(clamp((e * 0.5 + 0.5) * float(TAIL_K), vec2(0.0), vec2(float(TAIL_K) - 0.5)));
+    return g.y * uint(TAIL_K) + g.x;
+}
+
+// Whether the supertile (box lo..hi, squared diagonal d2) bins the light at c (w: squared cull radius):
+// it lies beyond both its cull radius and the diagonal. The prepass and the tiles evaluate exactly this
+// expression on the same values, so they agree on every light.
+bool tail_far(vec4 c, vec3 lo, vec3 hi, float d2) {
+    precise vec3 d = c.xyz - clamp(c.xyz, lo, hi);
+    precise float dd = dot(d, d);
+    return dd > max(c.w, d2);
+}
+
+void zero_bins() {
+    if (gl_LocalInvocationIndex < uint(TAIL_BINS)) {
+        uint b = gl_LocalInvocationIndex;
+        for (uint k = 0u; k < 3u; ++k) {
+            bin_w[3u * b + k] = 0.0;
+            bin_s[3u * b + k] = 0.0;
+            bin_r[3u * b + k] = 0.0;
+        }
+        for (uint k = 0u; k < 4u; ++k) {
+            bin_q[4u * b + k] = 0.0;
+        }
+    }
+}
+#endif
+
 // Order-preserving map of floats to uints, for atomic min/max.
 uint float_key(float f) {
     uint b = floatBitsToUint(f);
@@ -139,6 +194,133 @@ void spot_light(SpotLight l, Surface s, inout Sums acc) {
     add_light(s, L, att, l.light.diffuse.xyz, l.light.specular.xyz, acc);
 }
 
+// Background: non-finite or out-of-range position, zero or non-finite normal. NaN fails every
+// comparison, so each test below is false for NaN.
+bool is_surface(vec3 P_raw, vec3 N_raw, bool coded_valid) {
+    bool p_ok = all(lessThanEqual(abs(P_raw), vec3(COORD_LIMIT)));
+    bool n_finite = all(lessThanEqual(abs(N_raw), vec3(3.4028234663852886e38)));
+    bool n_nonzero = any(notEqual(N_raw, vec3(0.0)));
+    return coded_valid && p_ok && n_finite && n_nonzero;
+}
+
+#if defined(CULL)
+void init_bounds() {
+    if (gl_LocalInvocationIndex == 0u) {
+        for (int k = 0; k < 3; ++k) {
+            tile_min[k] = 0xffffffffu;
+            tile_max[k] = 0u;
+        }
+        tile_count = 0u;
+    }
+}
+
+// The subgroup's bounds of the covered positions first (a vector reduction), then one atomic per
+// subgroup and axis: shared atomics run lane by lane on lavapipe.
+void reduce_bounds(bool covered, vec3 lo, vec3 hi) {
+    vec3 sub_lo = subgroupMin(covered ? lo : vec3(uintBitsToFloat(0x7f800000u)));
+    vec3 sub_hi = subgroupMax(covered ? hi : vec3(-uintBitsToFloat(0x7f800000u)));
+    bool any_covered = subgroupAny(covered);
+    if (subgroupElect() && any_covered) {
+        for (int k = 0; k < 3; ++k) {
+            atomicMin(tile_min[k], float_key(sub_lo[k]));
+            atomicMax(tile_max[k], float_key(sub_hi[k]));
+        }
+    }
+}
+#endif
+
+#if defined(CULL_TAIL)
+// Adds the culled light l to its direction bin, seen from the reference point ref. position_lo.w is its
+// squared range (+inf: none); beyond it the light adds exactly nothing.
+void bin_light(PointLight l, vec3 ref) {
+    vec3 q = offset_from(l.position.xyz, l.position_lo.xyz, ref);
+    float q2 = dot(q, q);
+    float inv = q2 > 0.0 ? inversesqrt(q2) : 0.0;
+    vec3 L = q * inv;
+    float dist = q2 * inv;
+    float den = fma(fma(l.attenuation.x, dist, l.attenuation.y), dist, l.attenuation.z);
+    float att = q2 > 0.0 && q2 <= l.position_lo.w ? flush_att(min(1.0 / den, GREAL_MAX)) : 0.0;
+    vec3 w = att * l.diffuse.xyz;
+    vec3 sp = att * l.specular.xyz;
+    float lum = w.r + w.g + w.b + sp.r + sp.g + sp.b;
+    if (lum > 0.0) {
+        uint b = tail_bin(L);
+        for (uint k = 0u; k < 3u; ++k) {
+            atomicAdd(bin_w[3u * b + k], w[k]);
+            atomicAdd(bin_s[3u * b + k], sp[k]);
+            atomicAdd(bin_r[3u * b + k], lum * L[k]);
+            atomicAdd(bin_q[4u * b + k], lum * q[k]);
+        }
+        atomicAdd(bin_q[4u * b + 3u], lum);
+    }
+}
+
+// The aggregates as every pixel reads them (after `finish_bins`): qb, the lights' weighted mean offset
+// from the tile's centre; rbar, their mean direction (the resultant, |rbar| <= 1); uq = qb / |qb|.
+shared float agg_q[TAIL_BINS * 4];  // xyz: qb; w: |qb|^2
+shared float agg_r[TAIL_BINS * 4];  // xyz: rbar; w: |rbar|
+shared float agg_u[TAIL_BINS * 3];  // uq
+shared float agg_w[TAIL_BINS * 3];  // sum w
+shared float agg_s[TAIL_BINS * 3];  // sum s
+
+// Bin b of the tile: the supertile's bin moved from the supertile's centre to the tile's (delta = tile
+// centre - supertile centre) plus the tile's own bin (lights the supertile did not take).
+void finish_bins(uint rec, vec3 delta, bool super_ok) {
+    if (gl_LocalInvocationIndex >= uint(TAIL_BINS)) {
+        return;
+    }
+    uint b = gl_LocalInvocationIndex;
+    vec4 a = super_ok ? tail_data[rec + 2u + 4u * b] : vec4(0.0);
+    vec4 sb = super_ok ? tail_data[rec + 3u + 4u * b] : vec4(0.0);
+    vec4 rs = super_ok ? tail_data[rec + 4u + 4u * b] : vec4(0.0);
+    vec4 qs = super_ok ? tail_data[rec + 5u + 4u * b] : vec4(0.0);
+    float lum_s = a.w;
+    vec3 q0 = lum_s > 0.0 ? qs.xyz / lum_s : vec3(0.0);
+    vec3 r0 = lum_s > 0.0 ? rs.xyz / lum_s : vec3(0.0);
+    vec3 q1 = q0 - delta;
+    float q1_2 = dot(q1, q1);
+    float scale = lum_s > 0.0 && q1_2 > 0.0 ? dot(q0, q0) / q1_2 : 0.0;
+    vec3 r1 = r0 + length(r0) * (normalize0(q1) - normalize0(q0));
+    vec3 W = a.xyz * scale + vec3(bin_w[3u * b], bin_w[3u * b + 1u], bin_w[3u * b + 2u]);
+    vec3 S = sb.xyz * scale + vec3(bin_s[3u * b], bin_s[3u * b + 1u], bin_s[3u * b + 2u]);
+    vec3 R = r1 * lum_s + vec3(bin_r[3u * b], bin_r[3u * b + 1u], bin_r[3u * b + 2u]);
+    vec3 Q = q1 * lum_s + vec3(bin_q[4u * b], bin_q[4u * b + 1u], bin_q[4u * b + 2u]);
+    float lum = lum_s + bin_q[4u * b + 3u];
+    vec3 qb = lum > 0.0 ? Q / lum : vec3(0.0);
+    vec3 rbar = lum > 0.0 ? R / lum : vec3(0.0);
+    vec3 uq = normalize0(qb);
+    for (uint k = 0u; k < 3u; ++k) {
+        agg_q[4u * b + k] = qb[k];
+        agg_r[4u * b + k] = rbar[k];
+        agg_u[3u * b + k] = uq[k];
+        agg_w[3u * b + k] = lum > 0.0 ? W[k] : 0.0;
+        agg_s[3u * b + k] = lum > 0.0 ? S[k] : 0.0;
+    }
+    agg_q[4u * b + 3u] = dot(qb, qb);
+    agg_r[4u * b + 3u] = length(rbar);
+}
+
+// One aggregate seen from the pixel at offset x from the tile's centre: its direction turns as qb - x
+// does and its intensity falls as |qb|^2 / |qb - x|^2 (inverse square), a first-order correction to the
+// resultant measured at the centre. Empty bins have w = s = 0 and |qb| = 0, so they add exactly 0.
+void aggregate(uint b, Surface s, vec3 x, inout vec3 d_sum, inout vec3 s_sum) {
+    vec3 qb = vec3(agg_q[4u * b], agg_q[4u * b + 1u], agg_q[4u * b + 2u]);
+    vec3 v = qb - x;
+    float v2 = dot(v, v);
+    float inv = v2 > 0.0 ? inversesqrt(v2) : 0.0;
+    float scale = agg_q[4u * b + 3u] * inv * inv;
+    vec3 uq = vec3(agg_u[3u * b], agg_u[3u * b + 1u], agg_u[3u * b + 2u]);
+    vec3 r = vec3(agg_r[4u * b], agg_r[4u * b + 1u], agg_r[4u * b + 2u]) + agg_r[4u * b + 3u] * (v * inv - uq);
+    vec3 w = vec3(agg_w[3u * b], agg_w[3u * b + 1u], agg_w[3u * b + 2u]);
+    d_sum += w * (scale * max(dot(s.N, r), 0.0));
+    if (SPECULAR) {
+        vec3 L = normalize0(r);
+        vec3 sp = vec3(agg_s[3u * b], agg_s[3u * b + 1u], agg_s[3u * b + 2u]);
+        s_sum += sp * (scale * specular_factor(s, L, dot(s.N, L)));
+    }
+}
+#endif
+
 #define UNROLL4(F, b) F(b) F((b) + 1) F((b) + 2) F((b) + 3)
 #define UNROLL16(F, b) UNROLL4(F, b) UNROLL4(F, (b) + 4) UNROLL4(F, (b) + 8) UNROLL4(F, (b) + 12)
 #define UNROLL64(F, b) UNROLL16(F, b) UNROLL16(F, (b) + 16) UNROLL16(F, (b) + 32) UNROLL16(F, (b) + 48)
@@ -146,6 +328,7 @@ void spot_light(SpotLight l, Surface s, inout Sums acc) {
 #define DIR(k) if ((k) < DIR_COUNT) dir_light(dirs[k], s, acc);
 #define SPOT(k) if ((k) < SPOT_COUNT) spot_light(spots[k], s, acc);
 
+#if !defined(TAIL_PREPASS)
 void main() {
     uvec2 gid = gl_GlobalInvocationID.xy;
     bool inside = gid.x < pc.extent.x && gid.y < pc.extent.y;
@@ -157,12 +340,7 @@ void main() {
     bool coded_valid;
     load_texel(local, P_raw, N_raw, material, coded_valid);
 
-    // Background: non-finite or out-of-range position, zero or non-finite normal. NaN fails every
-    // comparison, so each test below is false for NaN.
-    bool p_ok = all(lessThanEqual(abs(P_raw), vec3(COORD_LIMIT)));
-    bool n_finite = all(lessThanEqual(abs(N_raw), vec3(3.4028234663852886e38)));
-    bool n_nonzero = any(notEqual(N_raw, vec3(0.0)));
-    bool valid = coded_valid && p_ok && n_finite && n_nonzero;
+    bool valid = is_surface(P_raw, N_raw, coded_valid);
     vec3 P32 = valid ? P_raw : vec3(0.0);
     vec3 N32 = valid ? N_raw : vec3(0.0, 0.0, 1.0);
     uint m = SINGLE_MATERIAL ? 0u : min(material, pc.material_max);
@@ -197,40 +375,50 @@ void main() {
     acc.specular_c = avec3(0.0);
 #if defined(CULL)
     // 1. The tile's world-space bounds: a workgroup reduction over its covered pixels.
-    if (gl_LocalInvocationIndex == 0u) {
-        for (int k = 0; k < 3; ++k) {
-            tile_min[k] = 0xffffffffu;
-            tile_max[k] = 0u;
-        }
-        tile_count = 0u;
-    }
+    init_bounds();
+#if defined(CULL_TAIL)
+    zero_bins();
+#endif
     barrier();
-    // The subgroup's bounds first (a vector reduction), then one atomic per subgroup and axis: shared
-    // atomics run lane by lane on lavapipe.
-    bool covered = inside && valid;
-    vec3 sub_lo = subgroupMin(covered ? P32 : vec3(uintBitsToFloat(0x7f800000u)));
-    vec3 sub_hi = subgroupMax(covered ? P32 : vec3(-uintBitsToFloat(0x7f800000u)));
-    bool any_covered = subgroupAny(covered);
-    if (subgroupElect() && any_covered) {
-        for (int k = 0; k < 3; ++k) {
-            atomicMin(tile_min[k], float_key(sub_lo[k]));
-            atomicMax(tile_max[k], float_key(sub_hi[k]));
-        }
-    }
+    reduce_bounds(inside && valid, P32, P32);
     barrier();
     vec3 lo = vec3(key_float(tile_min[0]), key_float(tile_min[1]), key_float(tile_min[2]));
     vec3 hi = vec3(key_float(tile_max[0]), key_float(tile_max[1]), key_float(tile_max[2]));
     bool tile_empty = tile_min[0] > tile_max[0];
+#if defined(CULL_TAIL)
+    // With the tail estimate, lights nearer the box than its diagonal are kept too: an aggregate stands
+    // for its lights well only where they are far compared with the tile. The supertile's record
+    // (written by the prepass of this dispatch) holds its box and the bins of the lights it took.
+    vec3 centre = 0.5 * (lo + hi);
+    float near2 = tile_empty ? 0.0 : dot(hi - lo, hi - lo);
+    uvec2 st = gl_WorkGroupID.xy / TAIL_SUPER;
+    uint rec = (st.y * ((gl_NumWorkGroups.x + TAIL_SUPER - 1u) / TAIL_SUPER) + st.x) * TAIL_RECORD;
+    vec4 s_lo = tail_data[rec];
+    vec3 s_hi = tail_data[rec + 1u].xyz;
+    bool super_ok = s_lo.w == 0.0; // not empty (a tile with pixels lies in a supertile with pixels)
+    float s_d2 = dot(s_hi - s_lo.xyz, s_hi - s_lo.xyz);
+#endif
     // 2. Keep the lights whose cull sphere reaches the tile's box (each invocation tests 1/256th).
     for (uint i = gl_LocalInvocationIndex; i < pc.light_count; i += TILE_THREADS) {
         vec4 c = cull_lights[pc.light_base + i].position;
         vec3 d = c.xyz - clamp(c.xyz, lo, hi);
-        if (!tile_empty && dot(d, d) <= c.w) {
+#if defined(CULL_TAIL)
+        float keep2 = max(c.w, near2);
+#else
+        float keep2 = c.w;
+#endif
+        if (!tile_empty && dot(d, d) <= keep2) {
             uint slot = atomicAdd(tile_count, 1u);
             if (slot < CULL_CAPACITY) {
                 tile_list[slot] = pc.light_base + i;
             }
         }
+#if defined(CULL_TAIL)
+        else if (!tile_empty && !(super_ok && tail_far(c, s_lo.xyz, s_hi, s_d2))) {
+            // Culled here and not taken by the supertile: the tile bins it itself.
+            bin_light(cull_lights[pc.light_base + i], centre);
+        }
+#endif
     }
     barrier();
     // 3. Every pixel sums the tile's lights.
@@ -238,6 +426,21 @@ void main() {
     for (uint k = 0u; k < n; ++k) {
         point_light(cull_lights[tile_list[k]], s, acc);
     }
+#if defined(CULL_TAIL)
+    // 4. The aggregates, straight-line (constant shared offsets: scalar loads on lavapipe).
+    finish_bins(rec, centre - 0.5 * (s_lo.xyz + s_hi), super_ok);
+    barrier();
+    vec3 tail_d = vec3(0.0);
+    vec3 tail_sp = vec3(0.0);
+    vec3 x = s.P - centre;
+#define AGG(b) aggregate(uint(b), s, x, tail_d, tail_sp);
+    UNROLL64(AGG, 0)
+    // Every culled light adds less than E to any channel, so the tail lies in [0, E x culled]; so does
+    // the estimate after this clamp, which keeps the guarantee |error| <= E x culled.
+    float culled = float(pc.light_count - min(tile_count, pc.light_count));
+    vec3 tail = min(vec3(mat.kd.xyz) * tail_d + (SPECULAR ? vec3(mat.ks.xyz) * tail_sp : vec3(0.0)),
+                    vec3(uintBitsToFloat(pc.cull_epsilon) * culled));
+#endif
 #else
     UNROLL64(POINT, 0)
 #endif
@@ -252,6 +455,9 @@ void main() {
     if (AMBIENT) {
         color += avec3(mat.ambient.xyz);
     }
+#if defined(CULL_TAIL)
+    color += tail;
+#endif
     avec3 clamped = min(color, avec3(3.4028234663852886e38));
 #if defined(PRECISION_F64) && !defined(OUT_IMG)
     dvec4 result = dvec4(clamped, 1.0LF);
@@ -284,3 +490,59 @@ void main() {
     }
 #endif
 }
+#else
+// The tail prepass: one workgroup per 64 x 64-pixel supertile (each invocation covers 4 x 4 pixels).
+// It writes the supertile's world-space box and bins every point light of this dispatch that lies
+// beyond both its cull radius and the box's diagonal (`tail_far`), relative to the box's centre.
+void main() {
+    init_bounds();
+    zero_bins();
+    barrier();
+    vec3 lo = vec3(uintBitsToFloat(0x7f800000u));
+    vec3 hi = -lo;
+    bool any_covered = false;
+    uvec2 base = gl_WorkGroupID.xy * (16u * TAIL_SUPER) + gl_LocalInvocationID.xy * TAIL_SUPER;
+    for (uint j = 0u; j < TAIL_SUPER * TAIL_SUPER; ++j) {
+        uvec2 gid = base + uvec2(j % TAIL_SUPER, j / TAIL_SUPER);
+        bool inside = gid.x < pc.extent.x && gid.y < pc.extent.y;
+        vec3 P_raw;
+        vec3 N_raw;
+        uint material;
+        bool coded_valid;
+        load_texel(min(gid, pc.extent - 1u), P_raw, N_raw, material, coded_valid);
+        bool covered = inside && is_surface(P_raw, N_raw, coded_valid);
+        lo = covered ? min(lo, P_raw) : lo;
+        hi = covered ? max(hi, P_raw) : hi;
+        any_covered = any_covered || covered;
+    }
+    reduce_bounds(any_covered, lo, hi);
+    barrier();
+    vec3 s_lo = vec3(key_float(tile_min[0]), key_float(tile_min[1]), key_float(tile_min[2]));
+    vec3 s_hi = vec3(key_float(tile_max[0]), key_float(tile_max[1]), key_float(tile_max[2]));
+    bool empty = tile_min[0] > tile_max[0];
+    float s_d2 = dot(s_hi - s_lo, s_hi - s_lo);
+    vec3 centre = 0.5 * (s_lo + s_hi);
+    if (!empty) {
+        for (uint i = gl_LocalInvocationIndex; i < pc.light_count; i += TILE_THREADS) {
+            vec4 c = cull_lights[pc.light_base + i].position;
+            if (tail_far(c, s_lo, s_hi, s_d2)) {
+                bin_light(cull_lights[pc.light_base + i], centre);
+            }
+        }
+    }
+    barrier();
+    uint rec = (gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x) * TAIL_RECORD;
+    if (gl_LocalInvocationIndex == 0u) {
+        tail_data[rec] = vec4(s_lo, empty ? 1.0 : 0.0);
+        tail_data[rec + 1u] = vec4(s_hi, 0.0);
+    }
+    if (gl_LocalInvocationIndex < uint(TAIL_BINS)) {
+        uint b = gl_LocalInvocationIndex;
+        uint o = rec + 2u + 4u * b;
+        tail_data[o] = vec4(bin_w[3u * b], bin_w[3u * b + 1u], bin_w[3u * b + 2u], bin_q[4u * b + 3u]);
+        tail_data[o + 1u] = vec4(bin_s[3u * b], bin_s[3u * b + 1u], bin_s[3u * b + 2u], 0.0);
+        tail_data[o + 2u] = vec4(bin_r[3u * b], bin_r[3u * b + 1u], bin_r[3u * b + 2u], 0.0);
+        tail_data[o + 3u] = vec4(bin_q[4u * b], bin_q[4u * b + 1u], bin_q[4u * b + 2u], 0.0);
+    }
+}
+#endif

@@ -41,6 +41,9 @@ pub struct ShadeOptions {
     /// Run the culling kernel even when [`cull_coverage`] says it would keep so many lights that it is
     /// slower than the unculled kernel.
     pub cull_always: bool,
+    /// With culling: estimate the culled lights' summed contribution per tile instead of dropping it
+    /// (see [`LightingPassDesc::cull_tail`]).
+    pub cull_tail: bool,
     /// Kahan-compensated light sums (see [`LightingPassDesc::compensated`]).
     pub compensated: bool,
     /// Fixed per-dispatch light counts (see [`LightingPassDesc::light_budget`]).
@@ -58,6 +61,7 @@ impl Default for ShadeOptions {
             max_band_pixels: None,
             cull_epsilon: 0.0,
             cull_always: false,
+            cull_tail: false,
             compensated: false,
             light_budget: None,
         }
@@ -119,6 +123,18 @@ pub const CULL_LOOP_COST: f64 = 3.0;
 pub fn cull_pays(points: usize, coverage: f64) -> bool {
     let n = points as f64;
     CULL_FLOOR_LIGHTS + CULL_LOOP_COST * coverage * n < n
+}
+
+/// The fixed cost of the culling kernel with the tail estimate ([`ShadeOptions::cull_tail`]), in
+/// unrolled-light units: the supertile prepass that bins every far light, the tiles' own binning and 64
+/// aggregates per pixel. On lavapipe at 1080p it took about 760 ms with 1024 spread lights, where one
+/// unrolled light costs about 5.4 ms.
+pub const CULL_TAIL_FLOOR_LIGHTS: f64 = 130.0;
+
+/// [`cull_pays`] for the culling kernel with the tail estimate.
+pub fn cull_tail_pays(points: usize, coverage: f64) -> bool {
+    let n = points as f64;
+    CULL_TAIL_FLOOR_LIGHTS + CULL_LOOP_COST * coverage * n < n
 }
 
 /// Estimates the share of (pixel, point light) pairs within the lights' cull radii for `epsilon`, on a
@@ -258,6 +274,7 @@ impl Engine {
             frames_in_flight: 1,
             specialize: opts.specialize,
             cull: (opts.cull_epsilon > 0.0).then_some(crate::shade::Epsilon(opts.cull_epsilon)),
+            cull_tail: opts.cull_tail && opts.cull_epsilon > 0.0,
             compensated: opts.compensated,
             light_budget: opts.light_budget,
         }
@@ -371,7 +388,9 @@ impl Engine {
         if opts.cull_epsilon > 0.0 {
             let coverage = cull_coverage(g, scene, opts.cull_epsilon);
             let points = scene.lights.iter().filter(|l| matches!(l, crate::model::Light::Point(_))).count();
-            let used = opts.cull_always || cull_pays(points, coverage);
+            let pays =
+                if opts.cull_tail { cull_tail_pays(points, coverage) } else { cull_pays(points, coverage) };
+            let used = opts.cull_always || pays;
             if !used {
                 opts.cull_epsilon = 0.0;
             }
@@ -596,5 +615,10 @@ mod tests {
         assert!(cull_pays(1024, 0.3));
         assert!(!cull_pays(1024, 0.34));
         assert!(!cull_pays(0, 0.0));
+        // The tail estimate's floor is far higher.
+        assert!(!cull_tail_pays(128, 0.0));
+        assert!(cull_tail_pays(256, 0.0));
+        assert!(cull_tail_pays(1024, 0.25));
+        assert!(!cull_tail_pays(1024, 0.3));
     }
 }

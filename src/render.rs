@@ -800,6 +800,7 @@ impl Renderer {
             frames_in_flight: 1,
             specialize: true,
             cull: None,
+            cull_tail: false,
             compensated: false,
             light_budget: None,
         };

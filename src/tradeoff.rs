@@ -8,6 +8,7 @@ use crate::bench::median;
 use crate::engine::{Engine, ShadeOptions};
 use crate::error::Result;
 use crate::gbuffer::GBuffer;
+use crate::gpu::EnabledFeatures;
 use crate::metrics::{self, ErrorStats};
 use crate::model::Scene;
 use crate::shade::{BufferEncoding, Precision, SpecularAccuracy};
@@ -22,8 +23,10 @@ pub struct Variant {
 }
 
 /// The variants the report measures: precisions, specular evaluations, the general kernel, the
-/// G-buffer encodings and three culling bounds. `view_proj` enables the depth encoding.
-pub fn variants(view_proj: Option<DMat4>, f16: bool, f64: bool) -> Vec<Variant> {
+/// G-buffer encodings and three culling bounds, each also with the tail estimate. `view_proj` enables
+/// the depth encoding; `features` leaves out the variants the device cannot run.
+pub fn variants(view_proj: Option<DMat4>, features: EnabledFeatures) -> Vec<Variant> {
+    let (f16, f64) = (features.shader_float16, features.shader_float64);
     let base = ShadeOptions::default();
     let mut v = vec![Variant { name: "f32 exact".into(), options: base }];
     let with = |name: &str, f: &dyn Fn(&mut ShadeOptions)| {
@@ -56,6 +59,12 @@ pub fn variants(view_proj: Option<DMat4>, f16: bool, f64: bool) -> Vec<Variant> 
         [("cull E=1/1024", 1.0 / 1024.0), ("cull E=1/256", 1.0 / 256.0), ("cull E=1/64", 1.0 / 64.0)]
     {
         v.push(with(&format!("f32 {name}"), &|o| o.cull_epsilon = e));
+        if features.shared_float32_atomic_add {
+            v.push(with(&format!("f32 {name} +tail"), &|o| {
+                o.cull_epsilon = e;
+                o.cull_tail = true
+            }));
+        }
     }
     v
 }

@@ -491,3 +491,103 @@ fn bench_and_tradeoff_run_and_report() {
         assert!(std::fs::metadata(dir.join(f)).is_ok_and(|m| m.len() > 0), "{f} missing");
     }
 }
+
+/// A scene of 256 small point lights spread over the synthetic terrain (att = 1/(2500 d^2 + 1)), so that
+/// error-bounded culling has lights to cull.
+fn spread_scene_json() -> String {
+    let mut rng = vkphong::synthetic::Rng::new(7);
+    let lights: Vec<String> = (0..256)
+        .map(|_| {
+            let (x, y) = (rng.range(-10.0, 10.0), rng.range(-5.6, 5.6));
+            format!(
+                r#"{{"type": "point", "position": [{x}, {y}, 1.0], "diffuse": [2,2,2], "specular": [1,1,1], "attenuation": [2500, 0, 1]}}"#
+            )
+        })
+        .collect();
+    format!(
+        r#"{{"eye": [0, -15, 12], "ambient": [0.05, 0.05, 0.05],
+ "materials": [{{"ka": [0.1,0.1,0.1], "kd": [0.6,0.6,0.6], "ks": [0.3,0.3,0.3], "shininess": 32}},
+               {{"ka": [0.1,0.0,0.0], "kd": [0.8,0.2,0.1], "ks": [0.5,0.5,0.5], "shininess": 96}}],
+ "lights": [{}]}}"#,
+        lights.join(",\n")
+    )
+}
+
+#[test]
+fn shade_culls_with_cull_epsilon_and_states_it() {
+    if !have_gpu("cli_cull") {
+        return;
+    }
+    let d = tmp("cull");
+    let (gp, _) = write_inputs(&d);
+    let sp = d.join("spread.json");
+    let json = spread_scene_json();
+    std::fs::write(&sp, &json).expect("write scene");
+    let scene = vkphong::model::parse_scene(&json, "s").expect("scene");
+    let reference = vkphong::reference::shade(&gbuffer(), &scene);
+    let eps = 1.0 / 1024.0;
+    let mut sq_err = Vec::new();
+    for (arg, culls, tail) in [("1/1024", true, false), ("0", false, false), ("1/1024", true, true)] {
+        let out = d.join(format!("out-{}-{tail}.exr", arg.replace('/', "_")));
+        let mut args: Vec<&std::ffi::OsStr> = vec![
+            "shade".as_ref(),
+            "--gbuffer".as_ref(),
+            gp.as_os_str(),
+            "--scene".as_ref(),
+            sp.as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+            "--cull-epsilon".as_ref(),
+            arg.as_ref(),
+        ];
+        if tail {
+            args.push("--cull-tail".as_ref());
+        }
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(!stderr(&o).contains("validation"), "validation messages: {}", stderr(&o));
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert_eq!(stdout.contains("culled, so each pixel's error"), culls, "{stdout}");
+        let (_, _, px) = vkphong::io::exr::read_rgba(&out).expect("read output");
+        let max_err = px
+            .iter()
+            .zip(&reference)
+            .flat_map(|(p, r)| (0..3).map(move |c| (p[c] as f64 - r[c]).abs()))
+            .fold(0.0, f64::max);
+        // At most E per culled light (256 lights) plus f32 rounding; exact where nothing is culled.
+        let bound = if culls { eps * 256.0 + 1e-4 } else { 1e-4 };
+        assert!(max_err <= bound, "--cull-epsilon {arg}: max error {max_err:.3e} > {bound:.3e}");
+        if culls && !tail {
+            assert!(max_err > 1e-6, "culling at E = 1/1024 changed nothing: was anything culled?");
+        }
+        sq_err.push(
+            px.iter()
+                .zip(&reference)
+                .flat_map(|(p, r)| (0..3).map(move |c| (p[c] as f64 - r[c]).powi(2)))
+                .sum::<f64>(),
+        );
+    }
+    // The tail estimate removes most of what dropping the culled lights loses.
+    assert!(
+        sq_err[2] * 4.0 < sq_err[0],
+        "--cull-tail: squared error {:.3e} against {:.3e}",
+        sq_err[2],
+        sq_err[0]
+    );
+    // A bad bound is refused before anything is written.
+    let out = d.join("bad.exr");
+    let o = run(&[
+        "shade".as_ref(),
+        "--gbuffer".as_ref(),
+        gp.as_os_str(),
+        "--scene".as_ref(),
+        sp.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--cull-epsilon".as_ref(),
+        "-1".as_ref(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--cull-epsilon"), "{}", stderr(&o));
+    assert!(!out.exists());
+}

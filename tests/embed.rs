@@ -185,26 +185,50 @@ impl Host {
             unsafe { instance.destroy_instance(None) };
             return skip(test, "no Vulkan 1.2 device with a graphics + compute queue");
         };
-        let mut s12 = vk::PhysicalDeviceVulkan12Features::default();
-        let mut s2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut s12);
+        let required = vkphong::required_device_features();
         // SAFETY: `physical` belongs to `instance`.
+        let exts = unsafe { instance.enumerate_device_extension_properties(physical) }.unwrap_or_default();
+        let has_atomic_float =
+            exts.iter().any(|e| e.extension_name_as_c_str() == Ok(required.cull_tail_extension));
+        let mut s12 = vk::PhysicalDeviceVulkan12Features::default();
+        let mut sa = vk::PhysicalDeviceShaderAtomicFloatFeaturesEXT::default();
+        let mut s2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut s12);
+        if has_atomic_float {
+            s2 = s2.push_next(&mut sa);
+        }
+        // SAFETY: `physical` belongs to `instance`; the atomic-float struct only with its extension.
         unsafe { instance.get_physical_device_features2(physical, &mut s2) };
         let f64_supported = s2.features.shader_float64 == vk::TRUE;
-        let supported =
-            EnabledFeatures { shader_float16: s12.shader_float16 == vk::TRUE, shader_float64: f64_supported };
+        let supported = EnabledFeatures {
+            shader_float16: s12.shader_float16 == vk::TRUE,
+            shader_float64: f64_supported,
+            shared_float32_atomic_add: has_atomic_float && sa.shader_shared_float32_atomic_add == vk::TRUE,
+        };
         let enabled = EnabledFeatures {
             shader_float16: want.shader_float16 && supported.shader_float16,
             shader_float64: want.shader_float64 && supported.shader_float64,
+            shared_float32_atomic_add: want.shared_float32_atomic_add && supported.shared_float32_atomic_add,
         };
         let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(enabled.shader_float16);
         let core = vk::PhysicalDeviceFeatures::default().shader_float64(enabled.shader_float64);
+        let mut fa = vk::PhysicalDeviceShaderAtomicFloatFeaturesEXT::default()
+            .shader_shared_float32_atomic_add(enabled.shared_float32_atomic_add);
+        let ext_names: Vec<*const std::ffi::c_char> = if enabled.shared_float32_atomic_add {
+            vec![required.cull_tail_extension.as_ptr()]
+        } else {
+            Vec::new()
+        };
         let priorities = [1.0f32];
         let queues =
             [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
-        let dinfo = vk::DeviceCreateInfo::default()
+        let mut dinfo = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queues)
             .enabled_features(&core)
+            .enabled_extension_names(&ext_names)
             .push_next(&mut f12);
+        if enabled.shared_float32_atomic_add {
+            dinfo = dinfo.push_next(&mut fa);
+        }
         // SAFETY: `physical` belongs to `instance`; the create info points at live locals.
         let device = unsafe { instance.create_device(physical, &dinfo, None) }.expect("vkCreateDevice");
         // SAFETY: one queue of `family` was requested.
@@ -243,7 +267,10 @@ impl Host {
 
     /// A host with every optional feature the device supports.
     fn full(test: &str) -> Option<Host> {
-        Host::new(test, EnabledFeatures { shader_float16: true, shader_float64: true })
+        Host::new(
+            test,
+            EnabledFeatures { shader_float16: true, shader_float64: true, shared_float32_atomic_add: true },
+        )
     }
 
     fn allocator(&self) -> &Arc<Mutex<Allocator>> {
@@ -696,6 +723,13 @@ fn dropped_passes_leave_nothing_behind_on_the_host_device() {
     }
     if host.enabled.shader_float16 {
         descs.push(LightingPassDesc { precision: Precision::F16, ..Default::default() });
+    }
+    if host.enabled.shared_float32_atomic_add {
+        descs.push(LightingPassDesc {
+            cull: Some(Epsilon(1.0 / 1024.0)),
+            cull_tail: true,
+            ..Default::default()
+        });
     }
     println!("{test}: supported {:?}, enabled {:?}", host.supported, host.enabled);
     // Created and dropped, nothing recorded.

@@ -29,11 +29,9 @@ fn plot_of_a_real_tradeoff_run() {
     let (w, h) = (32, 18);
     let g = vkphong::synthetic::gbuffer(w, h);
     let scene = vkphong::synthetic::scene(4, 1, w as f64 / h as f64);
-    let f = engine.device().info().features;
     let variants = vkphong::tradeoff::variants(
         Some(vkphong::synthetic::view_proj(w, h, 1.0)),
-        f.shader_float16,
-        f.shader_float64,
+        engine.device().info().features,
     );
     let report = vkphong::tradeoff::run(&mut engine, &g, &scene, &variants, 1, &mut |_, _, _| {})
         .expect("tradeoff run");

@@ -144,6 +144,58 @@ fn culling_at_zero_epsilon_is_the_unculled_output() {
     assert_eq!(out.pixels, a.pixels);
 }
 
+/// Shades the spread scene culled at `eps` and checks every pixel's error against E times the lights
+/// beyond their cull radius (the only ones a tile can have culled) plus the f32 tolerance. Returns the
+/// RMSE and the statistics against the reference.
+fn check_cull_bound(
+    e: &mut vkphong::Engine,
+    g: &vkphong::GBuffer,
+    scene: &vkphong::Scene,
+    reference: &[[f64; 4]],
+    opts: &ShadeOptions,
+) -> vkphong::metrics::ErrorStats {
+    let eps = opts.cull_epsilon;
+    let r = scene.resolved();
+    let out = e.shade(g, scene, opts).expect("culled");
+    assert_eq!(out.culling.map(|c| c.1), Some(true), "the culling kernel must have run");
+    let mut worst_ratio: f64 = 0.0;
+    let mut max_err: f64 = 0.0;
+    for (i, (a, b)) in out.pixels.iter().zip(reference).enumerate() {
+        if b[3] == 0.0 {
+            continue;
+        }
+        let p = DVec3::from_array(g.position[i].map(|v| v as f64));
+        let far = r
+            .lights
+            .iter()
+            .filter_map(|l| match l {
+                Light::Point(pl) => Some(pl),
+                _ => None,
+            })
+            .filter(|pl| {
+                let rad = cull_radius(pl.attenuation, max_contribution(&r, pl.diffuse, pl.specular), eps);
+                (pl.position - p).length() > rad
+            })
+            .count() as f64;
+        for c in 0..3 {
+            let err = (a[c] as f64 - b[c]).abs();
+            let bound = eps * far + b[c].abs().max(1.0) / 65536.0;
+            max_err = max_err.max(err);
+            worst_ratio = worst_ratio.max(err / bound);
+        }
+    }
+    let stats = vkphong::metrics::compare(&out.pixels, reference);
+    println!(
+        "E = {eps:.3e}, tail estimate {}: max error {max_err:.3e}, RMSE {:.3e}, worst error / (E x culled + f32 tolerance) = {worst_ratio:.3}, 8-bit sRGB identical on {:.2}% of pixels",
+        opts.cull_tail,
+        stats.rmse,
+        100.0 * (1.0 - stats.srgb8_diff_share)
+    );
+    assert!(worst_ratio <= 1.0, "culling error exceeds E x culled lights (ratio {worst_ratio})");
+    assert_eq!(stats.non_finite, 0);
+    stats
+}
+
 #[test]
 fn culling_error_obeys_e_times_culled_lights() {
     let Some(mut e) = engine("cull_bound") else { return };
@@ -151,59 +203,53 @@ fn culling_error_obeys_e_times_culled_lights() {
     let g = vkphong::synthetic::scaled_gbuffer(w, h, 10.0);
     let scene = vkphong::synthetic::spread_scene(300, w as f64 / h as f64, 10.0);
     let reference = vkphong::reference::shade(&g, &scene);
-    let r = scene.resolved();
-    let lights: Vec<_> = r
-        .lights
-        .iter()
-        .filter_map(|l| match l {
-            Light::Point(p) => Some((
-                p.position,
-                cull_radius(p.attenuation, max_contribution(&r, p.diffuse, p.specular), 0.0),
-            )),
-            _ => None,
-        })
-        .collect();
     for eps in [1.0 / 1024.0, 1.0 / 64.0] {
-        let out =
-            e.shade(&g, &scene, &ShadeOptions { cull_epsilon: eps, ..Default::default() }).expect("culled");
-        let mut worst_ratio: f64 = 0.0;
-        let mut max_err: f64 = 0.0;
-        for (i, (a, b)) in out.pixels.iter().zip(&reference).enumerate() {
-            if b[3] == 0.0 {
-                continue;
-            }
-            let p = g.position[i].map(|v| v as f64);
-            let p = DVec3::from_array(p);
-            // Lights farther than their cull radius are the only ones that can have been culled for
-            // this pixel's tile, so E times their count bounds the culling error.
-            let far = r
-                .lights
-                .iter()
-                .filter_map(|l| match l {
-                    Light::Point(pl) => Some(pl),
-                    _ => None,
-                })
-                .filter(|pl| {
-                    let rad = cull_radius(pl.attenuation, max_contribution(&r, pl.diffuse, pl.specular), eps);
-                    (pl.position - p).length() > rad
-                })
-                .count() as f64;
-            for c in 0..3 {
-                let err = (a[c] as f64 - b[c]).abs();
-                let bound = eps * far + b[c].abs().max(1.0) / 65536.0;
-                max_err = max_err.max(err);
-                worst_ratio = worst_ratio.max(err / bound);
-            }
-        }
-        let stats = vkphong::metrics::compare(&out.pixels, &reference);
-        println!(
-            "E = {eps:.3e}: max error {max_err:.3e}, worst error / (E x culled + f32 tolerance) = {worst_ratio:.3}, 8-bit sRGB identical on {:.2}% of pixels",
-            100.0 * (1.0 - stats.srgb8_diff_share)
+        check_cull_bound(
+            &mut e,
+            &g,
+            &scene,
+            &reference,
+            &ShadeOptions { cull_epsilon: eps, ..Default::default() },
         );
-        assert!(worst_ratio <= 1.0, "culling error exceeds E x culled lights (ratio {worst_ratio})");
-        assert_eq!(stats.non_finite, 0);
     }
-    assert!(lights.len() == 300);
+    assert_no_validation_messages(e.device());
+}
+
+#[test]
+fn the_culling_tail_estimate_keeps_the_bound_and_removes_most_of_the_error() {
+    let Some(mut e) = engine("cull_tail") else { return };
+    if !e.device().info().features.shared_float32_atomic_add {
+        // Stated, not silent: the device cannot run the tail estimate, and shading must say why.
+        let (g, scene) = synthetic(16, 16, 2);
+        let opts =
+            ShadeOptions { cull_epsilon: 0.01, cull_tail: true, cull_always: true, ..Default::default() };
+        let err = e.shade(&g, &scene, &opts).expect_err("no shared float atomics");
+        assert!(err.to_string().contains("shaderSharedFloat32AtomicAdd"), "{err}");
+        println!("cull_tail: the device lacks shaderSharedFloat32AtomicAdd; checked that it is refused");
+        return;
+    }
+    // 1100 lights: two culled dispatches. 480 x 270 has 8 x 5 supertiles, the last ones partial.
+    let (w, h) = (480u32, 270u32);
+    let g = vkphong::synthetic::scaled_gbuffer(w, h, 10.0);
+    let scene = vkphong::synthetic::spread_scene(1100, w as f64 / h as f64, 10.0);
+    let reference = vkphong::reference::shade(&g, &scene);
+    let eps = 1.0 / 1024.0;
+    let drop = ShadeOptions { cull_epsilon: eps, cull_always: true, ..Default::default() };
+    let tail = ShadeOptions { cull_tail: true, ..drop };
+    let dropped = check_cull_bound(&mut e, &g, &scene, &reference, &drop);
+    let estimated = check_cull_bound(&mut e, &g, &scene, &reference, &tail);
+    // The estimate must remove most of what dropping the culled lights loses.
+    assert!(
+        estimated.rmse * 4.0 < dropped.rmse,
+        "tail estimate RMSE {:.3e} is not 4x below dropping's {:.3e}",
+        estimated.rmse,
+        dropped.rmse
+    );
+    assert!(estimated.srgb8_diff_share < dropped.srgb8_diff_share / 4.0);
+    // Shaded in three bands (each with its own supertiles), it still keeps the bound.
+    let banded = ShadeOptions { max_band_pixels: Some((w * h / 3) as u64), ..tail };
+    let b = check_cull_bound(&mut e, &g, &scene, &reference, &banded);
+    assert!(b.rmse * 4.0 < dropped.rmse);
     assert_no_validation_messages(e.device());
 }
 

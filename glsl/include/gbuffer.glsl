@@ -20,7 +20,7 @@ layout(push_constant) uniform Push {
     uint material_max; // material_count - 1: indices are clamped to the table
     uint light_base;   // culling: first point light of this dispatch in the cull list
     uint light_count;  // culling: point lights of this dispatch
-    uint pad0;
+    uint cull_epsilon; // culling: the bound E, as f32 bits
 } pc;
 
 #define OCT_BACKGROUND 0x80008000u

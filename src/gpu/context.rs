@@ -105,6 +105,9 @@ pub struct EnabledFeatures {
     pub shader_float16: bool,
     /// `shaderFloat64`: needed by the f64 precision variant.
     pub shader_float64: bool,
+    /// `shaderSharedFloat32AtomicAdd` of `VK_EXT_shader_atomic_float`: needed by light culling's tail
+    /// estimate, which sums the culled lights per tile in shared memory.
+    pub shared_float32_atomic_add: bool,
 }
 
 /// What a device is.
@@ -139,18 +142,26 @@ pub struct RequiredDeviceFeatures {
     pub for_f16: EnabledFeatures,
     /// Features the f64 variant needs on top: `shaderFloat64`.
     pub for_f64: EnabledFeatures,
+    /// Extension light culling's tail estimate needs: `VK_EXT_shader_atomic_float`.
+    pub cull_tail_extension: &'static CStr,
+    /// Feature it needs on top: `shaderSharedFloat32AtomicAdd`.
+    pub for_cull_tail: EnabledFeatures,
 }
 
 /// What a host must enable on its device before it creates it (see [`Device::from_host`]). The f32
 /// kernels need nothing beyond Vulkan 1.2 core. Light culling also needs subgroup basic, vote and
 /// arithmetic operations in compute shaders: a device property, nothing to enable
-/// ([`DeviceLimits::subgroup_arithmetic`]; every Vulkan 1.2 GPU driver and lavapipe have them).
+/// ([`DeviceLimits::subgroup_arithmetic`]; every Vulkan 1.2 GPU driver and lavapipe have them). Its tail
+/// estimate ([`crate::LightingPassDesc::cull_tail`]) needs `VK_EXT_shader_atomic_float` with
+/// `shaderSharedFloat32AtomicAdd` enabled ([`RequiredDeviceFeatures::for_cull_tail`]).
 pub fn required_device_features() -> RequiredDeviceFeatures {
     RequiredDeviceFeatures {
         api_version: vk::API_VERSION_1_2,
         extensions: Vec::new(),
-        for_f16: EnabledFeatures { shader_float16: true, shader_float64: false },
-        for_f64: EnabledFeatures { shader_float16: false, shader_float64: true },
+        for_f16: EnabledFeatures { shader_float16: true, ..EnabledFeatures::default() },
+        for_f64: EnabledFeatures { shader_float64: true, ..EnabledFeatures::default() },
+        cull_tail_extension: ash::ext::shader_atomic_float::NAME,
+        for_cull_tail: EnabledFeatures { shared_float32_atomic_add: true, ..EnabledFeatures::default() },
     }
 }
 
@@ -308,12 +319,21 @@ fn describe(
         | vk::SubgroupFeatureFlags::ARITHMETIC;
     let subgroup_arithmetic = subgroup.supported_stages.contains(vk::ShaderStageFlags::COMPUTE)
         && subgroup.supported_operations.contains(subgroup_ops);
+    let has_atomic_float = has_device_extension(instance, pd, ash::ext::shader_atomic_float::NAME);
     let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
+    let mut fa = vk::PhysicalDeviceShaderAtomicFloatFeaturesEXT::default();
     let mut f2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut f12);
-    // SAFETY: as above.
+    if has_atomic_float {
+        f2 = f2.push_next(&mut fa);
+    }
+    // SAFETY: as above; the atomic-float struct is chained only where the extension exists.
     unsafe { instance.get_physical_device_features2(pd, &mut f2) };
     let shader_float64 = f2.features.shader_float64 == vk::TRUE;
-    let supported = EnabledFeatures { shader_float16: f12.shader_float16 == vk::TRUE, shader_float64 };
+    let supported = EnabledFeatures {
+        shader_float16: f12.shader_float16 == vk::TRUE,
+        shader_float64,
+        shared_float32_atomic_add: has_atomic_float && fa.shader_shared_float32_atomic_add == vk::TRUE,
+    };
     // SAFETY: as above.
     let mem = unsafe { instance.get_physical_device_memory_properties(pd) };
     let mut device_heap = 0;
@@ -354,6 +374,13 @@ fn describe(
         features: enabled,
         supported,
     }
+}
+
+/// Whether the physical device offers the device extension `name`.
+fn has_device_extension(instance: &ash::Instance, pd: vk::PhysicalDevice, name: &CStr) -> bool {
+    // SAFETY: `pd` belongs to `instance`.
+    let exts = unsafe { instance.enumerate_device_extension_properties(pd) }.unwrap_or_default();
+    exts.iter().any(|e| e.extension_name_as_c_str() == Ok(name))
 }
 
 /// Lists the Vulkan devices vkphong can use (API 1.2 or later, with a compute queue).
@@ -540,13 +567,24 @@ impl Device {
         let enabled = info.supported;
         let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(enabled.shader_float16);
         let core = vk::PhysicalDeviceFeatures::default().shader_float64(enabled.shader_float64);
+        let mut fa = vk::PhysicalDeviceShaderAtomicFloatFeaturesEXT::default()
+            .shader_shared_float32_atomic_add(enabled.shared_float32_atomic_add);
+        let extensions: Vec<*const std::ffi::c_char> = if enabled.shared_float32_atomic_add {
+            vec![ash::ext::shader_atomic_float::NAME.as_ptr()]
+        } else {
+            Vec::new()
+        };
         let priorities = [1.0f32];
         let queue_info =
             [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
-        let device_info = vk::DeviceCreateInfo::default()
+        let mut device_info = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queue_info)
             .enabled_features(&core)
+            .enabled_extension_names(&extensions)
             .push_next(&mut f12);
+        if enabled.shared_float32_atomic_add {
+            device_info = device_info.push_next(&mut fa);
+        }
         // SAFETY: `pd` comes from `instance`; the create info points at locals that outlive the call.
         let raw = match unsafe { instance.create_device(pd, &device_info, None) } {
             Ok(d) => d,
@@ -725,6 +763,9 @@ impl Device {
         }
         if need.shader_float64 && !have.shader_float64 {
             return Err(missing("shaderFloat64"));
+        }
+        if need.shared_float32_atomic_add && !have.shared_float32_atomic_add {
+            return Err(missing("shaderSharedFloat32AtomicAdd of VK_EXT_shader_atomic_float"));
         }
         Ok(())
     }

@@ -205,7 +205,8 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
 }
 
 /// Packs every point light for the culling kernel (std430, same struct as the uniform blocks) with
-/// the squared cull radius for `epsilon` in position.w (+inf: never culled). f32 only.
+/// the squared cull radius for `epsilon` in position.w (+inf: never culled) and the squared range in
+/// position_lo.w (+inf: none; the tail estimate leaves a light out beyond it). f32 only.
 pub fn pack_cull_lights(scene: &Scene, epsilon: f64) -> Vec<u8> {
     let lights = sort_lights(scene);
     let mut w = Writer::new(Precision::F32);
@@ -220,7 +221,7 @@ pub fn pack_cull_lights(scene: &Scene, epsilon: f64) -> Vec<u8> {
         w.v3(l.diffuse, 0.0);
         w.v3(l.specular, 0.0);
         w.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
-        w.v3(residual(l.position, Precision::F32), 0.0);
+        w.v3(residual(l.position, Precision::F32), range_squared(l.range));
     }
     w.pad_to(80);
     w.bytes

@@ -57,6 +57,13 @@ pub struct LightingPassDesc {
     /// possible contribution to a 16x16 tile falls below E are skipped there, so each pixel's added error
     /// is at most E per culled light. `None` evaluates every light everywhere.
     pub cull: Option<Epsilon>,
+    /// With `cull`: estimate the culled lights' summed contribution instead of dropping it
+    /// (docs/numerics.md, "Culling's tail estimate"). Their many small terms add up to far more than
+    /// one E, so dropping them shifts the image; the estimate (64 direction-binned aggregate lights per
+    /// tile, the far ones binned once per 64 x 64-pixel supertile by a prepass dispatch) removes most of
+    /// that shift at a cost in kernel time, and keeps the bound of E per culled light. Needs
+    /// `shaderSharedFloat32AtomicAdd` ([`crate::gpu::RequiredDeviceFeatures::for_cull_tail`]).
+    pub cull_tail: bool,
     /// Kahan-compensated accumulation of the light terms within each dispatch (the chunk sums are then
     /// added to the output plainly). See docs/numerics.md for what it buys.
     pub compensated: bool,
@@ -76,6 +83,7 @@ impl Default for LightingPassDesc {
             frames_in_flight: 2,
             specialize: true,
             cull: None,
+            cull_tail: false,
             compensated: false,
             light_budget: None,
         }
@@ -226,6 +234,8 @@ const PUSH_BYTES: u32 = 40;
 /// The compiled kernels of one (precision, input, output) combination.
 struct Kernels {
     pipelines: HashMap<KernelSpec, ComputePipeline>,
+    /// The tail prepass of culling with the tail estimate (its module and its one pipeline).
+    tail_prepass: Option<(ShaderModule, ComputePipeline)>,
     cache: PipelineCache,
     module: ShaderModule,
     layout: vk::PipelineLayout,
@@ -238,6 +248,7 @@ struct Kernels {
 impl Drop for Kernels {
     fn drop(&mut self) {
         self.pipelines.clear();
+        self.tail_prepass = None;
         // SAFETY: the pipelines using the layouts are destroyed above; the owner guarantees no pending
         // command buffer uses them.
         unsafe { self.device.raw().destroy_pipeline_layout(self.layout, None) };
@@ -284,7 +295,11 @@ impl Kernels {
         let name = format!(
             "shade.{}.{input_tag}.{output_tag}{}",
             desc.precision.name(),
-            if desc.cull.is_some() { ".cull" } else { "" }
+            match (desc.cull.is_some(), desc.cull_tail) {
+                (true, true) => ".cull.tail",
+                (true, false) => ".cull",
+                _ => "",
+            }
         );
         let spirv = crate::shaders::ALL
             .iter()
@@ -335,6 +350,9 @@ impl Kernels {
         }
         if desc.cull.is_some() {
             bindings.push(storage_binding(10, vk::DescriptorType::STORAGE_BUFFER));
+        }
+        if desc.cull.is_some() && desc.cull_tail {
+            bindings.push(storage_binding(11, vk::DescriptorType::STORAGE_BUFFER));
         }
         bindings.push(storage_binding(
             8,
@@ -390,8 +408,9 @@ impl Kernels {
                 return Err(e);
             }
         };
-        Ok(Kernels {
+        let mut kernels = Kernels {
             pipelines: HashMap::new(),
+            tail_prepass: None,
             cache,
             module,
             layout,
@@ -399,7 +418,26 @@ impl Kernels {
             sampler,
             name,
             device: device.clone(),
-        })
+        };
+        if desc.cull.is_some() && desc.cull_tail {
+            let pre_name = format!("shade.{}.{input_tag}.tailpre", desc.precision.name());
+            let spirv = crate::shaders::ALL
+                .iter()
+                .find(|(n, _)| *n == pre_name)
+                .map(|(_, s)| *s)
+                .ok_or_else(|| Error::Usage(format!("no shader variant {pre_name}")))?;
+            let module = ShaderModule::new(device, &pre_name, spirv)?;
+            let pipeline = ComputePipeline::new(
+                device,
+                &pre_name,
+                &module,
+                kernels.layout,
+                &crate::gpu::SpecData::default(),
+                Some(&kernels.cache),
+            )?;
+            kernels.tail_prepass = Some((module, pipeline));
+        }
+        Ok(kernels)
     }
 
     fn pipeline(&mut self, spec: &KernelSpec, compiled: &mut usize) -> Result<vk::Pipeline> {
@@ -432,6 +470,8 @@ impl Kernels {
 /// Per-frame-in-flight resources.
 struct FrameSlot {
     cull_lights: Option<Buffer>,
+    /// Culling's tail estimate: one record of `TAIL_RECORD_BYTES` per supertile of a dispatch.
+    tail_data: Option<Buffer>,
     frame: Buffer,
     points: Buffer,
     dirs: Buffer,
@@ -508,6 +548,7 @@ impl FrameSlot {
         device.set_name(pool, &format!("vkphong descriptors {index}"));
         Ok(FrameSlot {
             cull_lights: None,
+            tail_data: None,
             frame,
             points,
             dirs,
@@ -547,10 +588,17 @@ impl LightingPass {
             return Err(Error::Usage("frames_in_flight must be at least 1".into()));
         }
         device.require(match desc.precision {
-            Precision::F16 => EnabledFeatures { shader_float16: true, shader_float64: false },
-            Precision::F64 => EnabledFeatures { shader_float16: false, shader_float64: true },
+            Precision::F16 => EnabledFeatures { shader_float16: true, ..EnabledFeatures::default() },
+            Precision::F64 => EnabledFeatures { shader_float64: true, ..EnabledFeatures::default() },
             Precision::F32 => EnabledFeatures::default(),
         })?;
+        if desc.cull_tail && desc.cull.is_none() {
+            return Err(Error::Usage("cull_tail needs cull (a culling bound E)".into()));
+        }
+        if desc.cull.is_some() && desc.cull_tail {
+            device
+                .require(EnabledFeatures { shared_float32_atomic_add: true, ..EnabledFeatures::default() })?;
+        }
         let kernels = Kernels::new(device, &desc)?;
         let frames = (0..desc.frames_in_flight)
             .map(|i| FrameSlot::new(device, desc.precision, i))
@@ -626,7 +674,9 @@ impl LightingPass {
 
     /// Records the lighting of `inputs` into `cmd` (which must be recording, on a queue family with
     /// compute): an optional barrier from `inputs.wait`, then one dispatch per light chunk and per
-    /// 65535-workgroup slice, with compute-to-compute barriers between chunks.
+    /// 65535-workgroup slice, with compute-to-compute barriers between chunks. With
+    /// [`LightingPassDesc::cull_tail`] each such dispatch is preceded by its tail prepass, with a
+    /// barrier between them.
     ///
     /// Expects the G-buffer images in `SHADER_READ_ONLY_OPTIMAL` and the output image in `GENERAL`;
     /// leaves them so. On return the output is written by `COMPUTE_SHADER` with `SHADER_WRITE` access:
@@ -705,6 +755,22 @@ impl LightingPass {
                 b.write(0, &bytes)?;
             }
         }
+        let tail_prepass = self.kernels.tail_prepass.as_ref().map(|(_, p)| p.raw());
+        let tile = if self.desc.cull.is_some() { 16 } else { 8 };
+        let slices = dispatch_slices(inputs, device.info().limits.max_workgroups, tile);
+        if tail_prepass.is_some() {
+            // Every slice reuses the buffer in turn (barriers order them).
+            let need = slices.iter().map(|s| s.supertiles()).max().unwrap_or(1).max(1) * TAIL_RECORD_BYTES;
+            if slot.tail_data.as_ref().is_none_or(|b| b.size() < need) {
+                slot.tail_data = Some(Buffer::new(
+                    &device,
+                    &format!("vkphong culling tail {f}"),
+                    need.next_power_of_two(),
+                    vk::BufferUsageFlags::STORAGE_BUFFER,
+                    Location::Device,
+                )?);
+            }
+        }
         slot.frame.write(
             0,
             &layout::pack_frame(
@@ -761,6 +827,11 @@ impl LightingPass {
             cl = [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range: vk::WHOLE_SIZE }];
             writes.push(write(10, vk::DescriptorType::STORAGE_BUFFER).buffer_info(&cl));
         }
+        let td;
+        if let (Some(b), Some(_)) = (&slot.tail_data, tail_prepass) {
+            td = [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range: vk::WHOLE_SIZE }];
+            writes.push(write(11, vk::DescriptorType::STORAGE_BUFFER).buffer_info(&td));
+        }
         match inputs.gbuffer {
             GBufferInput::Buffers { position, normal } => {
                 t0 = [position];
@@ -803,8 +874,6 @@ impl LightingPass {
                 (vk::PipelineStageFlags::COMPUTE_SHADER, vk::AccessFlags::SHADER_READ),
             );
         }
-        let tile = if self.desc.cull.is_some() { 16 } else { 8 };
-        let slices = dispatch_slices(inputs, device.info().limits.max_workgroups, tile);
         for (ci, pipeline) in pipelines.iter().enumerate() {
             if ci > 0 {
                 // Orders the previous chunk's writes before this chunk's accumulation.
@@ -832,8 +901,9 @@ impl LightingPass {
                     &offsets,
                 )
             };
-            for s in &slices {
-                let push = s.push(scene.materials.len() as u32 - 1, plan.chunks[ci].points.clone());
+            for (si, s) in slices.iter().enumerate() {
+                let epsilon = self.desc.cull.map_or(0.0, |e| e.0 as f32).to_bits();
+                let push = s.push(scene.materials.len() as u32 - 1, plan.chunks[ci].points.clone(), epsilon);
                 // SAFETY: 40 bytes within the layout's push-constant range.
                 unsafe {
                     raw.cmd_push_constants(
@@ -844,6 +914,23 @@ impl LightingPass {
                         bytemuck::cast_slice(&push),
                     )
                 };
+                if let Some(pre) = tail_prepass {
+                    let compute = vk::PipelineStageFlags::COMPUTE_SHADER;
+                    let read_write = vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE;
+                    if ci > 0 || si > 0 {
+                        // The previous dispatch's reads of the tail records before this prepass rewrites them.
+                        memory_barrier(raw, cmd, (compute, read_write), (compute, read_write));
+                    }
+                    // SAFETY: pipeline of this device with the same layout (the bound set stays valid).
+                    unsafe { raw.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, pre) };
+                    let [gx, gy] = s.supertile_groups();
+                    // SAFETY: at most the slice's own workgroup counts, within the device limit.
+                    unsafe { raw.cmd_dispatch(cmd, gx, gy, 1) };
+                    info.dispatches += 1;
+                    memory_barrier(raw, cmd, (compute, vk::AccessFlags::SHADER_WRITE), (compute, read_write));
+                    // SAFETY: as for the chunk's pipeline above.
+                    unsafe { raw.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, *pipeline) };
+                }
                 // SAFETY: counts are within maxComputeWorkGroupCount (dispatch_slices guarantees it).
                 unsafe { raw.cmd_dispatch(cmd, s.groups[0], s.groups[1], 1) };
                 info.dispatches += 1;
@@ -896,8 +983,24 @@ pub(crate) struct Slice {
     pub groups: [u32; 2],
 }
 
+/// Bytes of one supertile record of culling's tail estimate (`TAIL_RECORD` vec4s in glsl/shade.comp).
+const TAIL_RECORD_BYTES: u64 = 258 * 16;
+/// Tiles per supertile side (`TAIL_SUPER`).
+const TAIL_SUPER: u32 = 4;
+
 impl Slice {
-    fn push(&self, material_max: u32, lights: std::ops::Range<usize>) -> [u32; 10] {
+    /// The tail prepass's workgroups: one per supertile of `TAIL_SUPER` x `TAIL_SUPER` tiles.
+    fn supertile_groups(&self) -> [u32; 2] {
+        [self.groups[0].div_ceil(TAIL_SUPER), self.groups[1].div_ceil(TAIL_SUPER)]
+    }
+
+    /// Supertile records the slice needs.
+    fn supertiles(&self) -> u64 {
+        let [x, y] = self.supertile_groups();
+        x as u64 * y as u64
+    }
+
+    fn push(&self, material_max: u32, lights: std::ops::Range<usize>, epsilon_bits: u32) -> [u32; 10] {
         [
             self.extent[0],
             self.extent[1],
@@ -908,7 +1011,7 @@ impl Slice {
             material_max,
             lights.start as u32,
             lights.len() as u32,
-            0,
+            epsilon_bits,
         ]
     }
 }

@@ -95,6 +95,36 @@ pub(crate) struct KernelArgs {
     /// Run the general kernel instead of one specialised to the scene.
     #[arg(long)]
     general: bool,
+    /// Error-bounded tiled light culling: each point light is skipped in the 16x16 tiles where it
+    /// cannot add E to any channel, so a pixel's error is at most E per culled light (f32 only; 0 =
+    /// every light everywhere).
+    #[arg(long = "cull-epsilon", default_value_t = 0.0, value_parser = parse_epsilon, allow_negative_numbers = true)]
+    cull_epsilon: f64,
+    /// With --cull-epsilon: estimate the culled lights' summed contribution instead of dropping it
+    /// (slower, far more accurate; the same bound of E per culled light). Needs
+    /// VK_EXT_shader_atomic_float (`vkphong devices`: "cull tail yes").
+    #[arg(long = "cull-tail")]
+    cull_tail: bool,
+}
+
+fn parse_epsilon(s: &str) -> std::result::Result<f64, String> {
+    let v = match s.split_once('/') {
+        Some((a, b)) => {
+            let (a, b) = (a.trim().parse::<f64>(), b.trim().parse::<f64>());
+            match (a, b) {
+                (Ok(a), Ok(b)) if b != 0.0 => a / b,
+                _ => return Err(format!("`{s}` is not a number or a fraction like 1/1024")),
+            }
+        }
+        None => {
+            s.trim().parse::<f64>().map_err(|_| format!("`{s}` is not a number or a fraction like 1/1024"))?
+        }
+    };
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("the culling bound must be finite and >= 0, not {s}"))
+    }
 }
 
 impl KernelArgs {
@@ -117,6 +147,8 @@ impl KernelArgs {
                 GbufEncodingArg::DepthOct => BufferEncoding::DepthOct,
             },
             specialize: !self.general,
+            cull_epsilon: self.cull_epsilon,
+            cull_tail: self.cull_tail,
             ..ShadeOptions::default()
         }
     }
@@ -210,6 +242,18 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
                 print!("{}", explain(&scene, terms, opts.precision, opts.accuracy));
             }
             let out = engine.shade(&g, &scene, &opts)?;
+            if let Some((kept, used)) = out.culling {
+                println!(
+                    "culling at E = {:.3e}: {:.2}% of the (pixel, point light) pairs are within the cull radii; {}",
+                    opts.cull_epsilon,
+                    kept * 100.0,
+                    if used {
+                        "culled, so each pixel's error is at most E per culled light"
+                    } else {
+                        "not culled: the culling kernel would be slower here, so every light was evaluated"
+                    }
+                );
+            }
             let tm = out.timings;
             (
                 out.pixels,
@@ -299,7 +343,7 @@ fn main() -> ExitCode {
             }
             for d in devices {
                 println!(
-                    "{}: {} [{}] Vulkan {} ({}), f16 {}, f64 {}",
+                    "{}: {} [{}] Vulkan {} ({}), f16 {}, f64 {}, cull tail {}",
                     d.index,
                     d.name,
                     d.kind.name(),
@@ -307,6 +351,7 @@ fn main() -> ExitCode {
                     d.driver,
                     if d.supported.shader_float16 { "yes" } else { "no" },
                     if d.supported.shader_float64 { "yes" } else { "no" },
+                    if d.supported.shared_float32_atomic_add { "yes" } else { "no" },
                 );
             }
             Ok(true)

@@ -127,10 +127,14 @@ fn variant_key(name: &str) -> String {
 /// variant is an error listing the variants; one the device cannot run names the missing feature.
 fn choose_variants(engine: &Engine, size: [u32; 2], names: &[String]) -> Result<Vec<Variant>> {
     let view_proj = Some(vkphong::synthetic::view_proj(size[0], size[1], 1.0));
-    let all = vkphong::tradeoff::variants(view_proj, true, true);
+    let every = vkphong::gpu::EnabledFeatures {
+        shader_float16: true,
+        shader_float64: true,
+        shared_float32_atomic_add: true,
+    };
+    let all = vkphong::tradeoff::variants(view_proj, every);
     let info = engine.device().info();
-    let available =
-        vkphong::tradeoff::variants(view_proj, info.features.shader_float16, info.features.shader_float64);
+    let available = vkphong::tradeoff::variants(view_proj, info.features);
     let mut chosen: Vec<Variant> = Vec::new();
     for name in names {
         let key = variant_key(name);
@@ -142,6 +146,9 @@ fn choose_variants(engine: &Engine, size: [u32; 2], names: &[String]) -> Result<
             let feature = match v.options.precision {
                 Precision::F16 => "shaderFloat16",
                 Precision::F64 => "shaderFloat64",
+                Precision::F32 if v.options.cull_tail => {
+                    "shaderSharedFloat32AtomicAdd (VK_EXT_shader_atomic_float)"
+                }
                 Precision::F32 => "a feature the variant needs",
             };
             bail!("--variant {:?}: the Vulkan device `{}` does not support {feature}", v.name, info.name);
@@ -694,8 +701,7 @@ pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
         }
     };
     let mut engine = Engine::new(&device_options(&a.device))?;
-    let f = engine.device().info().features;
-    let variants = vkphong::tradeoff::variants(view_proj, f.shader_float16, f.shader_float64);
+    let variants = vkphong::tradeoff::variants(view_proj, engine.device().info().features);
     let report = vkphong::tradeoff::run(&mut engine, &g, &scene, &variants, a.repeat, &mut progress_bar)?;
     println!(
         "device: {}; G-buffer {}x{}; {} lights; kernel time median of {} interleaved runs; errors against the f64 reference; * = Pareto front",
