@@ -437,9 +437,12 @@ void main() {
     UNROLL64(AGG, 0)
     // Every culled light adds less than E to any channel, so the tail lies in [0, E x culled]; so does
     // the estimate after this clamp, which keeps the guarantee |error| <= E x culled.
+    // An aggregate of extreme lights can overflow (lum x q beyond f32): a non-finite estimate is
+    // dropped (NaN fails the comparison), so the output stays finite whatever the scene.
     float culled = float(pc.light_count - min(tile_count, pc.light_count));
-    vec3 tail = min(vec3(mat.kd.xyz) * tail_d + (SPECULAR ? vec3(mat.ks.xyz) * tail_sp : vec3(0.0)),
-                    vec3(uintBitsToFloat(pc.cull_epsilon) * culled));
+    vec3 tail_raw = vec3(mat.kd.xyz) * tail_d + (SPECULAR ? vec3(mat.ks.xyz) * tail_sp : vec3(0.0));
+    vec3 tail_ok = mix(vec3(0.0), tail_raw, lessThanEqual(abs(tail_raw), vec3(3.4028234663852886e38)));
+    vec3 tail = clamp(tail_ok, vec3(0.0), vec3(uintBitsToFloat(pc.cull_epsilon) * culled));
 #endif
 #else
     UNROLL64(POINT, 0)

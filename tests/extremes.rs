@@ -389,6 +389,99 @@ fn extremes_table() {
     assert!(failures.is_empty(), "{} failure(s):\n{}", failures.len(), failures.join("\n"));
 }
 
+#[test]
+fn culling_and_its_tail_estimate_stay_finite_and_bounded_at_the_extremes() {
+    // Every extreme case culled at E = 1/1024, dropping the culled lights and estimating them: the
+    // output must be finite, background exactly 0, and otherwise within E per point light of the
+    // reference plus the f32 bound.
+    let Some(mut e) = engine("extremes_cull") else { return };
+    let eps = 1.0 / 1024.0;
+    let mut modes = vec![false];
+    if e.device().info().features.shared_float32_atomic_add {
+        modes.push(true);
+    }
+    let mut failures = Vec::new();
+    for case in cases() {
+        let reference = vkphong::reference::shade(&case.g, &case.scene);
+        let points = case.scene.lights.iter().filter(|l| matches!(l, Light::Point(_))).count() as f64;
+        for &tail in &modes {
+            let opts =
+                ShadeOptions { cull_epsilon: eps, cull_always: true, cull_tail: tail, ..Default::default() };
+            let out = run(&mut e, &case, &opts);
+            let finite = out.pixels.iter().all(|px| px.iter().all(|v| v.is_finite()));
+            let ok = match case.expect {
+                Expect::Background => out.pixels.iter().all(|px| *px == [0.0; 4]),
+                Expect::Finite => finite,
+                x => {
+                    let b = bound(Precision::F32, SpecularAccuracy::Accurate, x);
+                    finite
+                        && out.pixels.iter().zip(&reference).all(|(a, r)| {
+                            (0..3)
+                                .all(|c| (a[c] as f64 - r[c]).abs() <= eps * points + b * r[c].abs().max(1.0))
+                        })
+                }
+            };
+            if !ok {
+                failures.push(format!("{} / cull tail {tail}: finite {finite}", case.name));
+            }
+        }
+    }
+    assert_no_validation_messages(e.device());
+    assert!(failures.is_empty(), "{} failure(s):\n{}", failures.len(), failures.join("\n"));
+}
+
+#[test]
+fn an_overflowing_tail_aggregate_is_dropped_not_nan() {
+    // 1024 lights of intensity 3e37 on a material of reflectance 1e-37, clustered far from a small
+    // plane: each contribution is ordinary, but a bin's sum of lum x offset overflows f32. The estimate
+    // must then be dropped (its error stays within E per culled light), never turn into NaN. (On
+    // lavapipe max(NaN, 0) happens to be 0, so the final clamp alone would hide the NaN there; GLSL
+    // leaves min and max of NaN undefined, which is why the kernel tests for it explicitly.)
+    let Some(mut e) = engine("extremes_tail_overflow") else { return };
+    if !e.device().info().features.shared_float32_atomic_add {
+        println!("extremes_tail_overflow: no shaderSharedFloat32AtomicAdd, nothing to check");
+        return;
+    }
+    let mut g = GBuffer::new(32, 32).expect("size");
+    for j in 0..32 {
+        for i in 0..32 {
+            let k = j * 32 + i;
+            g.position[k] = [i as f32 / 16.0 - 1.0, j as f32 / 16.0 - 1.0, 0.0];
+            g.normal[k] = [0.0, 0.0, 1.0];
+        }
+    }
+    let mut rng = vkphong::synthetic::Rng::new(3);
+    let lights = (0..1024)
+        .map(|_| {
+            let p =
+                DVec3::new(100.0 + rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), 50.0 + rng.range(-1.0, 1.0));
+            point_at(p, 3e37, Attenuation::INVERSE_SQUARE)
+        })
+        .collect();
+    let m = Material {
+        name: None,
+        ka: DVec3::ZERO,
+        kd: DVec3::splat(1e-37),
+        ks: DVec3::splat(1e-37),
+        shininess: 8.0,
+    };
+    let scene = scene1(m, lights, DVec3::new(0.0, 0.0, 10.0), SpecularModel::Phong);
+    let reference = vkphong::reference::shade(&g, &scene);
+    let eps = 1.0 / 1024.0;
+    let opts = ShadeOptions { cull_epsilon: eps, cull_always: true, cull_tail: true, ..Default::default() };
+    let out = e.shade(&g, &scene, &opts).expect("shade");
+    for (a, r) in out.pixels.iter().zip(&reference) {
+        for c in 0..3 {
+            assert!(a[c].is_finite(), "non-finite output {a:?}");
+            assert!(
+                (a[c] as f64 - r[c]).abs() <= eps * 1024.0,
+                "error beyond E x culled: {a:?} against {r:?}"
+            );
+        }
+    }
+    assert_no_validation_messages(e.device());
+}
+
 fn run(e: &mut Engine, case: &Case, opts: &ShadeOptions) -> vkphong::Shaded {
     e.shade(&case.g, &case.scene, opts).unwrap_or_else(|err| panic!("{}: {err}", case.name))
 }
