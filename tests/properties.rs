@@ -193,6 +193,34 @@ fn check(e: &mut Engine, case: &Case) -> Result<(), TestCaseError> {
         let worst = vkphong::metrics::error_against_magnitude(&test, &judged, &magnitude);
         prop_assert!(worst <= b, "{} {}: error {worst:e} > bound {b:e}", p.name(), acc.name());
     }
+    // Culling at E, dropping the culled lights and estimating them: finite, and within E per point
+    // light of the reference plus the f32 bound.
+    let eps = 1.0 / 1024.0;
+    let points = case.scene.lights.iter().filter(|l| matches!(l, Light::Point(_))).count() as f64;
+    let b = bound(Precision::F32, SpecularAccuracy::Accurate, case.max_shininess).unwrap_or(0.0);
+    let judged = without_grazing(case, &reference, grazing_limit(Precision::F32));
+    let tails: &[bool] =
+        if e.device().info().features.shared_float32_atomic_add { &[false, true] } else { &[false] };
+    for &tail in tails {
+        let opts =
+            ShadeOptions { cull_epsilon: eps, cull_always: true, cull_tail: tail, ..Default::default() };
+        let out = e.shade(&case.g, &case.scene, &opts).expect("shade culled");
+        for (i, px) in out.pixels.iter().enumerate() {
+            prop_assert!(px.iter().all(|v| v.is_finite()), "cull tail {tail}: non-finite {:?}", px);
+            if !representable || (case.max_shininess > 0.0 && case.max_shininess < 1.0) {
+                continue;
+            }
+            if judged[i][3] == 0.0 {
+                continue; // background, or a grazing pixel outside the bound (see `without_grazing`)
+            }
+            for c in 0..3 {
+                let (r, m) = (judged[i][c], magnitude[i][c]);
+                let err = (px[c] as f64 - r).abs();
+                let allowed = eps * points + b * m.max(r.abs()).max(1.0);
+                prop_assert!(err <= allowed, "cull tail {tail}: error {err:e} > {allowed:e} at pixel {i}");
+            }
+        }
+    }
     common::assert_no_validation_messages(e.device());
     Ok(())
 }
