@@ -105,11 +105,11 @@ shared uint tile_count;
 shared uint tile_list[CULL_CAPACITY];
 
 #if defined(CULL_TAIL)
-// The culled lights' summed contribution, estimated (docs/numerics.md, "Culling at E"). Culled lights are
-// binned by their direction from a reference point (an 8 x 8 octahedral grid) and each bin becomes one
-// aggregate light. Far lights are binned once per 64 x 64-pixel supertile by a prepass (TAIL_PREPASS,
-// into `tail_data`); each tile moves those bins to its own centre and adds the culled lights the
-// supertile did not take. Per bin, with w = att(D) id and s = att(D) is at the reference point, q the
+// The culled lights' summed contribution, estimated (docs/numerics.md, "Culling's tail estimate").
+// Culled lights are binned by their direction from a reference point (an 8 x 8 octahedral grid) and each
+// bin becomes one aggregate light. Far lights are binned once per 64 x 64-pixel supertile by a prepass
+// (TAIL_PREPASS, into `tail_data`); each tile moves those bins to its own centre and adds the culled
+// lights the supertile did not take. Per bin, with w = att(D) id and s = att(D) is at the reference point, q the
 // light's offset from it, L = q / |q| and lum the sum of w and s:
 //   sum w (rgb), sum s (rgb), sum lum L (the resultant), sum lum q and sum lum.
 #define TAIL_K 8
