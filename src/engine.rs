@@ -121,8 +121,14 @@ pub const CULL_LOOP_COST: f64 = 3.0;
 /// is expected to be faster than evaluating them all: the culled kernel's cost, its floor plus the kept
 /// lights at [`CULL_LOOP_COST`], is set against `points` unrolled lights.
 pub fn cull_pays(points: usize, coverage: f64) -> bool {
+    pays_past(CULL_FLOOR_LIGHTS, points, coverage)
+}
+
+/// Whether a culling kernel of fixed cost `floor` (unrolled-light units) plus the kept lights at
+/// [`CULL_LOOP_COST`] is cheaper than evaluating all `points` lights unrolled.
+fn pays_past(floor: f64, points: usize, coverage: f64) -> bool {
     let n = points as f64;
-    CULL_FLOOR_LIGHTS + CULL_LOOP_COST * coverage * n < n
+    floor + CULL_LOOP_COST * coverage * n < n
 }
 
 /// The fixed cost of the culling kernel with the tail estimate ([`ShadeOptions::cull_tail`]), in
@@ -133,8 +139,7 @@ pub const CULL_TAIL_FLOOR_LIGHTS: f64 = 130.0;
 
 /// [`cull_pays`] for the culling kernel with the tail estimate.
 pub fn cull_tail_pays(points: usize, coverage: f64) -> bool {
-    let n = points as f64;
-    CULL_TAIL_FLOOR_LIGHTS + CULL_LOOP_COST * coverage * n < n
+    pays_past(CULL_TAIL_FLOOR_LIGHTS, points, coverage)
 }
 
 /// Estimates the share of (pixel, point light) pairs within the lights' cull radii for `epsilon`, on a

@@ -158,6 +158,18 @@ fn check_cull_bound(
     let r = scene.resolved();
     let out = e.shade(g, scene, opts).expect("culled");
     assert_eq!(out.culling.map(|c| c.1), Some(true), "the culling kernel must have run");
+    // Each point light's position and cull radius, once.
+    let radii: Vec<(DVec3, f64)> = r
+        .lights
+        .iter()
+        .filter_map(|l| match l {
+            Light::Point(pl) => Some((
+                pl.position,
+                cull_radius(pl.attenuation, max_contribution(&r, pl.diffuse, pl.specular), eps),
+            )),
+            _ => None,
+        })
+        .collect();
     let mut worst_ratio: f64 = 0.0;
     let mut max_err: f64 = 0.0;
     for (i, (a, b)) in out.pixels.iter().zip(reference).enumerate() {
@@ -165,18 +177,7 @@ fn check_cull_bound(
             continue;
         }
         let p = DVec3::from_array(g.position[i].map(|v| v as f64));
-        let far = r
-            .lights
-            .iter()
-            .filter_map(|l| match l {
-                Light::Point(pl) => Some(pl),
-                _ => None,
-            })
-            .filter(|pl| {
-                let rad = cull_radius(pl.attenuation, max_contribution(&r, pl.diffuse, pl.specular), eps);
-                (pl.position - p).length() > rad
-            })
-            .count() as f64;
+        let far = radii.iter().filter(|(q, rad)| (*q - p).length() > *rad).count() as f64;
         for c in 0..3 {
             let err = (a[c] as f64 - b[c]).abs();
             let bound = eps * far + b[c].abs().max(1.0) / 65536.0;

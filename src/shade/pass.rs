@@ -567,6 +567,21 @@ impl FrameSlot {
         }
         Ok(())
     }
+
+    /// Makes `buf` a storage buffer of at least `bytes` (grown to a power of two) in `location`.
+    fn ensure_storage(
+        device: &Arc<Device>,
+        buf: &mut Option<Buffer>,
+        bytes: u64,
+        name: &str,
+        location: Location,
+    ) -> Result<()> {
+        if buf.as_ref().is_none_or(|b| b.size() < bytes) {
+            let usage = vk::BufferUsageFlags::STORAGE_BUFFER;
+            *buf = Some(Buffer::new(device, name, bytes.next_power_of_two(), usage, location)?);
+        }
+        Ok(())
+    }
 }
 
 /// The lighting pass. Build it once, then call [`LightingPass::record`] every frame.
@@ -741,16 +756,14 @@ impl LightingPass {
         slot.materials.write(0, &layout::pack_materials(&scene, p))?;
         if let Some(eps) = self.desc.cull {
             let bytes = layout::pack_cull_lights(&scene, eps.0);
-            let need = bytes.len() as u64;
-            if slot.cull_lights.as_ref().is_none_or(|b| b.size() < need) {
-                slot.cull_lights = Some(Buffer::new(
-                    &device,
-                    &format!("vkphong culled lights {f}"),
-                    need.next_power_of_two(),
-                    vk::BufferUsageFlags::STORAGE_BUFFER,
-                    Location::Upload,
-                )?);
-            }
+            let name = format!("vkphong culled lights {f}");
+            FrameSlot::ensure_storage(
+                &device,
+                &mut slot.cull_lights,
+                bytes.len() as u64,
+                &name,
+                Location::Upload,
+            )?;
             if let Some(b) = slot.cull_lights.as_mut() {
                 b.write(0, &bytes)?;
             }
@@ -761,15 +774,8 @@ impl LightingPass {
         if tail_prepass.is_some() {
             // Every slice reuses the buffer in turn (barriers order them).
             let need = slices.iter().map(|s| s.supertiles()).max().unwrap_or(1).max(1) * TAIL_RECORD_BYTES;
-            if slot.tail_data.as_ref().is_none_or(|b| b.size() < need) {
-                slot.tail_data = Some(Buffer::new(
-                    &device,
-                    &format!("vkphong culling tail {f}"),
-                    need.next_power_of_two(),
-                    vk::BufferUsageFlags::STORAGE_BUFFER,
-                    Location::Device,
-                )?);
-            }
+            let name = format!("vkphong culling tail {f}");
+            FrameSlot::ensure_storage(&device, &mut slot.tail_data, need, &name, Location::Device)?;
         }
         slot.frame.write(
             0,
@@ -874,6 +880,7 @@ impl LightingPass {
                 (vk::PipelineStageFlags::COMPUTE_SHADER, vk::AccessFlags::SHADER_READ),
             );
         }
+        let epsilon = self.desc.cull.map_or(0.0, |e| e.0 as f32).to_bits();
         for (ci, pipeline) in pipelines.iter().enumerate() {
             if ci > 0 {
                 // Orders the previous chunk's writes before this chunk's accumulation.
@@ -902,7 +909,6 @@ impl LightingPass {
                 )
             };
             for (si, s) in slices.iter().enumerate() {
-                let epsilon = self.desc.cull.map_or(0.0, |e| e.0 as f32).to_bits();
                 let push = s.push(scene.materials.len() as u32 - 1, plan.chunks[ci].points.clone(), epsilon);
                 // SAFETY: 40 bytes within the layout's push-constant range.
                 unsafe {
