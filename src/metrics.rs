@@ -75,7 +75,9 @@ pub fn compare_f64(test: &[[f64; 4]], reference: &[[f64; 4]]) -> ErrorStats {
         s.covered += 1;
         let mut differs = false;
         for c in 0..3 {
-            let (tv, rv) = (t[c], r[c]);
+            // The output saturates at f32's largest value (in every variant), so the reference is
+            // compared as the output format holds it.
+            let (tv, rv) = (t[c], r[c].min(f32::MAX as f64));
             let err = if tv.is_finite() { (tv - rv).abs() } else { f64::INFINITY };
             s.max_abs = s.max_abs.max(err);
             s.max_rel = s.max_rel.max(err / rv.abs().max(1.0));

@@ -404,6 +404,16 @@ fn bad_scene_files_are_reported() {
             SCENE.replace("\"specular\": \"phong\"", "\"specular\": \"ward\""),
             vec!["specular", "unknown specular model"],
         ),
+        (
+            "shininess beyond f32",
+            SCENE.replace("\"shininess\": 32", "\"shininess\": 1e300"),
+            vec!["materials[0].shininess", "f32 range", "1e300"],
+        ),
+        (
+            "attenuation below f32",
+            SCENE.replace("[0.02, 0.1, 1.0]", "[0, 0, 1e-40]"),
+            vec!["lights[0].attenuation", "coefficient c", "1e-40"],
+        ),
     ];
     for (name, text, needles) in cases {
         let sp = d.join(format!("{}.json", name.replace(' ', "-")));
@@ -413,6 +423,210 @@ fn bad_scene_files_are_reported() {
         expect_bad(name, &gp, &sp, &all);
     }
     expect_bad("missing scene", &gp, &d.join("absent.json"), &["absent.json"]);
+    // A device never ends: refused, not read until memory runs out.
+    #[cfg(unix)]
+    expect_bad("scene on a device", &gp, Path::new("/dev/zero"), &["/dev/zero", "not a regular file"]);
+}
+
+/// Runs vkphong and expects exit 1 with one stderr line containing every needle (no usage dump, no
+/// panic), and none of `outputs` written.
+fn expect_refused(args: &[&std::ffi::OsStr], needles: &[&str], outputs: &[&Path]) {
+    let o = run(args);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{args:?}: expected exit 1, got {:?}: {err}", o.status.code());
+    assert_eq!(err.trim().lines().count(), 1, "{args:?}: expected one line, got:\n{err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: {err:?} does not mention {n:?}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+    for out in outputs {
+        assert!(!out.exists(), "{args:?}: {} was written", out.display());
+    }
+}
+
+#[test]
+fn an_output_that_is_an_input_is_refused_and_the_input_kept() {
+    let d = tmp("same-file");
+    let (gp, sp) = write_inputs(&d);
+    let before = std::fs::read(&gp).expect("g");
+    let link = d.join("link.exr");
+    std::fs::hard_link(&gp, &link).expect("hard link");
+    for out in [&gp, &link] {
+        for backend in ["gpu", "cpu"] {
+            let o = run(&[
+                "shade".as_ref(),
+                "--gbuffer".as_ref(),
+                gp.as_os_str(),
+                "--scene".as_ref(),
+                sp.as_os_str(),
+                "-o".as_ref(),
+                out.as_os_str(),
+                "--backend".as_ref(),
+                backend.as_ref(),
+            ]);
+            assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+            assert!(stderr(&o).contains("same file as the --gbuffer input"), "{}", stderr(&o));
+        }
+    }
+    assert_eq!(std::fs::read(&gp).expect("g"), before, "the G-buffer was changed");
+}
+
+#[test]
+fn bad_options_are_one_line_with_exit_1() {
+    let d = tmp("bad-options");
+    let (gp, sp) = write_inputs(&d);
+    let out = d.join("out.png");
+    let shade = |extra: &[&str]| -> Vec<std::ffi::OsString> {
+        let mut v: Vec<std::ffi::OsString> = vec!["shade".into(), "--gbuffer".into(), gp.clone().into()];
+        v.extend(["--scene".into(), sp.clone().into(), "-o".into(), out.clone().into()]);
+        v.extend(extra.iter().map(|s| s.into()));
+        v
+    };
+    let cases: Vec<(Vec<std::ffi::OsString>, Vec<&str>)> = vec![
+        (shade(&["--cull-tail"]), vec!["--cull-tail", "--cull-epsilon"]),
+        (shade(&["--backend", "cpu", "--precision", "f16"]), vec!["--backend cpu", "--precision"]),
+        (shade(&["--backend", "cpu", "--cull-epsilon", "1/1024"]), vec!["--backend cpu"]),
+        (shade(&["--encoding", "gamma"]), vec!["--encoding", "gamma"]),
+        (vec!["shade".into(), "--gbuffer".into(), gp.clone().into()], vec!["--scene", "--output"]),
+        (
+            vec![
+                "validate".into(),
+                "--gbuffer".into(),
+                gp.clone().into(),
+                "--scene".into(),
+                sp.clone().into(),
+                "--tolerance=-1".into(),
+            ],
+            vec!["--tolerance", "-1"],
+        ),
+        (
+            vec![
+                "validate".into(),
+                "--gbuffer".into(),
+                gp.clone().into(),
+                "--scene".into(),
+                sp.clone().into(),
+                "--tolerance".into(),
+                "nan".into(),
+            ],
+            vec!["--tolerance", "nan"],
+        ),
+        (vec!["bench".into(), "--repeat".into(), "0".into()], vec!["--repeat", "at least 1"]),
+        (
+            vec![
+                "tradeoff".into(),
+                "--gbuffer".into(),
+                gp.clone().into(),
+                "--scene".into(),
+                sp.clone().into(),
+                "--size".into(),
+                "0x0".into(),
+            ],
+            vec!["--size"],
+        ),
+        (
+            vec!["render".into(), "--width".into(), "0".into(), "-o".into(), out.clone().into()],
+            vec!["--width"],
+        ),
+        (vec!["render".into(), "--exposure=-1".into(), "-o".into(), out.clone().into()], vec!["--exposure"]),
+        (
+            vec![
+                "render".into(),
+                "-o".into(),
+                out.clone().into(),
+                "--dump-gbuffer".into(),
+                d.join("g.png").into(),
+            ],
+            vec!["--dump-gbuffer", ".exr"],
+        ),
+        (
+            vec![
+                "render".into(),
+                "-o".into(),
+                d.join("x.exr").into(),
+                "--dump-gbuffer".into(),
+                d.join("x.exr").into(),
+            ],
+            vec!["x.exr", "same file as the -o output"],
+        ),
+        (
+            vec![
+                "render".into(),
+                "-o".into(),
+                out.clone().into(),
+                "--scene".into(),
+                d.join("k.scene.json").into(),
+                "--dump-gbuffer".into(),
+                d.join("k.exr").into(),
+            ],
+            vec!["k.scene.json", "same file as the --scene input"],
+        ),
+    ];
+    std::fs::write(d.join("k.scene.json"), "{}").expect("overlay");
+    for (args, needles) in cases {
+        let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+        expect_refused(&refs, &needles, &[&out, &d.join("x.exr"), &d.join("g.png"), &d.join("k.exr")]);
+    }
+    assert_eq!(std::fs::read_to_string(d.join("k.scene.json")).expect("overlay"), "{}");
+    // tradeoff makes (or fails to make) its folder before the long run.
+    let file = d.join("afile");
+    std::fs::write(&file, "x").expect("file");
+    let sub = file.join("sub");
+    expect_refused(
+        &["tradeoff".as_ref(), "--size".as_ref(), "64x36".as_ref(), "--out".as_ref(), sub.as_os_str()],
+        &["--out", "afile"],
+        &[],
+    );
+}
+
+#[test]
+fn an_unknown_device_is_a_clear_error() {
+    if !have_gpu("cli_unknown_device") {
+        return;
+    }
+    let d = tmp("unknown-device");
+    let (gp, sp) = write_inputs(&d);
+    let out = d.join("out.png");
+    for (sel, needle) in [("5", "index 5"), ("no such device", "\"no such device\"")] {
+        let args: Vec<&std::ffi::OsStr> = vec![
+            "shade".as_ref(),
+            "--gbuffer".as_ref(),
+            gp.as_os_str(),
+            "--scene".as_ref(),
+            sp.as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+            "--device".as_ref(),
+            sel.as_ref(),
+        ];
+        expect_refused(&args, &[needle, "vkphong devices"], &[&out]);
+    }
+}
+
+#[test]
+fn render_writes_all_its_outputs_or_none() {
+    if !have_gpu("cli_render_outputs") {
+        return;
+    }
+    let d = tmp("render-outputs");
+    let out = d.join("r.png");
+    let missing = d.join("no-such-folder").join("g.exr");
+    let small = ["--width", "16", "--height", "16", "--samples", "1"];
+    let mut args: Vec<&std::ffi::OsStr> = vec!["render".as_ref(), "-o".as_ref(), out.as_os_str()];
+    args.extend(small.iter().map(std::ffi::OsStr::new));
+    args.extend(["--dump-gbuffer".as_ref(), missing.as_os_str()]);
+    expect_refused(&args, &["no-such-folder"], &[&out]);
+    let leftovers: Vec<_> = std::fs::read_dir(&d).expect("dir").flatten().map(|e| e.file_name()).collect();
+    assert!(leftovers.is_empty(), "left behind: {leftovers:?}");
+    let dump = d.join("g.exr");
+    let mut args: Vec<&std::ffi::OsStr> = vec!["render".as_ref(), "-o".as_ref(), out.as_os_str()];
+    args.extend(small.iter().map(std::ffi::OsStr::new));
+    args.extend(["--dump-gbuffer".as_ref(), dump.as_os_str()]);
+    let o = run(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in [&out, &dump, &d.join("g.scene.json")] {
+        assert!(std::fs::metadata(f).is_ok_and(|m| m.len() > 0), "{} missing", f.display());
+    }
 }
 
 #[test]

@@ -480,14 +480,19 @@ fn select<'a>(
         Some(sel) => {
             if let Ok(i) = sel.parse::<usize>() {
                 return candidates.iter().find(|c| c.1.index == i).ok_or_else(|| {
-                    Error::NoDevice(format!(" with index {i} (`vkphong devices` lists them)"))
+                    Error::Usage(format!(
+                        "no Vulkan device has index {i} (asked by --device or VKPHONG_DEVICE; `vkphong devices` \
+                         lists them)"
+                    ))
                 });
             }
             let lower = sel.to_lowercase();
-            candidates
-                .iter()
-                .find(|c| c.1.name.to_lowercase().contains(&lower))
-                .ok_or_else(|| Error::NoDevice(format!(" matching {sel:?} (`vkphong devices` lists them)")))
+            candidates.iter().find(|c| c.1.name.to_lowercase().contains(&lower)).ok_or_else(|| {
+                Error::Usage(format!(
+                    "no Vulkan device's name contains {sel:?} (asked by --device or VKPHONG_DEVICE; \
+                         `vkphong devices` lists them)"
+                ))
+            })
         }
     }
 }
@@ -499,8 +504,10 @@ impl Device {
         let entry = load_entry()?;
         let (instance, debug_utils_ext) =
             create_instance(&entry, validation, options.synchronization_validation)?;
-        // From here on, the instance must be destroyed on error.
-        match Self::with_instance(entry, instance.clone(), debug_utils_ext, validation, options) {
+        // From here on, the instance must be destroyed on error. `with_instance` gets a clone of the
+        // entry (it shares the loaded library): on failure its clone is dropped, and this one keeps
+        // libvulkan loaded until the instance is destroyed.
+        match Self::with_instance(entry.clone(), instance.clone(), debug_utils_ext, validation, options) {
             Ok(d) => Ok(d),
             Err(e) => {
                 // SAFETY: nothing created from the instance survived the failed setup.
@@ -880,8 +887,13 @@ mod tests {
         assert_eq!(select(&c[..2], None).unwrap().1.index, 1);
         assert_eq!(select(&c, Some("0")).unwrap().1.name, "llvmpipe");
         assert_eq!(select(&c, Some("nvidia")).unwrap().1.index, 2);
+        // A selector that matches nothing names itself and the listing, not the driver packages
+        // (there are devices, just not that one).
         let e = select(&c, Some("radeon")).unwrap_err().to_string();
-        assert!(e.contains("radeon") && e.contains("mesa-vulkan-drivers"), "{e}");
-        assert!(select(&[], None).is_err());
+        assert!(e.contains("\"radeon\"") && e.contains("vkphong devices") && !e.contains("apt-get"), "{e}");
+        let e = select(&c, Some("7")).unwrap_err().to_string();
+        assert!(e.contains("index 7") && e.contains("vkphong devices"), "{e}");
+        let e = select(&[], None).unwrap_err().to_string();
+        assert!(e.contains("mesa-vulkan-drivers"), "{e}");
     }
 }

@@ -299,6 +299,11 @@ pub fn write_gbuffer(path: &Path, g: &GBuffer) -> Result<()> {
 
 /// Writes linear RGBA f32 pixels (A = coverage) as an EXR, atomically.
 pub fn write_rgba(path: &Path, width: u32, height: u32, pixels: &[[f32; 4]]) -> Result<()> {
+    super::write_atomic(path, &encode_rgba(width, height, pixels)?)
+}
+
+/// Encodes linear RGBA f32 pixels (A = coverage) as the bytes of an EXR file.
+pub fn encode_rgba(width: u32, height: u32, pixels: &[[f32; 4]]) -> Result<Vec<u8>> {
     let n = width as usize * height as usize;
     if pixels.len() != n {
         return Err(VkError::Usage(format!("{} pixels for a {width}x{height} image", pixels.len())));
@@ -313,7 +318,7 @@ pub fn write_rgba(path: &Path, width: u32, height: u32, pixels: &[[f32; 4]]) -> 
     let image = Image::from_channels((width as usize, height as usize), AnyChannels::sort(list));
     let mut out = Cursor::new(Vec::new());
     image.write().to_buffered(&mut out).map_err(|e| VkError::Usage(format!("encoding EXR: {e}")))?;
-    super::write_atomic(path, &out.into_inner())
+    Ok(out.into_inner())
 }
 
 /// Reads an RGBA EXR written by [`write_rgba`] (for tests and round trips).

@@ -1146,26 +1146,38 @@ impl<'a> Loader<'a> {
             return Err(self.bad(field, "the camera's transform is degenerate (zero scale)"));
         }
         let cam_field = |name: &str| format!("cameras[{}].{name}", camera.index());
-        let finite = |name: &str, v: f64| {
-            if v.is_finite() {
+        let check = |name: &str, v: f64, ok: bool, rule: &str| {
+            if v.is_finite() && ok {
                 Ok(v)
             } else {
-                Err(self.bad(cam_field(name), format!("must be finite, got {v}")))
+                Err(self.bad(cam_field(name), format!("must be {rule}, got {v}")))
             }
         };
         let projection = match camera.projection() {
-            ::gltf::camera::Projection::Perspective(p) => Projection::Perspective {
-                yfov: finite("perspective.yfov", p.yfov() as f64)?,
-                aspect: p.aspect_ratio().map(|a| finite("perspective.aspectRatio", a as f64)).transpose()?,
-                znear: finite("perspective.znear", p.znear() as f64)?,
-                zfar: p.zfar().map(|z| finite("perspective.zfar", z as f64)).transpose()?,
-            },
-            ::gltf::camera::Projection::Orthographic(o) => Projection::Orthographic {
-                xmag: finite("orthographic.xmag", o.xmag() as f64)?,
-                ymag: finite("orthographic.ymag", o.ymag() as f64)?,
-                znear: finite("orthographic.znear", o.znear() as f64)?,
-                zfar: finite("orthographic.zfar", o.zfar() as f64)?,
-            },
+            ::gltf::camera::Projection::Perspective(p) => {
+                let yfov = p.yfov() as f64;
+                let yfov =
+                    check("perspective.yfov", yfov, yfov > 0.0 && yfov < std::f64::consts::PI, "in (0, pi)")?;
+                let aspect = p
+                    .aspect_ratio()
+                    .map(|a| check("perspective.aspectRatio", a as f64, a > 0.0, "> 0"))
+                    .transpose()?;
+                let znear = check("perspective.znear", p.znear() as f64, p.znear() > 0.0, "> 0")?;
+                let zfar = p
+                    .zfar()
+                    .map(|z| check("perspective.zfar", z as f64, z as f64 > znear, "> znear"))
+                    .transpose()?;
+                Projection::Perspective { yfov, aspect, znear, zfar }
+            }
+            ::gltf::camera::Projection::Orthographic(o) => {
+                let xmag =
+                    check("orthographic.xmag", o.xmag() as f64, o.xmag() != 0.0, "finite and not zero")?;
+                let ymag =
+                    check("orthographic.ymag", o.ymag() as f64, o.ymag() != 0.0, "finite and not zero")?;
+                let znear = check("orthographic.znear", o.znear() as f64, o.znear() >= 0.0, ">= 0")?;
+                let zfar = check("orthographic.zfar", o.zfar() as f64, o.zfar() as f64 > znear, "> znear")?;
+                Projection::Orthographic { xmag, ymag, znear, zfar }
+            }
         };
         Ok(Camera {
             name: camera.name().or(node.name()).map(str::to_owned),
@@ -1550,6 +1562,29 @@ mod tests {
 
         doc["nodes"][1]["scale"] = json!([0.0, 1.0, 1.0]);
         assert!(err(&doc).contains("nodes[1]"));
+        doc["nodes"][1]["scale"] = json!([1.0, 1.0, 1.0]);
+        run(&doc).unwrap();
+
+        // Projections that image nothing are refused, naming the field.
+        for (camera, field) in [
+            (json!({ "yfov": 0.0, "znear": 0.1 }), "cameras[0].perspective.yfov"),
+            (json!({ "yfov": 3.2, "znear": 0.1 }), "cameras[0].perspective.yfov"),
+            (json!({ "yfov": 0.8, "znear": 0.0 }), "cameras[0].perspective.znear"),
+            (json!({ "yfov": 0.8, "znear": 1.0, "zfar": 0.5 }), "cameras[0].perspective.zfar"),
+            (json!({ "yfov": 0.8, "znear": 0.1, "aspectRatio": 0.0 }), "cameras[0].perspective.aspectRatio"),
+        ] {
+            doc["cameras"][0] = json!({ "type": "perspective", "perspective": camera });
+            assert!(err(&doc).contains(field), "{field}: {}", err(&doc));
+        }
+        doc["cameras"][0] = json!({ "type": "perspective", "perspective": { "yfov": 0.8, "znear": 0.1 } });
+        for (camera, field) in [
+            (json!({ "xmag": 0.0, "ymag": 1.0, "znear": 0.5, "zfar": 50.0 }), "cameras[1].orthographic.xmag"),
+            (json!({ "xmag": 2.0, "ymag": 0.0, "znear": 0.5, "zfar": 50.0 }), "cameras[1].orthographic.ymag"),
+            (json!({ "xmag": 2.0, "ymag": 1.0, "znear": 5.0, "zfar": 5.0 }), "cameras[1].orthographic.zfar"),
+        ] {
+            doc["cameras"][1] = json!({ "type": "orthographic", "orthographic": camera });
+            assert!(err(&doc).contains(field), "{field}: {}", err(&doc));
+        }
     }
 
     #[test]

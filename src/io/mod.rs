@@ -15,34 +15,111 @@ use crate::model::Scene;
 
 /// Writes `bytes` to `path` atomically (temporary file in the same folder, fsync, rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
+    write_all_atomic(&[(path, bytes)])
+}
+
+/// Writes several files together: every one goes to a temporary file beside its target first, and
+/// only when all of them are written are they renamed over their targets. If any write fails, every
+/// temporary file is removed and no target is touched.
+pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
+    let mut written: Vec<(std::path::PathBuf, &Path)> = Vec::new();
+    let remove_all = |written: &[(std::path::PathBuf, &Path)]| {
+        for (tmp, _) in written {
+            let _ = std::fs::remove_file(tmp);
+        }
+    };
+    for &(path, bytes) in files {
+        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
+        let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+        let result = (|| {
+            let mut f = std::fs::File::create(&tmp)?;
+            f.write_all(bytes)?;
+            f.sync_all()
+        })();
+        if let Err(e) = result {
+            let _ = std::fs::remove_file(&tmp);
+            remove_all(&written);
+            return Err(Error::io(path, e));
+        }
+        if std::fs::metadata(path).is_ok_and(|m| m.is_dir()) {
+            let _ = std::fs::remove_file(&tmp);
+            remove_all(&written);
+            return Err(Error::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory"),
+            ));
+        }
+        written.push((tmp, path));
+    }
+    for (i, (tmp, path)) in written.iter().enumerate() {
+        if let Err(e) = std::fs::rename(tmp, path) {
+            remove_all(&written[i..]);
+            return Err(Error::io(*path, e));
+        }
     }
     Ok(())
 }
 
-/// Reads a file, refusing files larger than `limit` bytes before reading them.
-pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>> {
-    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if meta.len() > limit {
-        return Err(Error::Limit {
-            what: format!("{}: the file size", path.display()),
-            value: meta.len(),
-            limit,
-            hint: String::new(),
-        });
+/// Whether `a` and `b` name the same existing file (through links too: same device and inode).
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt as _;
+        if let (Ok(x), Ok(y)) = (std::fs::metadata(a), std::fs::metadata(b)) {
+            return x.dev() == y.dev() && x.ino() == y.ino();
+        }
+        false
     }
-    std::fs::read(path).map_err(|e| Error::io(path, e))
+    #[cfg(not(unix))]
+    {
+        match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+            (Ok(x), Ok(y)) => x == y,
+            _ => false,
+        }
+    }
+}
+
+/// Refuses an output path that is one of `inputs` (each described, say "the --scene input", with its
+/// path), so a command never replaces a file it reads or another of its outputs.
+pub fn check_output_is_not_an_input(output: &Path, inputs: &[(&str, &Path)]) -> Result<()> {
+    for (option, input) in inputs {
+        if output == *input || same_file(output, input) {
+            return Err(Error::input(
+                output.display().to_string(),
+                "output",
+                format!("is the same file as {option}; choose another output path"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Reads a file, refusing files larger than `limit` bytes (by their size before reading, and by what
+/// is read, so a device or a pipe cannot make it read forever).
+pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>> {
+    use std::io::Read as _;
+    let too_large = |value: u64| Error::Limit {
+        what: format!("{}: the file size", path.display()),
+        value,
+        limit,
+        hint: String::new(),
+    };
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        // A device never ends and opening a FIFO blocks.
+        return Err(Error::input(path.display().to_string(), "file", "is not a regular file"));
+    }
+    if meta.len() > limit {
+        return Err(too_large(meta.len()));
+    }
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut bytes = Vec::new();
+    f.take(limit + 1).read_to_end(&mut bytes).map_err(|e| Error::io(path, e))?;
+    if bytes.len() as u64 > limit {
+        return Err(too_large(bytes.len() as u64));
+    }
+    Ok(bytes)
 }
 
 /// Reads and validates a scene JSON file.
@@ -51,4 +128,66 @@ pub fn read_scene(path: &Path) -> Result<Scene> {
     let text = String::from_utf8(bytes)
         .map_err(|_| Error::input(path.display().to_string(), "file", "not UTF-8 text"))?;
     crate::model::parse_scene(&text, &path.display().to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("vkphong-io-tests-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn writing_several_files_is_all_or_nothing() {
+        let d = dir("all-or-nothing");
+        let (a, b) = (d.join("a.png"), d.join("b.exr"));
+        std::fs::write(&a, b"old").unwrap();
+        // The second target is in a missing folder: nothing is written, the old file stays.
+        let bad = d.join("missing").join("b.exr");
+        let e = write_all_atomic(&[(&a, b"new"), (&bad, b"x")]).unwrap_err().to_string();
+        assert!(e.contains("missing"), "{e}");
+        assert_eq!(std::fs::read(&a).unwrap(), b"old");
+        let names: Vec<_> = std::fs::read_dir(&d).unwrap().flatten().map(|e| e.file_name()).collect();
+        assert_eq!(names.len(), 1, "temporary files left: {names:?}");
+        // A target that is a folder is refused the same way.
+        std::fs::create_dir_all(d.join("c.exr")).unwrap();
+        assert!(write_all_atomic(&[(&a, b"new"), (&d.join("c.exr"), b"x")]).is_err());
+        assert_eq!(std::fs::read(&a).unwrap(), b"old");
+        write_all_atomic(&[(&a, b"new"), (&b, b"b")]).unwrap();
+        assert_eq!(
+            (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap()),
+            (b"new".to_vec(), b"b".to_vec())
+        );
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn reading_is_limited_to_regular_files_and_the_limit() {
+        let d = dir("read-limited");
+        let f = d.join("s.json");
+        std::fs::write(&f, [b'x'; 100]).unwrap();
+        assert_eq!(read_limited(&f, 100).unwrap().len(), 100);
+        let e = read_limited(&f, 99).unwrap_err().to_string();
+        assert!(e.contains("s.json") && e.contains("limit of 99"), "{e}");
+        let e = read_limited(&d, 1000).unwrap_err().to_string();
+        assert!(e.contains("not a regular file"), "{e}");
+        #[cfg(unix)]
+        assert!(read_limited(Path::new("/dev/zero"), 1000).is_err());
+        let g = d.join("g.exr");
+        std::fs::write(&g, b"g").unwrap();
+        assert!(check_output_is_not_an_input(&g, &[("the --gbuffer input", &g)]).is_err());
+        #[cfg(unix)]
+        {
+            let link = d.join("link.exr");
+            std::fs::hard_link(&g, &link).unwrap();
+            let e = check_output_is_not_an_input(&link, &[("the --gbuffer input", &g)]).unwrap_err();
+            assert!(e.to_string().contains("same file as the --gbuffer input"), "{e}");
+        }
+        assert!(check_output_is_not_an_input(&d.join("new.png"), &[("the --gbuffer input", &g)]).is_ok());
+        let _ = std::fs::remove_dir_all(&d);
+    }
 }

@@ -307,11 +307,11 @@ impl Scene {
             check_color(file, &f("ka"), m.ka)?;
             check_color(file, &f("kd"), m.kd)?;
             check_color(file, &f("ks"), m.ks)?;
-            if !m.shininess.is_finite() || m.shininess < 0.0 {
+            if !m.shininess.is_finite() || m.shininess < 0.0 || m.shininess > f32::MAX as f64 {
                 return Err(Error::input(
                     file,
                     f("shininess"),
-                    format!("must be a finite number >= 0, got {}", m.shininess),
+                    format!("must be a finite number from 0 to 3.4e38 (f32 range), got {}", num(m.shininess)),
                 ));
             }
         }
@@ -373,15 +373,30 @@ impl Scene {
     }
 }
 
+/// A number as a person reads it: plain when moderate, in e-notation when huge or tiny (so an error
+/// message never prints a 300-digit value).
+fn num(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() || (1e-4..1e7).contains(&x.abs()) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
+/// A vector as `[x, y, z]`, each component as [`num`] writes it.
+fn vec3(v: DVec3) -> String {
+    format!("[{}, {}, {}]", num(v.x), num(v.y), num(v.z))
+}
+
 fn check_coord(file: &str, field: &str, v: DVec3) -> Result<()> {
     if !v.is_finite() {
-        return Err(Error::input(file, field, format!("must be finite, got {v}")));
+        return Err(Error::input(file, field, format!("must be finite, got {}", vec3(v))));
     }
     if v.abs().max_element() > COORD_LIMIT {
         return Err(Error::input(
             file,
             field,
-            format!("coordinates must be within +-2^62 (4.6e18), got {v}"),
+            format!("coordinates must be within +-2^62 (4.6e18), got {}", vec3(v)),
         ));
     }
     Ok(())
@@ -389,17 +404,25 @@ fn check_coord(file: &str, field: &str, v: DVec3) -> Result<()> {
 
 fn check_color(file: &str, field: &str, v: DVec3) -> Result<()> {
     if !v.is_finite() || v.min_element() < 0.0 {
-        return Err(Error::input(file, field, format!("a colour must be finite and non-negative, got {v}")));
+        return Err(Error::input(
+            file,
+            field,
+            format!("a colour must be finite and non-negative, got {}", vec3(v)),
+        ));
     }
     if v.max_element() > f32::MAX as f64 {
-        return Err(Error::input(file, field, format!("a colour must be below 3.4e38 (f32 range), got {v}")));
+        return Err(Error::input(
+            file,
+            field,
+            format!("a colour must be below 3.4e38 (f32 range), got {}", vec3(v)),
+        ));
     }
     Ok(())
 }
 
 fn check_direction(file: &str, field: &str, v: DVec3) -> Result<()> {
     if !v.is_finite() {
-        return Err(Error::input(file, field, format!("must be finite, got {v}")));
+        return Err(Error::input(file, field, format!("must be finite, got {}", vec3(v))));
     }
     if v.length_squared() == 0.0 || v.abs().max_element() < 1e-30 {
         return Err(Error::input(file, field, "a direction must not have zero length"));
@@ -410,7 +433,7 @@ fn check_direction(file: &str, field: &str, v: DVec3) -> Result<()> {
 fn check_range(file: &str, field: &str, r: Option<f64>) -> Result<()> {
     match r {
         Some(r) if !(r.is_finite() && r > 0.0) => {
-            Err(Error::input(file, field, format!("a range must be a finite distance > 0, got {r}")))
+            Err(Error::input(file, field, format!("a range must be a finite distance > 0, got {}", num(r))))
         }
         _ => Ok(()),
     }
@@ -422,7 +445,19 @@ fn check_attenuation(file: &str, field: &str, a: Attenuation) -> Result<()> {
             return Err(Error::input(
                 file,
                 field,
-                format!("coefficient {name} must be finite and >= 0, got {v}"),
+                format!("coefficient {name} must be finite and >= 0, got {}", num(v)),
+            ));
+        }
+        // The kernels hold the coefficients in f32: a value that f32 cannot hold as a normal number
+        // would become 0 or infinity there (and "not all zero" could then be false on the device).
+        if v != 0.0 && !(f32::MIN_POSITIVE as f64..=f32::MAX as f64).contains(&v) {
+            return Err(Error::input(
+                file,
+                field,
+                format!(
+                    "coefficient {name} must be 0 or from 1.2e-38 to 3.4e38 (f32's normal range), got {}",
+                    num(v)
+                ),
             ));
         }
     }
@@ -465,6 +500,34 @@ mod tests {
         s.lights[0] = point(Attenuation { a: -1.0, b: 0.0, c: 1.0 });
         let e = s.validate("s.json").unwrap_err().to_string();
         assert!(e.contains("coefficient a"), "{e}");
+        // Coefficients the kernels' f32 cannot hold: c = 1e-40 would be "not all zero" in f64 only.
+        for (att, name, shown) in [
+            (Attenuation { a: 0.0, b: 0.0, c: 1e-40 }, "coefficient c", "1e-40"),
+            (Attenuation { a: 1e39, b: 0.0, c: 1.0 }, "coefficient a", "1e39"),
+        ] {
+            s.lights[0] = point(att);
+            let e = s.validate("s.json").unwrap_err().to_string();
+            assert!(e.contains(name) && e.contains(shown), "{e}");
+        }
+        s.lights[0] = point(Attenuation { a: 0.0, b: f32::MIN_POSITIVE as f64, c: 0.0 });
+        s.validate("s.json").unwrap();
+    }
+
+    #[test]
+    fn rejects_shininess_beyond_f32() {
+        let mut s = Scene::default();
+        s.materials[0].shininess = 1e300;
+        let e = s.validate("s.json").unwrap_err().to_string();
+        assert!(e.contains("materials[0].shininess") && e.contains("got 1e300"), "{e}");
+        s.materials[0].shininess = 3e38;
+        s.validate("s.json").unwrap();
+    }
+
+    #[test]
+    fn messages_show_huge_numbers_in_e_notation() {
+        assert_eq!(vec3(DVec3::new(1e300, 0.5, -2.0)), "[1e300, 0.5, -2]");
+        assert_eq!(num(1e-30), "1e-30");
+        assert_eq!(num(f64::NAN), "NaN");
     }
 
     #[test]

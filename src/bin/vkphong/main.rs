@@ -127,7 +127,41 @@ fn parse_epsilon(s: &str) -> std::result::Result<f64, String> {
     }
 }
 
+/// `--repeat`: a whole number of at least 1.
+pub(crate) fn parse_count(s: &str) -> std::result::Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("must be a whole number of at least 1, not {s}")),
+    }
+}
+
+/// `--tolerance`: a finite number >= 0.
+fn parse_tolerance(s: &str) -> std::result::Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("must be a finite number >= 0, not {s}")),
+    }
+}
+
 impl KernelArgs {
+    /// Refuses combinations that would silently do something else than asked.
+    pub(crate) fn check(&self) -> Result<()> {
+        if self.cull_tail && self.cull_epsilon == 0.0 {
+            bail!("--cull-tail: estimates what culling drops, so it needs --cull-epsilon E with E > 0");
+        }
+        Ok(())
+    }
+
+    /// Whether any option of the GPU kernel differs from its default (the CPU reference has none).
+    fn any_set(&self) -> bool {
+        self.precision != PrecisionArg::F32
+            || self.specular_accuracy != AccuracyArg::Accurate
+            || self.gbuffer_encoding != GbufEncodingArg::F32
+            || self.general
+            || self.cull_epsilon != 0.0
+            || self.cull_tail
+    }
+
     pub(crate) fn options(&self) -> ShadeOptions {
         ShadeOptions {
             precision: match self.precision {
@@ -189,7 +223,7 @@ struct ValidateArgs {
     #[arg(long)]
     scene: PathBuf,
     /// Largest accepted error relative to max(|ref|, 1).
-    #[arg(long, default_value_t = metrics::DEFAULT_TOLERANCE)]
+    #[arg(long, default_value_t = metrics::DEFAULT_TOLERANCE, value_parser = parse_tolerance)]
     tolerance: f64,
     /// Print the figures as JSON.
     #[arg(long)]
@@ -224,12 +258,27 @@ pub(crate) fn out_format(path: &Path) -> Result<OutFormat> {
     }
 }
 
+/// The f64 reference rounded to the output format, saturating at f32's largest value like the GPU.
 fn reference_pixels(g: &GBuffer, scene: &Scene) -> Vec<[f32; 4]> {
-    vkphong::reference::shade(g, scene).into_iter().map(|p| p.map(|v| v as f32)).collect()
+    vkphong::reference::shade(g, scene)
+        .into_iter()
+        .map(|p| p.map(|v| v.min(f32::MAX as f64) as f32))
+        .collect()
 }
 
 fn cmd_shade(a: &ShadeArgs) -> Result<()> {
     let format = out_format(&a.output)?;
+    io::check_output_is_not_an_input(
+        &a.output,
+        &[("the --gbuffer input", &a.gbuffer), ("the --scene input", &a.scene)],
+    )?;
+    a.kernel.check()?;
+    if a.backend == Backend::Cpu && a.kernel.any_set() {
+        bail!(
+            "--backend cpu: the f64 reference has no kernel options; drop --precision, --specular-accuracy, \
+             --gbuffer-encoding, --general, --cull-epsilon and --cull-tail, or use --backend gpu"
+        );
+    }
     let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
     let opts = a.kernel.options();
     let t = std::time::Instant::now();
@@ -306,6 +355,7 @@ fn print_stats(s: &ErrorStats, tolerance: f64) {
 }
 
 fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
+    a.kernel.check()?;
     let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
     let mut engine = Engine::new(&device_options(&a.device))?;
     let out = engine.shade(&g, &scene, &a.kernel.options())?;
@@ -334,7 +384,14 @@ fn main() -> ExitCode {
     std::panic::set_hook(Box::new(|info| {
         eprintln!("vkphong: internal error: {info}");
     }));
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => e.exit(), // --help and --version print to stdout and succeed
+        Err(e) => {
+            eprintln!("vkphong: error: {} (see `vkphong --help`)", usage_error_line(&e.render().to_string()));
+            return ExitCode::from(1);
+        }
+    };
     let result = match &cli.command {
         Command::Devices => (|| {
             let devices = list_devices()?;
@@ -366,8 +423,36 @@ fn main() -> ExitCode {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::from(1),
         Err(e) => {
-            eprintln!("vkphong: error: {e:#}");
+            eprintln!("vkphong: error: {}", error_line(&e));
             ExitCode::from(1)
         }
     }
+}
+
+/// The error and its causes on one line, leaving out a cause whose text the line already holds (an
+/// I/O error's message names the OS error, which is also its source).
+fn error_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if line.contains(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line.replace('\n', " ")
+}
+
+/// A clap usage error on one line: its text up to the usage section, without the `error:` prefix.
+fn usage_error_line(rendered: &str) -> String {
+    let text: Vec<&str> = rendered
+        .lines()
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    text.join(" ").trim_start_matches("error:").trim().to_string()
 }

@@ -26,7 +26,7 @@ pub(crate) struct BenchArgs {
     #[arg(long, default_value_t = 1)]
     directional: usize,
     /// Timed runs per row (after one warm-up run).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = crate::parse_count)]
     repeat: usize,
     /// Also time the plain baseline kernel and print the speedup.
     #[arg(long)]
@@ -90,13 +90,13 @@ pub(crate) struct TradeoffArgs {
     #[arg(long, requires = "gbuffer")]
     scene: Option<PathBuf>,
     /// Timed runs per variant (median reported).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = crate::parse_count)]
     repeat: usize,
     /// Point lights of the default bench scene.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, conflicts_with = "gbuffer")]
     lights: usize,
     /// Size of the default synthetic G-buffer.
-    #[arg(long, default_value = "1920x1080")]
+    #[arg(long, default_value = "1920x1080", conflicts_with = "gbuffer")]
     size: String,
     /// Default scene with the point lights spread out over the terrain scaled 10x, each reaching a
     /// small part of it (the `bench --sweep lights` scene), so that culling has lights to cull.
@@ -447,6 +447,7 @@ fn sweep_denormals(a: &BenchArgs, size: [u32; 2]) -> Result<()> {
 }
 
 pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
+    a.kernel.check()?;
     if a.render {
         return bench_render(a);
     }
@@ -681,6 +682,11 @@ fn progress_bar(done: usize, total: usize, what: &str) {
 }
 
 pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
+    // The output folder is made (or found unusable) before the long run, not after it.
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("{}: --out: cannot create the folder: {e}", dir.display()))?;
+    }
     let (g, scene, view_proj) = match (&a.gbuffer, &a.scene) {
         (Some(gp), Some(sp)) => {
             let (g, s) = load_inputs(gp, sp)?;
@@ -709,8 +715,6 @@ pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
     );
     print!("{}", report.table());
     if let Some(dir) = &a.out {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create the folder", dir.display()))?;
         io::write_atomic(&dir.join("tradeoff.csv"), report.csv().as_bytes())?;
         io::write_atomic(&dir.join("tradeoff.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
         println!("wrote {}/tradeoff.csv and tradeoff.json", dir.display());

@@ -138,10 +138,46 @@ fn gbuffer_scene_path(g: &Path) -> PathBuf {
     g.with_file_name(format!("{stem}.scene.json"))
 }
 
+/// Refuses outputs that would replace an input or each other, before any work is done.
+fn check_paths(a: &RenderArgs) -> Result<()> {
+    let mut inputs: Vec<(&str, &Path)> = Vec::new();
+    if let Some(i) = &a.input {
+        inputs.push(("the glTF input", i));
+    }
+    if let Some(sp) = &a.scene {
+        inputs.push(("the --scene input", sp));
+    }
+    io::check_output_is_not_an_input(&a.output, &inputs)?;
+    if let Some(gp) = &a.dump_gbuffer {
+        if !gp.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("exr")) {
+            bail!(
+                "{}: --dump-gbuffer: the G-buffer is written as OpenEXR; give a path ending in .exr",
+                gp.display()
+            );
+        }
+        let sp = gbuffer_scene_path(gp);
+        let mut taken = inputs.clone();
+        taken.push(("the -o output", &a.output));
+        io::check_output_is_not_an_input(gp, &taken)?;
+        taken.push(("the --dump-gbuffer output", gp));
+        io::check_output_is_not_an_input(&sp, &taken)?;
+    }
+    Ok(())
+}
+
 pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
     let format = crate::out_format(&a.output)?;
     if a.samples == 0 || a.samples > 8 {
         bail!("--samples: must be 1 to 8, got {}", a.samples);
+    }
+    if a.width == 0 || a.height == 0 {
+        bail!("--width and --height: must be at least 1, got {}x{}", a.width, a.height);
+    }
+    check_paths(a)?;
+    if let Some(e) = a.exposure {
+        if !(e.is_finite() && e >= 0.0) {
+            bail!("--exposure: must be a finite number >= 0, got {e}");
+        }
     }
     let mut progress = Progress::new();
     let mut rs = load(a, &mut progress)?;
@@ -157,6 +193,14 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
             rs.view.view_to_world = glam::DMat4::look_at_rh(eye, target, glam::DVec3::Y).inverse();
         }
     }
+    // Checked here so that an error names the file (lights scaled by --exposure beyond f32, say).
+    let label = match (&a.input, &a.scene) {
+        (Some(i), Some(sp)) => format!("{} with {}", i.display(), sp.display()),
+        (Some(i), None) => i.display().to_string(),
+        (None, Some(sp)) => format!("the built-in scene with {}", sp.display()),
+        (None, None) => "the built-in scene".to_string(),
+    };
+    rs.scene.validate(&label)?;
     progress.stage(&format!(
         "{} triangles, {} lights; starting Vulkan",
         rs.mesh.triangle_count(),
@@ -189,18 +233,25 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
     let out = renderer.render(&rs, &opts)?;
     let t = out.timings;
     progress.stage("writing");
-    match format {
-        crate::OutFormat::Png => {
-            io::png::write(&a.output, out.width, out.height, &out.pixels, Default::default())?
+    let image = match format {
+        crate::OutFormat::Png => io::png::encode(
+            out.width,
+            out.height,
+            &io::png::to_rgba8(&out.pixels, io::png::Encoding::default()),
+        )?,
+        crate::OutFormat::Exr => io::exr::encode_rgba(out.width, out.height, &out.pixels)?,
+    };
+    // The image, and with --dump-gbuffer the G-buffer and its scene, are written together: all of
+    // them or none.
+    match (&a.dump_gbuffer, &out.gbuffer) {
+        (Some(gp), Some(g)) => {
+            let sp = gbuffer_scene_path(gp);
+            let gbuffer = io::exr::encode_gbuffer(g)?;
+            let json = serde_json::to_string_pretty(&vkphong::model::scene_to_json(&out.scene))?;
+            io::write_all_atomic(&[(&a.output, &image), (gp, &gbuffer), (&sp, json.as_bytes())])?;
+            println!("G-buffer {}x{} -> {} (scene: {})", g.width, g.height, gp.display(), sp.display());
         }
-        crate::OutFormat::Exr => io::exr::write_rgba(&a.output, out.width, out.height, &out.pixels)?,
-    }
-    if let (Some(gp), Some(g)) = (&a.dump_gbuffer, &out.gbuffer) {
-        io::exr::write_gbuffer(gp, g)?;
-        let sp = gbuffer_scene_path(gp);
-        let json = serde_json::to_string_pretty(&vkphong::model::scene_to_json(&out.scene))?;
-        io::write_atomic(&sp, json.as_bytes())?;
-        println!("G-buffer {}x{} -> {} (scene: {})", g.width, g.height, gp.display(), sp.display());
+        _ => io::write_atomic(&a.output, &image)?,
     }
     println!(
         "rendered {} triangles at {}x{} (x{} samples) on {}: setup {:.0} ms, G-buffer {:.1} ms, lighting {:.1} ms, \
