@@ -166,7 +166,9 @@ float key_float(uint k) {
 }
 #endif
 
-#if defined(OUT_IMG)
+#if defined(TAIL_PREPASS)
+// The tail prepass writes no output: it declares none, so one prepass serves buffer and image outputs.
+#elif defined(OUT_IMG)
 layout(set = 0, binding = 8, rgba32f) uniform image2D out_image;
 #elif defined(PRECISION_F64)
 // The f64 variant keeps its result in f64 (32 bytes per pixel) so it can be checked to 1e-12.

@@ -282,6 +282,7 @@ impl Engine {
             cull_tail: opts.cull_tail && opts.cull_epsilon > 0.0,
             compensated: opts.compensated,
             light_budget: opts.light_budget,
+            pipeline_cache_on_disk: true,
         }
     }
 
@@ -293,7 +294,8 @@ impl Engine {
     fn band_budget(&self, opts: &ShadeOptions) -> u64 {
         let limits = &self.device.info().limits;
         let out_stride = if opts.precision == Precision::F64 { 32 } else { 16 };
-        let per_binding = (limits.max_storage_range / out_stride).max(1);
+        // A band is one storage-buffer binding for the output and one texel-buffer view per input.
+        let per_binding = (limits.max_storage_range / out_stride).min(limits.max_texel_elements).max(1);
         let per_memory = (256u64 << 20) / (opts.encoding.bytes_per_pixel() + out_stride);
         opts.max_band_pixels.unwrap_or(u64::MAX).min(per_binding).min(per_memory).max(1)
     }

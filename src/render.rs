@@ -803,6 +803,7 @@ impl Renderer {
             cull_tail: false,
             compensated: false,
             light_budget: None,
+            pipeline_cache_on_disk: true,
         };
         let device = self.device.clone();
         let pass = if gouraud {

@@ -20,7 +20,7 @@ use gpu_allocator::vulkan::{
 use gpu_allocator::MemoryLocation;
 use vkphong::gpu::EnabledFeatures;
 use vkphong::shade::layout::{self, BufferEncoding};
-use vkphong::shade::{BufferRange, Epsilon, InputKind, LightingPassDesc, OutputKind};
+use vkphong::shade::{BufferRange, Epsilon, InputKind, LightingPassDesc, OutputKind, OutputTarget};
 use vkphong::{Engine, FrameInputs, GBuffer, LightingPass, Precision, Scene, ShadeOptions};
 
 /// The accuracy bar of f32 against the f64 reference (relative to max(|ref|, 1)).
@@ -687,6 +687,58 @@ fn a_missing_feature_is_a_clear_error() {
     let out = output(&host, g.len(), 16);
     let cmd = host.begin();
     pass.record(cmd, &gb.inputs(0, &scene, &out)).expect("record");
+    host.end(cmd);
+    host.submit_and_wait(&[cmd]);
+    common::check_image(
+        test,
+        g.width,
+        g.height,
+        &out.pixels(g.len()),
+        &vkphong::reference::shade(&g, &scene),
+        TOL,
+    );
+    drop(pass);
+    drop(vk);
+    gb.destroy(&host);
+    host.destroy_buffer(out);
+    assert_quiet(test, &host.finish());
+}
+
+#[test]
+fn bad_output_regions_are_refused_before_anything_is_recorded() {
+    let _serial = serial();
+    let test = "embed_bad_regions";
+    let Some(host) = Host::full(test) else { return };
+    let vk = host.vkphong();
+    let (g, scene) = synthetic(16, 9, 2, 1);
+    let gb = HostGBuffer::upload(&host, &g);
+    let out = output(&host, g.len(), 16);
+    // No file I/O for the pipeline cache: the pass still compiles and records.
+    let desc = LightingPassDesc { pipeline_cache_on_disk: false, ..Default::default() };
+    let mut pass = LightingPass::new(&vk, desc).expect("pass");
+    let align = vk.info().limits.storage_align;
+    let good = gb.inputs(0, &scene, &out);
+    let mut bad = Vec::new();
+    let mut short = good;
+    short.output = OutputTarget::Buffer(BufferRange { range: g.len() as u64 * 16 - 16, ..out.range() });
+    bad.push(("a range one pixel short", short, "bytes of output buffer"));
+    if align > 1 {
+        let mut odd = good;
+        odd.output = OutputTarget::Buffer(BufferRange { offset: align / 2, range: 16 * 4, ..out.range() });
+        bad.push(("a misaligned offset", odd, "minStorageBufferOffsetAlignment"));
+    }
+    let mut overlap = good;
+    overlap.row_stride = g.width - 1;
+    bad.push(("overlapping rows", overlap, "row_stride"));
+    let mut huge = good;
+    huge.base_index = u32::MAX - 4;
+    bad.push(("indices past 32 bits", huge, "32-bit"));
+    let cmd = host.begin();
+    for (what, inputs, needle) in bad {
+        let e = pass.record(cmd, &inputs).expect_err(what).to_string();
+        assert!(e.contains(needle), "{test}: {what}: {e}");
+    }
+    pass.record(cmd, &good).expect("record");
     host.end(cmd);
     host.submit_and_wait(&[cmd]);
     common::check_image(

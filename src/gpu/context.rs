@@ -84,6 +84,11 @@ pub struct DeviceLimits {
     pub storage_align: u64,
     /// maxImageDimension2D.
     pub max_image_dimension: u32,
+    /// maxTexelBufferElements: the largest texel-buffer view (the buffer G-buffer layouts are read
+    /// through them, so a band holds at most this many pixels).
+    pub max_texel_elements: u64,
+    /// maxComputeWorkGroupInvocations (the culling kernels use 16 x 16 = 256).
+    pub max_workgroup_invocations: u32,
     /// Nanoseconds per timestamp tick.
     pub timestamp_period: f64,
     /// Whether the chosen queue family writes timestamps.
@@ -365,6 +370,8 @@ fn describe(
             uniform_align: l.min_uniform_buffer_offset_alignment,
             storage_align: l.min_storage_buffer_offset_alignment,
             max_image_dimension: l.max_image_dimension2_d,
+            max_texel_elements: l.max_texel_buffer_elements as u64,
+            max_workgroup_invocations: l.max_compute_work_group_invocations,
             timestamp_period: l.timestamp_period as f64,
             timestamps: timestamps && (l.timestamp_compute_and_graphics == vk::TRUE),
             device_heap,
@@ -863,6 +870,8 @@ mod tests {
                     uniform_align: 16,
                     storage_align: 16,
                     max_image_dimension: 16384,
+                    max_texel_elements: 1 << 27,
+                    max_workgroup_invocations: 1024,
                     timestamp_period: 1.0,
                     timestamps: true,
                     device_heap: 1 << 31,

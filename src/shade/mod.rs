@@ -6,8 +6,8 @@ mod variant;
 
 pub use layout::BufferEncoding;
 pub use pass::{
-    BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc, OutputKind,
-    OutputTarget, RecordInfo,
+    output_element_bytes, BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc,
+    OutputKind, OutputTarget, RecordInfo,
 };
 pub use variant::{
     cull_radius, explain, max_contribution, Chunk, ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision,

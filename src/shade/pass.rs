@@ -31,7 +31,8 @@ pub enum InputKind {
 /// Where the lighting pass writes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum OutputKind {
-    /// A storage buffer of `vec4` (RGB + coverage), indexed like the G-buffer buffers.
+    /// A storage buffer of `vec4` (RGB + coverage), indexed like the G-buffer buffers; of `dvec4` (32
+    /// bytes per pixel) for [`Precision::F64`] ([`output_element_bytes`]).
     Buffer,
     /// A storage image view of format `R32G32B32A32_SFLOAT` in `GENERAL` layout.
     Image,
@@ -71,6 +72,11 @@ pub struct LightingPassDesc {
     /// reuse the same pipelines. `None` specialises every frame to its scene's exact counts and terms
     /// (fastest, but a new count compiles a new pipeline the first time it is seen).
     pub light_budget: Option<LightBudget>,
+    /// Keep compiled pipelines in a `VkPipelineCache` file on disk (`$VKPHONG_CACHE_DIR`,
+    /// `$XDG_CACHE_HOME/vkphong` or `~/.cache/vkphong`), read by `new` and written when the pass is
+    /// dropped, so a later process compiles nothing. `false` keeps the cache in memory only (no file
+    /// I/O), for hosts that manage their own caches.
+    pub pipeline_cache_on_disk: bool,
 }
 
 impl Default for LightingPassDesc {
@@ -86,6 +92,7 @@ impl Default for LightingPassDesc {
             cull_tail: false,
             compensated: false,
             light_budget: None,
+            pipeline_cache_on_disk: true,
         }
     }
 }
@@ -126,7 +133,7 @@ pub enum GBufferInput {
 /// Where one frame's result goes.
 #[derive(Clone, Copy, Debug)]
 pub enum OutputTarget {
-    /// A storage buffer of vec4.
+    /// A storage buffer of `vec4` (`dvec4` for [`Precision::F64`]): [`output_element_bytes`] per pixel.
     Buffer(BufferRange),
     /// A storage image view (`R32G32B32A32_SFLOAT`, `GENERAL` layout).
     Image(vk::ImageView),
@@ -136,7 +143,11 @@ pub enum OutputTarget {
 #[derive(Clone, Copy, Debug)]
 pub struct FrameInputs<'a> {
     /// Frame-in-flight slot, `0..frames_in_flight`. The caller guarantees the GPU finished the last
-    /// work recorded with this slot before recording it again.
+    /// work recorded with this slot before recording it again. That includes recordings into the same
+    /// command buffer: each `record` resets the slot's descriptor pool and rewrites its uniform
+    /// buffers, so one slot serves one `record` per submission. To shade several views or regions in
+    /// one submission, build the pass with `frames_in_flight` = frames x views and give each its own
+    /// slot.
     pub frame: usize,
     /// Lights, materials and eye of this frame (view-space lights are resolved here).
     pub scene: &'a Scene,
@@ -157,8 +168,10 @@ pub struct FrameInputs<'a> {
     /// NDC-to-world transform, for [`BufferEncoding::DepthOct`] only.
     pub inv_view_proj: Option<DMat4>,
     /// The pipeline stage and access that produced the G-buffer. `Some` makes `record` begin with a
-    /// global memory barrier from them to compute-shader reads; `None` means the caller already
-    /// synchronised. A global barrier carries no layout transition: when the G-buffer comes from a render
+    /// global memory barrier from them to compute-shader reads and writes; `None` means the caller
+    /// already synchronised. The output's previous users (last frame's readers of a reused output
+    /// image, say) must be ordered before `record` too: name them here as well, or record your own
+    /// barrier to `COMPUTE_SHADER` read and write. A global barrier carries no layout transition: when the G-buffer comes from a render
     /// pass whose final layout is `SHADER_READ_ONLY_OPTIMAL`, that pass's outgoing subpass dependency must
     /// end in the stage named here (for example `COLOR_ATTACHMENT_OUTPUT`) so the transition is ordered
     /// before this barrier.
@@ -393,7 +406,7 @@ impl Kernels {
         };
         // From here on `Kernels::drop` cleans up.
         let module = ShaderModule::new(device, &name, spirv);
-        let cache = PipelineCache::new(device, true);
+        let cache = PipelineCache::new(device, desc.pipeline_cache_on_disk);
         let (module, cache) = match (module, cache) {
             (Ok(m), Ok(c)) => (m, c),
             (Err(e), _) | (_, Err(e)) => {
@@ -588,6 +601,17 @@ impl FrameSlot {
 ///
 /// Thread safety: `LightingPass` is `Send` (it may move to another thread) but not `Sync`; `record`
 /// takes `&mut self`. Several passes may share one [`Device`].
+///
+/// Dropping: the pass owns the pipelines, descriptor pools and uniform buffers its recordings use.
+/// Every command buffer recorded with it must have finished executing (wait on every frame's fence,
+/// or for the device to be idle) before it is dropped, also when replacing it with a pass of other
+/// settings.
+///
+/// Device limits: besides the features of [`crate::gpu::RequiredDeviceFeatures`], the pass needs
+/// maxUniformBufferRange of at least 48 KiB (the material table) and, with culling,
+/// maxComputeWorkGroupInvocations of at least 256; `new` refuses a device without them. A buffer
+/// G-buffer region is read through texel-buffer views, so it holds at most maxTexelBufferElements
+/// pixels: shade larger images in bands.
 pub struct LightingPass {
     frames: Vec<FrameSlot>,
     kernels: Kernels,
@@ -613,6 +637,27 @@ impl LightingPass {
         if desc.cull.is_some() && desc.cull_tail {
             device
                 .require(EnabledFeatures { shared_float32_atomic_add: true, ..EnabledFeatures::default() })?;
+        }
+        // Limits above the Vulkan minimums that the kernels rely on.
+        let limits = &device.info().limits;
+        let need_uniform = layout::material_block_bytes(desc.precision) as u64;
+        if limits.max_uniform_range < need_uniform {
+            return Err(Error::MissingFeature {
+                device: device.info().name.clone(),
+                feature: format!(
+                    "a uniform buffer range of {need_uniform} bytes (maxUniformBufferRange is {}) for the material table",
+                    limits.max_uniform_range
+                ),
+            });
+        }
+        if desc.cull.is_some() && limits.max_workgroup_invocations < 256 {
+            return Err(Error::MissingFeature {
+                device: device.info().name.clone(),
+                feature: format!(
+                    "256 invocations per workgroup (maxComputeWorkGroupInvocations is {}) for light culling",
+                    limits.max_workgroup_invocations
+                ),
+            });
         }
         let kernels = Kernels::new(device, &desc)?;
         let frames = (0..desc.frames_in_flight)
@@ -873,11 +918,16 @@ impl LightingPass {
 
         let raw = device.raw();
         if let Some(wait) = inputs.wait {
+            // Read and write: the G-buffer is read, and the output is written (and read back by later
+            // chunks), so earlier users of the output named in `wait` are ordered before it too.
             memory_barrier(
                 raw,
                 cmd,
                 wait,
-                (vk::PipelineStageFlags::COMPUTE_SHADER, vk::AccessFlags::SHADER_READ),
+                (
+                    vk::PipelineStageFlags::COMPUTE_SHADER,
+                    vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE,
+                ),
             );
         }
         let epsilon = self.desc.cull.map_or(0.0, |e| e.0 as f32).to_bits();
@@ -975,7 +1025,69 @@ impl LightingPass {
                 return Err(Error::Usage("the depth encoding needs inv_view_proj".into()));
             }
         }
+        // The kernels index with 32-bit integers: the region's last element and pixel must fit.
+        let last_element = inputs.base_index as u64
+            + (inputs.extent[1] as u64 - 1) * inputs.row_stride as u64
+            + inputs.extent[0] as u64;
+        let far_corner = (inputs.origin[0] as u64 + inputs.extent[0] as u64)
+            .max(inputs.origin[1] as u64 + inputs.extent[1] as u64);
+        if last_element > u32::MAX as u64 || far_corner > u32::MAX as u64 {
+            return Err(Error::Limit {
+                what: "the region's last buffer element or pixel coordinate".into(),
+                value: last_element.max(far_corner),
+                limit: u32::MAX as u64,
+                hint: " (the kernels index with 32-bit integers); shade it in bands".into(),
+            });
+        }
+        let buffers_in = matches!(inputs.gbuffer, GBufferInput::Buffers { .. });
+        let buffer_out = matches!(inputs.output, OutputTarget::Buffer(_));
+        if (buffers_in || buffer_out) && inputs.row_stride < inputs.extent[0] {
+            return Err(Error::Usage(format!(
+                "row_stride {} is less than the region's width {}: rows would overlap",
+                inputs.row_stride, inputs.extent[0]
+            )));
+        }
+        if let OutputTarget::Buffer(out) = inputs.output {
+            let limits = &self.device.info().limits;
+            if out.offset % limits.storage_align.max(1) != 0 {
+                return Err(Error::Usage(format!(
+                    "the output buffer's offset {} is not a multiple of minStorageBufferOffsetAlignment ({})",
+                    out.offset, limits.storage_align
+                )));
+            }
+            if out.range > limits.max_storage_range {
+                return Err(Error::Limit {
+                    what: "the output buffer's range, in bytes,".into(),
+                    value: out.range,
+                    limit: limits.max_storage_range,
+                    hint: " (maxStorageBufferRange); shade the image in bands".into(),
+                });
+            }
+            // The last pixel the region writes must lie inside the range.
+            let element = output_element_bytes(self.desc.precision);
+            let last = last_element;
+            if last * element > out.range {
+                return Err(Error::Usage(format!(
+                    "the region needs {} bytes of output buffer ({} bytes per pixel up to element {}), the range \
+                     has {}",
+                    last * element,
+                    element,
+                    last,
+                    out.range
+                )));
+            }
+        }
         Ok(())
+    }
+}
+
+/// Bytes of one output pixel in a buffer: `vec4`, or `dvec4` for [`Precision::F64`] (the f64 variant
+/// keeps its result in f64).
+pub fn output_element_bytes(p: Precision) -> u64 {
+    if p == Precision::F64 {
+        32
+    } else {
+        16
     }
 }
 
