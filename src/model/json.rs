@@ -24,11 +24,15 @@ pub fn parse_scene(text: &str, file: &str) -> Result<Scene> {
             hint: String::new(),
         });
     }
-    let value: Value = serde_json::from_str(text).map_err(|e| {
+    parse_scene_value(&parse_json(text, file)?, file)
+}
+
+/// Parses JSON text, skipping a leading UTF-8 byte-order mark (some editors write one).
+fn parse_json(text: &str, file: &str) -> Result<Value> {
+    serde_json::from_str(text.strip_prefix('\u{feff}').unwrap_or(text)).map_err(|e| {
         let kind = if e.is_eof() { "truncated JSON" } else { "malformed JSON" };
         Error::input(file, format!("line {} column {}", e.line(), e.column()), format!("{kind}: {e}"))
-    })?;
-    parse_scene_value(&value, file)
+    })
 }
 
 /// Builds and validates a scene from an already parsed JSON value.
@@ -124,10 +128,7 @@ pub struct MaterialPatch {
 
 /// Parses a scene overlay. Lights are validated like a scene's; material patches when applied.
 pub fn parse_overlay(text: &str, file: &str) -> Result<SceneOverlay> {
-    let value: Value = serde_json::from_str(text).map_err(|e| {
-        let kind = if e.is_eof() { "truncated JSON" } else { "malformed JSON" };
-        Error::input(file, format!("line {} column {}", e.line(), e.column()), format!("{kind}: {e}"))
-    })?;
+    let value = parse_json(text, file)?;
     let p = Parser { file };
     let root = p.object(&value, "scene")?;
     p.allowed(root, "", &["eye", "ambient", "specular", "materials", "lights", "lights_mode"])?;
@@ -586,6 +587,7 @@ mod tests {
         assert!(e.contains("materials[0].shininess"), "{e}");
         let e = err(&EXAMPLE.replace("\"kd\": [0.6,0.6,0.6]", "\"kd\": [0.6,-0.6,0.6]"));
         assert!(e.contains("materials[0].kd") && e.contains("non-negative"), "{e}");
+        parse_scene(&format!("\u{feff}{EXAMPLE}"), "bom.json").expect("a byte-order mark is skipped");
         let e = err(&EXAMPLE.replace("\"attenuation\"", "\"attenuaton\""));
         assert!(e.contains("lights[0].attenuaton: unknown field"), "{e}");
         let e = err(&EXAMPLE[..EXAMPLE.len() / 2]);
