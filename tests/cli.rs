@@ -345,6 +345,32 @@ fn bad_gbuffer_files_are_reported() {
         ],
     );
     expect_bad("mismatched sizes", &mism, &sp, &["mismatch.exr", "mismatched channel sizes"]);
+    // Two G-buffers in one file are ambiguous: refused, naming both, rather than one picked silently.
+    let blender = |layer: &str| -> Vec<(String, Vec<f32>)> {
+        [("Position", &g.position), ("Normal", &g.normal)]
+            .into_iter()
+            .flat_map(|(pass, v)| {
+                (0..3).map(move |k| (format!("{layer}.{pass}.{}", ["X", "Y", "Z"][k]), c(v, k)))
+            })
+            .collect()
+    };
+    let two = d.join("two-layers.exr");
+    let mut chans = blender("Day");
+    chans.extend(blender("Night"));
+    let named: Vec<(&str, Vec<f32>)> = chans.iter().map(|(n, v)| (n.as_str(), v.clone())).collect();
+    write_exr(&two, vec![(None, (4, 4), named)]);
+    expect_bad("two layers", &two, &sp, &["two-layers.exr", "Day.Position.X/Y/Z", "Night.Position.X/Y/Z"]);
+    let both = d.join("both-names.exr");
+    let mut chans = blender("ViewLayer");
+    chans.extend(plain_channels(&g, vec![0.0; 16]).into_iter().map(|(n, v)| (n.to_string(), v)));
+    let named: Vec<(&str, Vec<f32>)> = chans.iter().map(|(n, v)| (n.as_str(), v.clone())).collect();
+    write_exr(&both, vec![(None, (4, 4), named)]);
+    expect_bad(
+        "plain and Blender names",
+        &both,
+        &sp,
+        &["both-names.exr", "P.X/Y/Z", "ViewLayer.Position.X/Y/Z"],
+    );
     for (name, value, needle) in [
         ("negative", -1.0f32, "non-negative integer"),
         ("fractional", 0.5, "fractional"),

@@ -40,23 +40,45 @@ fn samples_f32(s: &FlatSamples) -> Vec<f32> {
 }
 
 /// Finds the three channel names for a vector pass: `P.X` style or Blender's `<layer>.<Pass>.X`.
-fn find_vector(names: &[String], short: &str, blender: &str) -> Option<[String; 3]> {
+/// The three channels of a vector pass and the Blender layer they come from ("" for plain names).
+/// Every complete set is collected: a file with more than one (two view layers, or plain and Blender
+/// names together) is ambiguous, and the error lists them rather than picking one.
+fn find_vector(
+    names: &[String],
+    short: &str,
+    blender: &str,
+) -> std::result::Result<Option<(String, [String; 3])>, String> {
+    let complete = |set: &[String; 3]| set.iter().all(|n| names.contains(n));
+    let mut found: Vec<(String, [String; 3])> = Vec::new();
     let direct = ["X", "Y", "Z"].map(|a| format!("{short}.{a}"));
-    if direct.iter().all(|n| names.contains(n)) {
-        return Some(direct);
+    if complete(&direct) {
+        found.push((String::new(), direct));
     }
     let suffix = format!(".{blender}.X");
     let mut prefixes: Vec<&str> = names.iter().filter_map(|n| n.strip_suffix(&suffix)).collect();
     prefixes.sort_unstable();
+    prefixes.dedup();
     for p in prefixes {
         let full = ["X", "Y", "Z"].map(|a| format!("{p}.{blender}.{a}"));
-        if full.iter().all(|n| names.contains(n)) {
-            return Some(full);
+        if complete(&full) {
+            found.push((p.to_string(), full));
         }
     }
     // A single-layer Blender file may drop the layer prefix.
     let bare = ["X", "Y", "Z"].map(|a| format!("{blender}.{a}"));
-    bare.iter().all(|n| names.contains(n)).then_some(bare)
+    if complete(&bare) {
+        found.push((String::new(), bare));
+    }
+    if found.len() > 1 {
+        let sets: Vec<String> =
+            found.iter().map(|(_, s)| s[0].trim_end_matches(".X").to_string() + ".X/Y/Z").collect();
+        return Err(format!(
+            "the file holds {} sets of {short} channels ({}): it must hold one G-buffer (render or export a single view layer)",
+            found.len(),
+            sets.join(", ")
+        ));
+    }
+    Ok(found.pop())
 }
 
 /// Most decoded bytes one byte of a file can hold under `compression`, about twice the best ratio each
@@ -196,19 +218,37 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
             channels.insert(name, (size, &ch.sample_data));
         }
     }
-    let pos = find_vector(&names, "P", "Position").ok_or_else(|| {
-        bad(path, "P", "missing channels P.X, P.Y, P.Z (or Blender's <layer>.Position.X/Y/Z)")
-    })?;
-    let nrm = find_vector(&names, "N", "Normal").ok_or_else(|| {
+    let (pos_layer, pos) =
+        find_vector(&names, "P", "Position").map_err(|m| bad(path, "P", m))?.ok_or_else(|| {
+            bad(path, "P", "missing channels P.X, P.Y, P.Z (or Blender's <layer>.Position.X/Y/Z)")
+        })?;
+    let (_, nrm) = find_vector(&names, "N", "Normal").map_err(|m| bad(path, "N", m))?.ok_or_else(|| {
         bad(path, "N", "missing channels N.X, N.Y, N.Z (or Blender's <layer>.Normal.X/Y/Z)")
     })?;
-    let mat_name = if names.iter().any(|n| n == "M") {
-        Some("M".to_string())
-    } else {
-        let mut c: Vec<&String> =
-            names.iter().filter(|n| n.ends_with("IndexMA.X") || n.as_str() == "IndexMA").collect();
-        c.sort();
-        c.first().map(|s| s.to_string())
+    // The material index: M, or Blender's IndexMA of the positions' layer; any other candidate beside
+    // the one chosen would make the file ambiguous.
+    let candidates: Vec<&String> = names
+        .iter()
+        .filter(|n| {
+            n.as_str() == "M"
+                || n.ends_with(".IndexMA.X")
+                || n.as_str() == "IndexMA.X"
+                || n.as_str() == "IndexMA"
+        })
+        .collect();
+    let own = if pos_layer.is_empty() { None } else { Some(format!("{pos_layer}.IndexMA.X")) };
+    let mat_name = match (own.filter(|o| names.contains(o)), candidates.as_slice()) {
+        (Some(o), _) => Some(o),
+        (None, []) => None,
+        (None, [one]) => Some(one.to_string()),
+        (None, many) => {
+            let list: Vec<&str> = many.iter().map(|s| s.as_str()).collect();
+            return Err(bad(
+                path,
+                "M",
+                format!("several material-index channels ({}): the file must hold one", list.join(", ")),
+            ));
+        }
     };
 
     let (size, _) = channels[&pos[0]];
