@@ -27,12 +27,80 @@ pub fn parse_scene(text: &str, file: &str) -> Result<Scene> {
     parse_scene_value(&parse_json(text, file)?, file)
 }
 
-/// Parses JSON text, skipping a leading UTF-8 byte-order mark (some editors write one).
+/// Parses JSON text, skipping a leading UTF-8 byte-order mark (some editors write one). A key that
+/// appears twice in one object is an error (JSON parsers differ on which one wins, so the file is
+/// ambiguous), named by its path.
 fn parse_json(text: &str, file: &str) -> Result<Value> {
-    serde_json::from_str(text.strip_prefix('\u{feff}').unwrap_or(text)).map_err(|e| {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let located = |e: serde_json::Error| {
         let kind = if e.is_eof() { "truncated JSON" } else { "malformed JSON" };
         Error::input(file, format!("line {} column {}", e.line(), e.column()), format!("{kind}: {e}"))
-    })
+    };
+    let value: Value = serde_json::from_str(text).map_err(located)?;
+    let mut de = serde_json::Deserializer::from_str(text);
+    serde::de::DeserializeSeed::deserialize(UniqueKeys { path: String::new() }, &mut de).map_err(|e| {
+        // The message is "<path>: duplicate key ..." followed by serde_json's position.
+        let msg = e.to_string();
+        let (field, rest) = msg.split_once(": ").unwrap_or(("file", msg.as_str()));
+        Error::input(file, if field.is_empty() { "file" } else { field }, rest.to_string())
+    })?;
+    Ok(value)
+}
+
+/// Walks a JSON document and fails at the first object key that appears twice.
+struct UniqueKeys {
+    path: String,
+}
+
+impl<'de> serde::de::DeserializeSeed<'de> for UniqueKeys {
+    type Value = ();
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> std::result::Result<(), D::Error> {
+        d.deserialize_any(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for UniqueKeys {
+    type Value = ();
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("any JSON value")
+    }
+    fn visit_bool<E>(self, _: bool) -> std::result::Result<(), E> {
+        Ok(())
+    }
+    fn visit_i64<E>(self, _: i64) -> std::result::Result<(), E> {
+        Ok(())
+    }
+    fn visit_u64<E>(self, _: u64) -> std::result::Result<(), E> {
+        Ok(())
+    }
+    fn visit_f64<E>(self, _: f64) -> std::result::Result<(), E> {
+        Ok(())
+    }
+    fn visit_str<E>(self, _: &str) -> std::result::Result<(), E> {
+        Ok(())
+    }
+    fn visit_unit<E>(self) -> std::result::Result<(), E> {
+        Ok(())
+    }
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> std::result::Result<(), A::Error> {
+        let mut i = 0usize;
+        while seq.next_element_seed(UniqueKeys { path: format!("{}[{i}]", self.path) })?.is_some() {
+            i += 1;
+        }
+        Ok(())
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> std::result::Result<(), A::Error> {
+        let mut seen = std::collections::HashSet::new();
+        while let Some(key) = map.next_key::<String>()? {
+            let path = if self.path.is_empty() { key.clone() } else { format!("{}.{key}", self.path) };
+            if !seen.insert(key.clone()) {
+                let at = if self.path.is_empty() { "file" } else { self.path.as_str() };
+                return Err(serde::de::Error::custom(format!("{at}: the key {key:?} appears twice")));
+            }
+            map.next_value_seed(UniqueKeys { path })?;
+        }
+        Ok(())
+    }
 }
 
 /// Builds and validates a scene from an already parsed JSON value.
@@ -588,6 +656,12 @@ mod tests {
         let e = err(&EXAMPLE.replace("\"kd\": [0.6,0.6,0.6]", "\"kd\": [0.6,-0.6,0.6]"));
         assert!(e.contains("materials[0].kd") && e.contains("non-negative"), "{e}");
         parse_scene(&format!("\u{feff}{EXAMPLE}"), "bom.json").expect("a byte-order mark is skipped");
+        let e = err(&EXAMPLE.replace("\"shininess\": 32", "\"shininess\": 32, \"shininess\": 8"));
+        assert!(e.starts_with("bad.json: materials[0]: the key \"shininess\" appears twice"), "{e}");
+        let e =
+            err(&EXAMPLE
+                .replace("\"specular\": \"phong\"", "\"specular\": \"phong\", \"specular\": \"phong\""));
+        assert!(e.starts_with("bad.json: file: the key \"specular\" appears twice"), "{e}");
         let e = err(&EXAMPLE.replace("\"attenuation\"", "\"attenuaton\""));
         assert!(e.contains("lights[0].attenuaton: unknown field"), "{e}");
         let e = err(&EXAMPLE[..EXAMPLE.len() / 2]);
