@@ -662,11 +662,9 @@ fn main() -> anyhow::Result<()> {
             &FrameInputs {
                 frame: k,
                 scene: &scenes[k],
-                gbuffer: GBufferInput::Images {
-                    position: frame.position.view,
-                    normal: frame.normal.view,
-                    material: frame.material.view,
-                },
+                // The render pass leaves the G-buffer in SHADER_READ_ONLY_OPTIMAL (`GBufferInput::images`);
+                // `GBufferInput::Images { layout, .. }` names another layout, such as GENERAL.
+                gbuffer: GBufferInput::images(frame.position.view, frame.normal.view, frame.material.view),
                 output: OutputTarget::Image(frame.output.view),
                 extent: [WIDTH, HEIGHT],
                 origin: [0, 0],

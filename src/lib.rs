@@ -55,7 +55,7 @@
 //! let mut pass = LightingPass::new(&vk, desc)?;
 //! pass.prepare(scene)?; // compile the scene's pipelines now rather than in the first frame
 //! // Per frame: G-buffer images in SHADER_READ_ONLY_OPTIMAL, output (RGBA32F storage) in GENERAL.
-//! let gbuffer = GBufferInput::Images { position, normal, material };
+//! let gbuffer = GBufferInput::images(position, normal, material);
 //! pass.record(cmd, &FrameInputs::images(0, scene, [1280, 720], gbuffer, output))?;
 //! # Ok(())
 //! # }

@@ -909,11 +909,11 @@ impl Renderer {
             let inputs = FrameInputs {
                 frame: 0,
                 scene: &scene,
-                gbuffer: GBufferInput::Images {
-                    position: targets.position.view(),
-                    normal: targets.normal.view(),
-                    material: targets.material.view(),
-                },
+                gbuffer: GBufferInput::images(
+                    targets.position.view(),
+                    targets.normal.view(),
+                    targets.material.view(),
+                ),
                 output: OutputTarget::Image(targets.output.view()),
                 extent: [extent.width, extent.height],
                 origin: [0, 0],

@@ -20,7 +20,9 @@ use gpu_allocator::vulkan::{
 use gpu_allocator::MemoryLocation;
 use vkphong::gpu::EnabledFeatures;
 use vkphong::shade::layout::{self, BufferEncoding};
-use vkphong::shade::{BufferRange, Epsilon, InputKind, LightingPassDesc, OutputKind, OutputTarget};
+use vkphong::shade::{
+    BufferRange, Epsilon, GBufferInput, InputKind, LightingPassDesc, OutputKind, OutputTarget,
+};
 use vkphong::{Engine, FrameInputs, GBuffer, LightingPass, Precision, Scene, ShadeOptions};
 
 /// The accuracy bar of f32 against the f64 reference (relative to max(|ref|, 1)).
@@ -522,6 +524,125 @@ impl HostGBuffer {
     }
 }
 
+/// A 2D image of the host's, with its memory and a view.
+struct HostImage {
+    image: vk::Image,
+    view: vk::ImageView,
+    allocation: Allocation,
+}
+
+impl Host {
+    fn image(&self, format: vk::Format, extent: [u32; 2], usage: vk::ImageUsageFlags) -> HostImage {
+        let info = vk::ImageCreateInfo::default()
+            .image_type(vk::ImageType::TYPE_2D)
+            .format(format)
+            .extent(vk::Extent3D { width: extent[0], height: extent[1], depth: 1 })
+            .mip_levels(1)
+            .array_layers(1)
+            .samples(vk::SampleCountFlags::TYPE_1)
+            .tiling(vk::ImageTiling::OPTIMAL)
+            .usage(usage)
+            .initial_layout(vk::ImageLayout::UNDEFINED);
+        // SAFETY: valid device and create info.
+        let image = unsafe { self.device.create_image(&info, None) }.expect("vkCreateImage");
+        // SAFETY: just created on this device.
+        let requirements = unsafe { self.device.get_image_memory_requirements(image) };
+        let allocation = self
+            .allocator()
+            .lock()
+            .expect("allocator lock")
+            .allocate(&AllocationCreateDesc {
+                name: "host image",
+                requirements,
+                location: MemoryLocation::GpuOnly,
+                linear: false,
+                allocation_scheme: AllocationScheme::GpuAllocatorManaged,
+            })
+            .expect("allocation");
+        // SAFETY: the allocation fits the requirements and is bound nowhere else.
+        unsafe { self.device.bind_image_memory(image, allocation.memory(), allocation.offset()) }
+            .expect("bind");
+        let view_info = vk::ImageViewCreateInfo::default()
+            .image(image)
+            .view_type(vk::ImageViewType::TYPE_2D)
+            .format(format)
+            .subresource_range(COLOR_RANGE);
+        // SAFETY: a view of the whole image in its own format.
+        let view = unsafe { self.device.create_image_view(&view_info, None) }.expect("vkCreateImageView");
+        HostImage { image, view, allocation }
+    }
+
+    fn destroy_image(&self, i: HostImage) {
+        // SAFETY: the work using them was waited for.
+        unsafe { self.device.destroy_image_view(i.view, None) };
+        // SAFETY: as above.
+        unsafe { self.device.destroy_image(i.image, None) };
+        self.allocator().lock().expect("allocator lock").free(i.allocation).expect("free");
+    }
+
+    /// Records a layout transition of `image` with a full-pipeline dependency (tests only).
+    fn transition(
+        &self,
+        cmd: vk::CommandBuffer,
+        image: vk::Image,
+        from: vk::ImageLayout,
+        to: vk::ImageLayout,
+    ) {
+        let b = [vk::ImageMemoryBarrier::default()
+            .src_access_mask(vk::AccessFlags::MEMORY_WRITE)
+            .dst_access_mask(vk::AccessFlags::MEMORY_READ | vk::AccessFlags::MEMORY_WRITE)
+            .old_layout(from)
+            .new_layout(to)
+            .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+            .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+            .image(image)
+            .subresource_range(COLOR_RANGE)];
+        let all = vk::PipelineStageFlags::ALL_COMMANDS;
+        // SAFETY: `cmd` is recording; the barrier names a whole image of this device.
+        unsafe {
+            self.device.cmd_pipeline_barrier(cmd, all, all, vk::DependencyFlags::empty(), &[], &[], &b)
+        };
+    }
+
+    fn copy_to_image(&self, cmd: vk::CommandBuffer, src: &HostBuffer, dst: &HostImage, extent: [u32; 2]) {
+        let region = [copy_region(extent)];
+        let layout = vk::ImageLayout::TRANSFER_DST_OPTIMAL;
+        // SAFETY: `cmd` is recording; the buffer holds the whole image, tightly packed.
+        unsafe { self.device.cmd_copy_buffer_to_image(cmd, src.buffer, dst.image, layout, &region) };
+    }
+
+    fn copy_to_buffer(&self, cmd: vk::CommandBuffer, src: &HostImage, dst: &HostBuffer, extent: [u32; 2]) {
+        let region = [copy_region(extent)];
+        let layout = vk::ImageLayout::TRANSFER_SRC_OPTIMAL;
+        // SAFETY: `cmd` is recording; the buffer has room for the whole image.
+        unsafe { self.device.cmd_copy_image_to_buffer(cmd, src.image, layout, dst.buffer, &region) };
+    }
+}
+
+const COLOR_RANGE: vk::ImageSubresourceRange = vk::ImageSubresourceRange {
+    aspect_mask: vk::ImageAspectFlags::COLOR,
+    base_mip_level: 0,
+    level_count: 1,
+    base_array_layer: 0,
+    layer_count: 1,
+};
+
+fn copy_region(extent: [u32; 2]) -> vk::BufferImageCopy {
+    vk::BufferImageCopy {
+        buffer_offset: 0,
+        buffer_row_length: 0,
+        buffer_image_height: 0,
+        image_subresource: vk::ImageSubresourceLayers {
+            aspect_mask: vk::ImageAspectFlags::COLOR,
+            mip_level: 0,
+            base_array_layer: 0,
+            layer_count: 1,
+        },
+        image_offset: vk::Offset3D::default(),
+        image_extent: vk::Extent3D { width: extent[0], height: extent[1], depth: 1 },
+    }
+}
+
 /// An output buffer of `n` vec4 (or `stride`-byte) texels, read back by the host.
 fn output(host: &Host, n: usize, stride: u64) -> HostBuffer {
     host.buffer(n as u64 * stride, vk::BufferUsageFlags::STORAGE_BUFFER, MemoryLocation::GpuToCpu)
@@ -753,6 +874,98 @@ fn bad_output_regions_are_refused_before_anything_is_recorded() {
     drop(vk);
     gb.destroy(&host);
     host.destroy_buffer(out);
+    assert_quiet(test, &host.finish());
+}
+
+#[test]
+fn g_buffer_images_in_any_readable_layout_shade_like_the_reference() {
+    let _serial = serial();
+    let test = "embed_image_layouts";
+    let Some(host) = Host::full(test) else { return };
+    let vk = host.vkphong();
+    let (g, scene) = synthetic(48, 27, 6, 1);
+    let extent = [g.width, g.height];
+    let reference = vkphong::reference::shade(&g, &scene);
+    let desc = LightingPassDesc { input: InputKind::Images, output: OutputKind::Image, ..Default::default() };
+    let mut pass = LightingPass::new(&vk, desc).expect("pass");
+    // The G-buffer as RGBA32F position and normal and R32UI material images.
+    let texels = |v: &[[f32; 3]]| -> Vec<u8> {
+        bytemuck::cast_slice::<[f32; 4], u8>(&v.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect::<Vec<_>>())
+            .to_vec()
+    };
+    let uploads = [
+        (vk::Format::R32G32B32A32_SFLOAT, texels(&g.position)),
+        (vk::Format::R32G32B32A32_SFLOAT, texels(&g.normal)),
+        (vk::Format::R32_UINT, bytemuck::cast_slice::<u32, u8>(&g.material).to_vec()),
+    ];
+    let sampled = vk::ImageUsageFlags::SAMPLED | vk::ImageUsageFlags::TRANSFER_DST;
+    let storage = vk::ImageUsageFlags::STORAGE | vk::ImageUsageFlags::TRANSFER_SRC;
+    let readback_usage = vk::BufferUsageFlags::TRANSFER_DST;
+    for layout in [vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL, vk::ImageLayout::GENERAL] {
+        let images: Vec<HostImage> = uploads.iter().map(|(f, _)| host.image(*f, extent, sampled)).collect();
+        let staging: Vec<HostBuffer> = uploads
+            .iter()
+            .map(|(_, bytes)| {
+                let mut b = host.buffer(
+                    bytes.len() as u64,
+                    vk::BufferUsageFlags::TRANSFER_SRC,
+                    MemoryLocation::CpuToGpu,
+                );
+                b.write(bytes);
+                b
+            })
+            .collect();
+        let out = host.image(vk::Format::R32G32B32A32_SFLOAT, extent, storage);
+        let readback = host.buffer(g.len() as u64 * 16, readback_usage, MemoryLocation::GpuToCpu);
+        let cmd = host.begin();
+        for (img, src) in images.iter().zip(&staging) {
+            host.transition(
+                cmd,
+                img.image,
+                vk::ImageLayout::UNDEFINED,
+                vk::ImageLayout::TRANSFER_DST_OPTIMAL,
+            );
+            host.copy_to_image(cmd, src, img, extent);
+            host.transition(cmd, img.image, vk::ImageLayout::TRANSFER_DST_OPTIMAL, layout);
+        }
+        host.transition(cmd, out.image, vk::ImageLayout::UNDEFINED, vk::ImageLayout::GENERAL);
+        let gbuffer = GBufferInput::Images {
+            position: images[0].view,
+            normal: images[1].view,
+            material: images[2].view,
+            layout,
+        };
+        let mut inputs = FrameInputs::images(0, &scene, extent, gbuffer, out.view);
+        inputs.wait = None; // the transitions above are full-pipeline dependencies
+                            // A layout the pass cannot sample from is refused before anything is recorded.
+        let mut wrong = inputs;
+        wrong.gbuffer = GBufferInput::Images {
+            position: images[0].view,
+            normal: images[1].view,
+            material: images[2].view,
+            layout: vk::ImageLayout::TRANSFER_DST_OPTIMAL,
+        };
+        let e = pass.record(cmd, &wrong).expect_err("TRANSFER_DST_OPTIMAL").to_string();
+        assert!(e.contains("cannot be sampled"), "{test}: {e}");
+        pass.record(cmd, &inputs).expect("record");
+        host.transition(cmd, out.image, vk::ImageLayout::GENERAL, vk::ImageLayout::TRANSFER_SRC_OPTIMAL);
+        host.copy_to_buffer(cmd, &out, &readback, extent);
+        host.transition(cmd, out.image, vk::ImageLayout::TRANSFER_SRC_OPTIMAL, vk::ImageLayout::GENERAL);
+        host.end(cmd);
+        host.submit_and_wait(&[cmd]);
+        println!("{test}: G-buffer images in {layout:?}");
+        common::check_image(test, g.width, g.height, &readback.pixels(g.len()), &reference, TOL);
+        for i in images {
+            host.destroy_image(i);
+        }
+        for b in staging {
+            host.destroy_buffer(b);
+        }
+        host.destroy_image(out);
+        host.destroy_buffer(readback);
+    }
+    drop(pass);
+    drop(vk);
     assert_quiet(test, &host.finish());
 }
 

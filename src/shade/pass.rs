@@ -24,7 +24,7 @@ pub enum InputKind {
     /// Storage buffers in one of the [`BufferEncoding`]s.
     Buffers(BufferEncoding),
     /// Sampled images: position (RGBA32F or RGBA16F, xyz), normal (RGBA32F/RGBA16F/RGBA8_SNORM..., xyz)
-    /// and material (R32UI, R16UI or R8UI), in `SHADER_READ_ONLY_OPTIMAL` layout.
+    /// and material (R32UI, R16UI or R8UI), in the layout [`GBufferInput::Images`] names.
     Images,
 }
 
@@ -119,7 +119,7 @@ pub enum GBufferInput {
         /// Normals (`None` for [`BufferEncoding::DepthOct`]).
         normal: Option<vk::BufferView>,
     },
-    /// Image views, in `SHADER_READ_ONLY_OPTIMAL` layout, created with `SAMPLED` usage.
+    /// Image views created with `SAMPLED` usage, all three in `layout`.
     Images {
         /// World position in xyz.
         position: vk::ImageView,
@@ -127,7 +127,18 @@ pub enum GBufferInput {
         normal: vk::ImageView,
         /// Material index.
         material: vk::ImageView,
+        /// The layout the images are in while the pass reads them (it transitions nothing):
+        /// `SHADER_READ_ONLY_OPTIMAL` (what [`GBufferInput::images`] sets), `GENERAL`, or
+        /// `READ_ONLY_OPTIMAL` (needs Vulkan 1.3 or synchronization2 enabled on the device).
+        layout: vk::ImageLayout,
     },
+}
+
+impl GBufferInput {
+    /// Image views in `SHADER_READ_ONLY_OPTIMAL` layout (the usual layout after a raster pass).
+    pub fn images(position: vk::ImageView, normal: vk::ImageView, material: vk::ImageView) -> Self {
+        GBufferInput::Images { position, normal, material, layout: vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL }
+    }
 }
 
 /// Where one frame's result goes.
@@ -738,8 +749,8 @@ impl LightingPass {
     /// [`LightingPassDesc::cull_tail`] each such dispatch is preceded by its tail prepass, with a
     /// barrier between them.
     ///
-    /// Expects the G-buffer images in `SHADER_READ_ONLY_OPTIMAL` and the output image in `GENERAL`;
-    /// leaves them so. On return the output is written by `COMPUTE_SHADER` with `SHADER_WRITE` access:
+    /// Expects the G-buffer images in the layout [`GBufferInput::Images`] names and the output image in
+    /// `GENERAL`; leaves them so. On return the output is written by `COMPUTE_SHADER` with `SHADER_WRITE` access:
     /// the caller's next barrier must make that visible. Never submits or waits.
     pub fn record(&mut self, cmd: vk::CommandBuffer, inputs: &FrameInputs<'_>) -> Result<RecordInfo> {
         let p = self.desc.precision;
@@ -892,11 +903,10 @@ impl LightingPass {
                     writes.push(write(6, vk::DescriptorType::UNIFORM_TEXEL_BUFFER).texel_buffer_view(&t1));
                 }
             }
-            GBufferInput::Images { position, normal, material } => {
-                let l = vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL;
-                i0 = image_info(position, l);
-                i1 = image_info(normal, l);
-                i2 = image_info(material, l);
+            GBufferInput::Images { position, normal, material, layout } => {
+                i0 = image_info(position, layout);
+                i1 = image_info(normal, layout);
+                i2 = image_info(material, layout);
                 writes.push(write(5, vk::DescriptorType::COMBINED_IMAGE_SAMPLER).image_info(&i0));
                 writes.push(write(6, vk::DescriptorType::COMBINED_IMAGE_SAMPLER).image_info(&i1));
                 writes.push(write(7, vk::DescriptorType::COMBINED_IMAGE_SAMPLER).image_info(&i2));
@@ -1038,6 +1048,19 @@ impl LightingPass {
                 limit: u32::MAX as u64,
                 hint: " (the kernels index with 32-bit integers); shade it in bands".into(),
             });
+        }
+        if let GBufferInput::Images { layout, .. } = inputs.gbuffer {
+            let readable = [
+                vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL,
+                vk::ImageLayout::GENERAL,
+                vk::ImageLayout::READ_ONLY_OPTIMAL,
+            ];
+            if !readable.contains(&layout) {
+                return Err(Error::Usage(format!(
+                    "the G-buffer images' layout {layout:?} cannot be sampled: use SHADER_READ_ONLY_OPTIMAL, \
+                     GENERAL or READ_ONLY_OPTIMAL"
+                )));
+            }
         }
         let buffers_in = matches!(inputs.gbuffer, GBufferInput::Buffers { .. });
         let buffer_out = matches!(inputs.output, OutputTarget::Buffer(_));
