@@ -77,7 +77,8 @@ pub fn compare_f64(test: &[[f64; 4]], reference: &[[f64; 4]]) -> ErrorStats {
         for c in 0..3 {
             // The output saturates at f32's largest value (in every variant), so the reference is
             // compared as the output format holds it.
-            let (tv, rv) = (t[c], r[c].min(f32::MAX as f64));
+            let rv = if r[c] > f32::MAX as f64 { f32::MAX as f64 } else { r[c] }; // NaN stays NaN
+            let tv = t[c];
             let err = if tv.is_finite() { (tv - rv).abs() } else { f64::INFINITY };
             s.max_abs = s.max_abs.max(err);
             s.max_rel = s.max_rel.max(err / rv.abs().max(1.0));

@@ -451,7 +451,7 @@ fn bad_scene_files_are_reported() {
     expect_bad("missing scene", &gp, &d.join("absent.json"), &["absent.json"]);
     // A device never ends: refused, not read until memory runs out.
     #[cfg(unix)]
-    expect_bad("scene on a device", &gp, Path::new("/dev/zero"), &["/dev/zero", "not a regular file"]);
+    expect_bad("scene on a device", &gp, Path::new("/dev/zero"), &["/dev/zero", "is a device"]);
 }
 
 /// Runs vkphong and expects exit 1 with one stderr line containing every needle (no usage dump, no
@@ -575,6 +575,29 @@ fn bad_options_are_one_line_with_exit_1() {
             ],
             vec!["x.exr", "same file as the -o output"],
         ),
+        (
+            vec![
+                "render".into(),
+                "-o".into(),
+                d.join("x.exr").into(),
+                "--dump-gbuffer".into(),
+                d.join(".").join("x.exr").into(),
+            ],
+            vec!["x.exr", "same file as the -o output"],
+        ),
+        (
+            vec![
+                "render".into(),
+                "--shading".into(),
+                "gouraud".into(),
+                "-o".into(),
+                out.clone().into(),
+                "--dump-gbuffer".into(),
+                d.join("k.exr").into(),
+            ],
+            vec!["--dump-gbuffer", "Gouraud"],
+        ),
+        (vec![], vec!["no command given"]),
         (
             vec![
                 "render".into(),

@@ -225,8 +225,8 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
     let (_, nrm) = find_vector(&names, "N", "Normal").map_err(|m| bad(path, "N", m))?.ok_or_else(|| {
         bad(path, "N", "missing channels N.X, N.Y, N.Z (or Blender's <layer>.Normal.X/Y/Z)")
     })?;
-    // The material index: M, or Blender's IndexMA of the positions' layer; any other candidate beside
-    // the one chosen would make the file ambiguous.
+    // The material index: Blender's IndexMA of the positions' layer, else the file's only material
+    // channel (M or an IndexMA); several candidates and none of the positions' layer are ambiguous.
     let candidates: Vec<&String> = names
         .iter()
         .filter(|n| {

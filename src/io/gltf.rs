@@ -1162,7 +1162,8 @@ impl<'a> Loader<'a> {
                     .aspect_ratio()
                     .map(|a| check("perspective.aspectRatio", a as f64, a > 0.0, "> 0"))
                     .transpose()?;
-                let znear = check("perspective.znear", p.znear() as f64, p.znear() > 0.0, "> 0")?;
+                // The spec asks for znear > 0; exporters write 0 too, and the renderer clamps it.
+                let znear = check("perspective.znear", p.znear() as f64, p.znear() >= 0.0, ">= 0")?;
                 let zfar = p
                     .zfar()
                     .map(|z| check("perspective.zfar", z as f64, z as f64 > znear, "> znear"))
@@ -1569,7 +1570,7 @@ mod tests {
         for (camera, field) in [
             (json!({ "yfov": 0.0, "znear": 0.1 }), "cameras[0].perspective.yfov"),
             (json!({ "yfov": 3.2, "znear": 0.1 }), "cameras[0].perspective.yfov"),
-            (json!({ "yfov": 0.8, "znear": 0.0 }), "cameras[0].perspective.znear"),
+            (json!({ "yfov": 0.8, "znear": -1.0 }), "cameras[0].perspective.znear"),
             (json!({ "yfov": 0.8, "znear": 1.0, "zfar": 0.5 }), "cameras[0].perspective.zfar"),
             (json!({ "yfov": 0.8, "znear": 0.1, "aspectRatio": 0.0 }), "cameras[0].perspective.aspectRatio"),
         ] {

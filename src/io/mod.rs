@@ -20,8 +20,21 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Writes several files together: every one goes to a temporary file beside its target first, and
 /// only when all of them are written are they renamed over their targets. If any write fails, every
-/// temporary file is removed and no target is touched.
+/// temporary file is removed and no target is touched. (A rename that fails after others succeeded,
+/// which needs the folder to change under the command, leaves the earlier targets replaced.) Two
+/// entries that name the same file, however spelled, are refused.
 pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
+    for (i, (a, _)) in files.iter().enumerate() {
+        for (b, _) in &files[..i] {
+            if same_path(a, b) {
+                return Err(Error::input(
+                    a.display().to_string(),
+                    "output",
+                    format!("is the same file as the output {}; choose another path", b.display()),
+                ));
+            }
+        }
+    }
     let mut written: Vec<(std::path::PathBuf, &Path)> = Vec::new();
     let remove_all = |written: &[(std::path::PathBuf, &Path)]| {
         for (tmp, _) in written {
@@ -31,7 +44,7 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
     for &(path, bytes) in files {
         let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-        let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+        let tmp = dir.join(format!(".{name}.tmp-{}-{}", std::process::id(), written.len()));
         let result = (|| {
             let mut f = std::fs::File::create(&tmp)?;
             f.write_all(bytes)?;
@@ -80,11 +93,24 @@ pub fn same_file(a: &Path, b: &Path) -> bool {
     }
 }
 
+/// `path` with its folder made absolute and resolved (links, `.` and `..`), for comparing paths of
+/// files that may not exist yet; `None` when the folder does not exist.
+fn normalised(path: &Path) -> Option<std::path::PathBuf> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    Some(std::fs::canonicalize(dir).ok()?.join(path.file_name()?))
+}
+
+/// Whether `a` and `b` name the same file: the same existing file (through links too), or the same
+/// place once their folders are resolved (`x.exr` and `./x.exr`).
+pub fn same_path(a: &Path, b: &Path) -> bool {
+    a == b || same_file(a, b) || normalised(a).is_some_and(|x| Some(x) == normalised(b))
+}
+
 /// Refuses an output path that is one of `inputs` (each described, say "the --scene input", with its
 /// path), so a command never replaces a file it reads or another of its outputs.
 pub fn check_output_is_not_an_input(output: &Path, inputs: &[(&str, &Path)]) -> Result<()> {
     for (option, input) in inputs {
-        if output == *input || same_file(output, input) {
+        if same_path(output, input) {
             return Err(Error::input(
                 output.display().to_string(),
                 "output",
@@ -106,9 +132,21 @@ pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>> {
         hint: String::new(),
     };
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if !meta.is_file() {
-        // A device never ends and opening a FIFO blocks.
-        return Err(Error::input(path.display().to_string(), "file", "is not a regular file"));
+    // A device never ends (and may block); a folder has no contents. Pipes (`<(...)`) are read, up to
+    // the limit.
+    #[cfg(unix)]
+    let device = {
+        use std::os::unix::fs::FileTypeExt as _;
+        meta.file_type().is_char_device() || meta.file_type().is_block_device()
+    };
+    #[cfg(not(unix))]
+    let device = false;
+    if meta.is_dir() || device {
+        return Err(Error::input(
+            path.display().to_string(),
+            "file",
+            if device { "is a device, not a file" } else { "is a folder, not a file" },
+        ));
     }
     if meta.len() > limit {
         return Err(too_large(meta.len()));
@@ -117,7 +155,12 @@ pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>> {
     let mut bytes = Vec::new();
     f.take(limit + 1).read_to_end(&mut bytes).map_err(|e| Error::io(path, e))?;
     if bytes.len() as u64 > limit {
-        return Err(too_large(bytes.len() as u64));
+        return Err(Error::Limit {
+            what: format!("{}: the data read", path.display()),
+            value: bytes.len() as u64,
+            limit,
+            hint: " (more than the limit, at least)".into(),
+        });
     }
     Ok(bytes)
 }
@@ -174,9 +217,12 @@ mod tests {
         let e = read_limited(&f, 99).unwrap_err().to_string();
         assert!(e.contains("s.json") && e.contains("limit of 99"), "{e}");
         let e = read_limited(&d, 1000).unwrap_err().to_string();
-        assert!(e.contains("not a regular file"), "{e}");
+        assert!(e.contains("is a folder"), "{e}");
         #[cfg(unix)]
-        assert!(read_limited(Path::new("/dev/zero"), 1000).is_err());
+        {
+            let e = read_limited(Path::new("/dev/zero"), 1000).unwrap_err().to_string();
+            assert!(e.contains("is a device"), "{e}");
+        }
         let g = d.join("g.exr");
         std::fs::write(&g, b"g").unwrap();
         assert!(check_output_is_not_an_input(&g, &[("the --gbuffer input", &g)]).is_err());
@@ -188,6 +234,13 @@ mod tests {
             assert!(e.to_string().contains("same file as the --gbuffer input"), "{e}");
         }
         assert!(check_output_is_not_an_input(&d.join("new.png"), &[("the --gbuffer input", &g)]).is_ok());
+        // Spellings of one path that does not exist yet.
+        let x = d.join("x.exr");
+        let dotted = d.join(".").join("x.exr");
+        assert!(check_output_is_not_an_input(&dotted, &[("the -o output", &x)]).is_err());
+        let e = write_all_atomic(&[(&x, b"a"), (&dotted, b"b")]).unwrap_err().to_string();
+        assert!(e.contains("same file"), "{e}");
+        assert!(!x.exists());
         let _ = std::fs::remove_dir_all(&d);
     }
 }

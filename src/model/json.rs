@@ -39,10 +39,10 @@ fn parse_json(text: &str, file: &str) -> Result<Value> {
     let value: Value = serde_json::from_str(text).map_err(located)?;
     let mut de = serde_json::Deserializer::from_str(text);
     serde::de::DeserializeSeed::deserialize(UniqueKeys { path: String::new() }, &mut de).map_err(|e| {
-        // The message is "<path>: duplicate key ..." followed by serde_json's position.
+        // The message is "<path>\u{1f}the key ..." followed by serde_json's position.
         let msg = e.to_string();
-        let (field, rest) = msg.split_once(": ").unwrap_or(("file", msg.as_str()));
-        Error::input(file, if field.is_empty() { "file" } else { field }, rest.to_string())
+        let (field, rest) = msg.split_once('\u{1f}').unwrap_or(("file", msg.as_str()));
+        Error::input(file, field, rest.to_string())
     })?;
     Ok(value)
 }
@@ -95,7 +95,7 @@ impl<'de> serde::de::Visitor<'de> for UniqueKeys {
             let path = if self.path.is_empty() { key.clone() } else { format!("{}.{key}", self.path) };
             if !seen.insert(key.clone()) {
                 let at = if self.path.is_empty() { "file" } else { self.path.as_str() };
-                return Err(serde::de::Error::custom(format!("{at}: the key {key:?} appears twice")));
+                return Err(serde::de::Error::custom(format!("{at}\u{1f}the key {key:?} appears twice")));
             }
             map.next_value_seed(UniqueKeys { path })?;
         }

@@ -104,7 +104,7 @@ pub struct BufferRange {
     pub buffer: vk::Buffer,
     /// Byte offset (a multiple of minStorageBufferOffsetAlignment).
     pub offset: u64,
-    /// Byte size.
+    /// Byte size (not `vk::WHOLE_SIZE`: `record` checks the region against it).
     pub range: u64,
 }
 
@@ -1077,6 +1077,13 @@ impl LightingPass {
                     "the output buffer's offset {} is not a multiple of minStorageBufferOffsetAlignment ({})",
                     out.offset, limits.storage_align
                 )));
+            }
+            if out.range == vk::WHOLE_SIZE {
+                return Err(Error::Usage(
+                    "the output BufferRange needs its size in bytes (vk::WHOLE_SIZE is not accepted: the pass \
+                     checks the region against it)"
+                        .into(),
+                ));
             }
             if out.range > limits.max_storage_range {
                 return Err(Error::Limit {

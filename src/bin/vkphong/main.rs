@@ -260,10 +260,8 @@ pub(crate) fn out_format(path: &Path) -> Result<OutFormat> {
 
 /// The f64 reference rounded to the output format, saturating at f32's largest value like the GPU.
 fn reference_pixels(g: &GBuffer, scene: &Scene) -> Vec<[f32; 4]> {
-    vkphong::reference::shade(g, scene)
-        .into_iter()
-        .map(|p| p.map(|v| v.min(f32::MAX as f64) as f32))
-        .collect()
+    let saturate = |v: f64| if v > f32::MAX as f64 { f32::MAX } else { v as f32 }; // NaN stays NaN
+    vkphong::reference::shade(g, scene).into_iter().map(|p| p.map(saturate)).collect()
 }
 
 fn cmd_shade(a: &ShadeArgs) -> Result<()> {
@@ -387,6 +385,10 @@ fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if !e.use_stderr() => e.exit(), // --help and --version print to stdout and succeed
+        Err(e) if e.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            eprintln!("vkphong: error: no command given (see `vkphong --help`)");
+            return ExitCode::from(1);
+        }
         Err(e) => {
             eprintln!("vkphong: error: {} (see `vkphong --help`)", usage_error_line(&e.render().to_string()));
             return ExitCode::from(1);

@@ -149,6 +149,9 @@ fn check_paths(a: &RenderArgs) -> Result<()> {
     }
     io::check_output_is_not_an_input(&a.output, &inputs)?;
     if let Some(gp) = &a.dump_gbuffer {
+        if a.shading == ShadingArg::Gouraud {
+            bail!("--dump-gbuffer: Gouraud shading has no per-pixel G-buffer; use --shading phong or flat");
+        }
         if !gp.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("exr")) {
             bail!(
                 "{}: --dump-gbuffer: the G-buffer is written as OpenEXR; give a path ending in .exr",
@@ -220,9 +223,6 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         keep_gbuffer: a.dump_gbuffer.is_some(),
         ..Default::default()
     };
-    if a.dump_gbuffer.is_some() && opts.shading == ShadingMode::Gouraud {
-        bail!("--dump-gbuffer: Gouraud shading has no per-pixel G-buffer; use --shading phong or flat");
-    }
     progress.stage(&format!(
         "rendering {}x{} x{} samples on {}",
         a.width,
