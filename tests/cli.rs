@@ -513,6 +513,7 @@ fn bad_options_are_one_line_with_exit_1() {
         (shade(&["--backend", "cpu", "--precision", "f16"]), vec!["--backend cpu", "--precision"]),
         (shade(&["--backend", "cpu", "--cull-epsilon", "1/1024"]), vec!["--backend cpu"]),
         (shade(&["--encoding", "gamma"]), vec!["--encoding", "gamma"]),
+        (shade(&["--gbuffer-encoding", "depth-oct"]), vec!["depth-oct", "view-projection"]),
         (vec!["shade".into(), "--gbuffer".into(), gp.clone().into()], vec!["--scene", "--output"]),
         (
             vec![

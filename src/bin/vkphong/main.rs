@@ -152,6 +152,18 @@ impl KernelArgs {
         Ok(())
     }
 
+    /// `shade` and `validate` read positions from the G-buffer file, which carries no camera.
+    fn check_file_input(&self) -> Result<()> {
+        if self.gbuffer_encoding == GbufEncodingArg::DepthOct {
+            bail!(
+                "--gbuffer-encoding depth-oct: rebuilds positions from depth with the camera's view-projection, \
+                 which a G-buffer EXR does not carry; use f32, f16-normal or oct-normal (bench and tradeoff \
+                 run depth-oct with their synthetic camera)"
+            );
+        }
+        Ok(())
+    }
+
     /// Whether any option of the GPU kernel differs from its default (the CPU reference has none).
     fn any_set(&self) -> bool {
         self.precision != PrecisionArg::F32
@@ -271,6 +283,7 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
         &[("the --gbuffer input", &a.gbuffer), ("the --scene input", &a.scene)],
     )?;
     a.kernel.check()?;
+    a.kernel.check_file_input()?;
     if a.backend == Backend::Cpu && a.kernel.any_set() {
         bail!(
             "--backend cpu: the f64 reference has no kernel options; drop --precision, --specular-accuracy, \
@@ -354,6 +367,7 @@ fn print_stats(s: &ErrorStats, tolerance: f64) {
 
 fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
     a.kernel.check()?;
+    a.kernel.check_file_input()?;
     let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
     let mut engine = Engine::new(&device_options(&a.device))?;
     let out = engine.shade(&g, &scene, &a.kernel.options())?;
