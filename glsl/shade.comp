@@ -41,6 +41,7 @@ layout(constant_id = 8) const bool AMBIENT = true;       // add ka * ia (first c
 layout(constant_id = 9) const int SPECULAR_MODE = 1;     // 0 fast pow, 1 accurate, 2 Schlick
 layout(constant_id = 10) const bool COMPENSATED = false; // Kahan-compensated light sums
 layout(constant_id = 11) const bool RANGE = false;       // some light has a range cutoff (position.w = range^2)
+layout(constant_id = 12) const bool SAME_COLORS = false; // every point/spot light has specular == diffuse
 
 #define MAX_POINT 64
 #define MAX_DIR 16
@@ -181,7 +182,8 @@ void point_light(PointLight l, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
     point_geometry(l.position, l.position_lo, l.attenuation, s.P, L, att);
-    add_light(s, L, att, l.diffuse.xyz, l.specular.xyz, acc);
+    // One colour read per light when specular == diffuse (scalar uniform reads cost ~5 instructions each).
+    add_light(s, L, att, l.diffuse.xyz, SAME_COLORS ? l.diffuse.xyz : l.specular.xyz, acc);
 }
 
 void dir_light(DirLight l, Surface s, inout Sums acc) {
@@ -193,7 +195,7 @@ void spot_light(SpotLight l, Surface s, inout Sums acc) {
     greal att;
     point_geometry(l.light.position, l.light.position_lo, l.light.attenuation, s.P, L, att);
     att *= spot_falloff(L, l.axis, l.cone);
-    add_light(s, L, att, l.light.diffuse.xyz, l.light.specular.xyz, acc);
+    add_light(s, L, att, l.light.diffuse.xyz, SAME_COLORS ? l.light.diffuse.xyz : l.light.specular.xyz, acc);
 }
 
 // Background: non-finite or out-of-range position, zero or non-finite normal. NaN fails every
@@ -243,7 +245,7 @@ void bin_light(PointLight l, vec3 ref) {
     float den = fma(fma(l.attenuation.x, dist, l.attenuation.y), dist, l.attenuation.z);
     float att = q2 > 0.0 && q2 <= l.position_lo.w ? flush_att(min(1.0 / den, GREAL_MAX)) : 0.0;
     vec3 w = att * l.diffuse.xyz;
-    vec3 sp = att * l.specular.xyz;
+    vec3 sp = att * (SAME_COLORS ? l.diffuse.xyz : l.specular.xyz);
     float lum = w.r + w.g + w.b + sp.r + sp.g + sp.b;
     if (lum > 0.0) {
         uint b = tail_bin(L);

@@ -128,6 +128,38 @@ fn specialised_and_general_kernels_agree() {
 }
 
 #[test]
+fn one_colour_per_light_is_read_only_where_the_colours_agree() {
+    let Some(mut e) = engine("same_colors") else { return };
+    let (g, mut scene) = synthetic(96, 54, 12);
+    // The synthetic point lights have specular == diffuse: the kernel reads one colour per light, and
+    // is bit-identical to the general kernel's evaluation of the same scene up to f32 rounding.
+    let terms = vkphong::shade::SceneTerms::of(&scene);
+    assert!(terms.same_colors);
+    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate);
+    assert!(text.contains("light colours: one per light"), "{text}");
+    let (a, _) = shade_and_check(&mut e, "same colours", &g, &scene, &ShadeOptions::default(), 1.0 / 65536.0);
+    let general = ShadeOptions { specialize: false, ..Default::default() };
+    let (b, _) = shade_and_check(&mut e, "general", &g, &scene, &general, 1.0 / 65536.0);
+    let max =
+        a.iter().zip(&b).flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs())).fold(0.0f32, f32::max);
+    assert!(max < 1e-6, "same-colour and general kernels differ by {max}");
+    // One light whose specular colour differs (a strong blue highlight on a red light) turns it off, and
+    // that light's own specular colour must show in the result (checked against the reference).
+    let Some(Light::Point(p)) = scene.lights.iter_mut().find(|l| matches!(l, Light::Point(_))) else {
+        panic!("no point light")
+    };
+    p.diffuse = DVec3::new(0.8, 0.0, 0.0);
+    p.specular = DVec3::new(0.0, 0.0, 3.0);
+    assert!(!vkphong::shade::SceneTerms::of(&scene).same_colors);
+    shade_and_check(&mut e, "different colours", &g, &scene, &ShadeOptions::default(), 1.0 / 65536.0);
+    // With culling too (the per-tile light list reads the same fields).
+    let culled = ShadeOptions { cull_epsilon: 1e-30, cull_always: true, ..Default::default() };
+    shade_and_check(&mut e, "different colours, culled", &g, &scene, &culled, 1.0 / 65536.0);
+    scene = synthetic(96, 54, 12).1;
+    shade_and_check(&mut e, "same colours, culled", &g, &scene, &culled, 1.0 / 65536.0);
+}
+
+#[test]
 fn culling_at_zero_epsilon_is_the_unculled_output() {
     let Some(mut e) = engine("cull0") else { return };
     let (g, scene) = synthetic(96, 54, 20);

@@ -269,6 +269,9 @@ pub struct SceneTerms {
     pub single_material: bool,
     /// Some point or spot light has a range cutoff.
     pub range: bool,
+    /// Every point and spot light's specular colour equals its diffuse colour (glTF's lights, and the
+    /// scene JSON's default): the kernel reads one colour per light.
+    pub same_colors: bool,
 }
 
 impl SceneTerms {
@@ -291,12 +294,18 @@ impl SceneTerms {
             Light::Spot(s) => s.range.is_some(),
             _ => false,
         });
+        let same_colors = scene.lights.iter().all(|l| match l {
+            Light::Point(p) => p.specular == p.diffuse,
+            Light::Spot(s) => s.specular == s.diffuse,
+            _ => true,
+        });
         SceneTerms {
             specular: any_ks && any_is,
             blinn: scene.specular == SpecularModel::BlinnPhong,
             constant_attenuation,
             single_material: scene.materials.len() == 1,
             range,
+            same_colors,
         }
     }
 
@@ -308,6 +317,7 @@ impl SceneTerms {
             constant_attenuation: false,
             single_material: false,
             range: true,
+            same_colors: false,
         }
     }
 }
@@ -347,6 +357,7 @@ impl KernelSpec {
             .set(9, self.accuracy.spec_value())
             .set_bool(10, self.compensated)
             .set_bool(11, self.terms.range)
+            .set_bool(12, self.terms.same_colors)
     }
 
     /// The specs of every chunk of `plan`.
@@ -418,6 +429,12 @@ pub fn explain(scene: &Scene, terms: SceneTerms, precision: Precision, accuracy:
         line("attenuation: constant (every a = b = 0): att = 1/c from the host, no distance".into());
     } else {
         line("attenuation: full 1/((a d + b) d + c)".into());
+    }
+    if c.point + c.spot > 0 && terms.same_colors {
+        line(
+            "light colours: one per light (every point and spot light's specular colour is its diffuse)"
+                .into(),
+        );
     }
     if c.directional == 0 {
         line("directional loop: removed (no directional lights)".into());
