@@ -50,6 +50,16 @@ pub fn srgb8(linear: f64) -> u8 {
     (s * 255.0 + 0.5).floor().clamp(0.0, 255.0) as u8
 }
 
+/// A reference value as the output holds it: the output saturates at f32's largest value in every
+/// variant (and NaN stays NaN).
+pub fn saturate(v: f64) -> f64 {
+    if v > f32::MAX as f64 {
+        f32::MAX as f64
+    } else {
+        v
+    }
+}
+
 /// Compares `test` (f32 RGBA, as the GPU produces it) against `reference` (f64 RGBA).
 pub fn compare(test: &[[f32; 4]], reference: &[[f64; 4]]) -> ErrorStats {
     let t: Vec<[f64; 4]> = test.iter().map(|p| p.map(|v| v as f64)).collect();
@@ -75,10 +85,8 @@ pub fn compare_f64(test: &[[f64; 4]], reference: &[[f64; 4]]) -> ErrorStats {
         s.covered += 1;
         let mut differs = false;
         for c in 0..3 {
-            // The output saturates at f32's largest value (in every variant), so the reference is
-            // compared as the output format holds it.
-            let rv = if r[c] > f32::MAX as f64 { f32::MAX as f64 } else { r[c] }; // NaN stays NaN
-            let tv = t[c];
+            // The reference is compared as the output format holds it.
+            let (tv, rv) = (t[c], saturate(r[c]));
             let err = if tv.is_finite() { (tv - rv).abs() } else { f64::INFINITY };
             s.max_abs = s.max_abs.max(err);
             s.max_rel = s.max_rel.max(err / rv.abs().max(1.0));

@@ -45,7 +45,7 @@ fn write_inputs(dir: &Path) -> (PathBuf, PathBuf) {
     (gp, sp)
 }
 
-fn run(args: &[&std::ffi::OsStr]) -> Output {
+fn run<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
     bin().args(args).output().expect("run vkphong")
 }
 
@@ -454,9 +454,18 @@ fn bad_scene_files_are_reported() {
     expect_bad("scene on a device", &gp, Path::new("/dev/zero"), &["/dev/zero", "is a device"]);
 }
 
+/// A command line from strings and paths alike.
+fn argv(parts: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<std::ffi::OsString> {
+    parts.iter().map(|p| p.as_ref().to_owned()).collect()
+}
+
 /// Runs vkphong and expects exit 1 with one stderr line containing every needle (no usage dump, no
 /// panic), and none of `outputs` written.
-fn expect_refused(args: &[&std::ffi::OsStr], needles: &[&str], outputs: &[&Path]) {
+fn expect_refused<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(
+    args: &[S],
+    needles: &[&str],
+    outputs: &[&Path],
+) {
     let o = run(args);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{args:?}: expected exit 1, got {:?}: {err}", o.status.code());
@@ -479,17 +488,17 @@ fn an_output_that_is_an_input_is_refused_and_the_input_kept() {
     std::fs::hard_link(&gp, &link).expect("hard link");
     for out in [&gp, &link] {
         for backend in ["gpu", "cpu"] {
-            let o = run(&[
-                "shade".as_ref(),
-                "--gbuffer".as_ref(),
-                gp.as_os_str(),
-                "--scene".as_ref(),
-                sp.as_os_str(),
-                "-o".as_ref(),
-                out.as_os_str(),
-                "--backend".as_ref(),
-                backend.as_ref(),
-            ]);
+            let o = run(&argv(&[
+                &"shade",
+                &"--gbuffer",
+                &gp,
+                &"--scene",
+                &sp,
+                &"-o",
+                out,
+                &"--backend",
+                &backend,
+            ]));
             assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
             assert!(stderr(&o).contains("same file as the --gbuffer input"), "{}", stderr(&o));
         }
@@ -502,131 +511,60 @@ fn bad_options_are_one_line_with_exit_1() {
     let d = tmp("bad-options");
     let (gp, sp) = write_inputs(&d);
     let out = d.join("out.png");
-    let shade = |extra: &[&str]| -> Vec<std::ffi::OsString> {
-        let mut v: Vec<std::ffi::OsString> = vec!["shade".into(), "--gbuffer".into(), gp.clone().into()];
-        v.extend(["--scene".into(), sp.clone().into(), "-o".into(), out.clone().into()]);
-        v.extend(extra.iter().map(|s| s.into()));
+    let shade = |extra: &[&str]| {
+        let mut v = argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &sp, &"-o", &out]);
+        v.extend(extra.iter().map(std::ffi::OsString::from));
         v
     };
+    let (x, k, overlay) = (d.join("x.exr"), d.join("k.exr"), d.join("k.scene.json"));
     let cases: Vec<(Vec<std::ffi::OsString>, Vec<&str>)> = vec![
         (shade(&["--cull-tail"]), vec!["--cull-tail", "--cull-epsilon"]),
         (shade(&["--backend", "cpu", "--precision", "f16"]), vec!["--backend cpu", "--precision"]),
         (shade(&["--backend", "cpu", "--cull-epsilon", "1/1024"]), vec!["--backend cpu"]),
         (shade(&["--encoding", "gamma"]), vec!["--encoding", "gamma"]),
         (shade(&["--gbuffer-encoding", "depth-oct"]), vec!["depth-oct", "view-projection"]),
-        (vec!["shade".into(), "--gbuffer".into(), gp.clone().into()], vec!["--scene", "--output"]),
+        (argv(&[&"shade", &"--gbuffer", &gp]), vec!["--scene", "--output"]),
         (
-            vec![
-                "validate".into(),
-                "--gbuffer".into(),
-                gp.clone().into(),
-                "--scene".into(),
-                sp.clone().into(),
-                "--tolerance=-1".into(),
-            ],
+            argv(&[&"validate", &"--gbuffer", &gp, &"--scene", &sp, &"--tolerance=-1"]),
             vec!["--tolerance", "-1"],
         ),
         (
-            vec![
-                "validate".into(),
-                "--gbuffer".into(),
-                gp.clone().into(),
-                "--scene".into(),
-                sp.clone().into(),
-                "--tolerance".into(),
-                "nan".into(),
-            ],
+            argv(&[&"validate", &"--gbuffer", &gp, &"--scene", &sp, &"--tolerance", &"nan"]),
             vec!["--tolerance", "nan"],
         ),
-        (vec!["bench".into(), "--repeat".into(), "0".into()], vec!["--repeat", "at least 1"]),
+        (argv(&[&"bench", &"--repeat", &"0"]), vec!["--repeat", "at least 1"]),
+        (argv(&[&"tradeoff", &"--gbuffer", &gp, &"--scene", &sp, &"--size", &"0x0"]), vec!["--size"]),
+        (argv(&[&"render", &"--width", &"0", &"-o", &out]), vec!["--width"]),
+        (argv(&[&"render", &"--exposure=-1", &"-o", &out]), vec!["--exposure"]),
         (
-            vec![
-                "tradeoff".into(),
-                "--gbuffer".into(),
-                gp.clone().into(),
-                "--scene".into(),
-                sp.clone().into(),
-                "--size".into(),
-                "0x0".into(),
-            ],
-            vec!["--size"],
-        ),
-        (
-            vec!["render".into(), "--width".into(), "0".into(), "-o".into(), out.clone().into()],
-            vec!["--width"],
-        ),
-        (vec!["render".into(), "--exposure=-1".into(), "-o".into(), out.clone().into()], vec!["--exposure"]),
-        (
-            vec![
-                "render".into(),
-                "-o".into(),
-                out.clone().into(),
-                "--dump-gbuffer".into(),
-                d.join("g.png").into(),
-            ],
+            argv(&[&"render", &"-o", &out, &"--dump-gbuffer", &d.join("g.png")]),
             vec!["--dump-gbuffer", ".exr"],
         ),
+        (argv(&[&"render", &"-o", &x, &"--dump-gbuffer", &x]), vec!["x.exr", "same file as the -o output"]),
         (
-            vec![
-                "render".into(),
-                "-o".into(),
-                d.join("x.exr").into(),
-                "--dump-gbuffer".into(),
-                d.join("x.exr").into(),
-            ],
+            argv(&[&"render", &"-o", &x, &"--dump-gbuffer", &d.join(".").join("x.exr")]),
             vec!["x.exr", "same file as the -o output"],
         ),
         (
-            vec![
-                "render".into(),
-                "-o".into(),
-                d.join("x.exr").into(),
-                "--dump-gbuffer".into(),
-                d.join(".").join("x.exr").into(),
-            ],
-            vec!["x.exr", "same file as the -o output"],
-        ),
-        (
-            vec![
-                "render".into(),
-                "--shading".into(),
-                "gouraud".into(),
-                "-o".into(),
-                out.clone().into(),
-                "--dump-gbuffer".into(),
-                d.join("k.exr").into(),
-            ],
+            argv(&[&"render", &"--shading", &"gouraud", &"-o", &out, &"--dump-gbuffer", &k]),
             vec!["--dump-gbuffer", "Gouraud"],
         ),
         (vec![], vec!["no command given"]),
         (
-            vec![
-                "render".into(),
-                "-o".into(),
-                out.clone().into(),
-                "--scene".into(),
-                d.join("k.scene.json").into(),
-                "--dump-gbuffer".into(),
-                d.join("k.exr").into(),
-            ],
+            argv(&[&"render", &"-o", &out, &"--scene", &overlay, &"--dump-gbuffer", &k]),
             vec!["k.scene.json", "same file as the --scene input"],
         ),
     ];
-    std::fs::write(d.join("k.scene.json"), "{}").expect("overlay");
+    std::fs::write(&overlay, "{}").expect("overlay");
     for (args, needles) in cases {
-        let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
-        expect_refused(&refs, &needles, &[&out, &d.join("x.exr"), &d.join("g.png"), &d.join("k.exr")]);
+        expect_refused(&args, &needles, &[&out, &x, &d.join("g.png"), &k]);
     }
-    assert_eq!(std::fs::read_to_string(d.join("k.scene.json")).expect("overlay"), "{}");
+    assert_eq!(std::fs::read_to_string(&overlay).expect("overlay"), "{}");
     // tradeoff makes (or fails to make) its folder before the long run.
     let file = d.join("afile");
     std::fs::write(&file, "x").expect("file");
     let sub = file.join("sub");
-    expect_refused(
-        &["tradeoff".as_ref(), "--size".as_ref(), "64x36".as_ref(), "--out".as_ref(), sub.as_os_str()],
-        &["--out", "afile"],
-        &[],
-    );
+    expect_refused(&argv(&[&"tradeoff", &"--size", &"64x36", &"--out", &sub]), &["--out", "afile"], &[]);
 }
 
 #[test]
@@ -638,17 +576,7 @@ fn an_unknown_device_is_a_clear_error() {
     let (gp, sp) = write_inputs(&d);
     let out = d.join("out.png");
     for (sel, needle) in [("5", "index 5"), ("no such device", "\"no such device\"")] {
-        let args: Vec<&std::ffi::OsStr> = vec![
-            "shade".as_ref(),
-            "--gbuffer".as_ref(),
-            gp.as_os_str(),
-            "--scene".as_ref(),
-            sp.as_os_str(),
-            "-o".as_ref(),
-            out.as_os_str(),
-            "--device".as_ref(),
-            sel.as_ref(),
-        ];
+        let args = argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &sp, &"-o", &out, &"--device", &sel]);
         expect_refused(&args, &[needle, "vkphong devices"], &[&out]);
     }
 }
@@ -661,18 +589,26 @@ fn render_writes_all_its_outputs_or_none() {
     let d = tmp("render-outputs");
     let out = d.join("r.png");
     let missing = d.join("no-such-folder").join("g.exr");
-    let small = ["--width", "16", "--height", "16", "--samples", "1"];
-    let mut args: Vec<&std::ffi::OsStr> = vec!["render".as_ref(), "-o".as_ref(), out.as_os_str()];
-    args.extend(small.iter().map(std::ffi::OsStr::new));
-    args.extend(["--dump-gbuffer".as_ref(), missing.as_os_str()]);
-    expect_refused(&args, &["no-such-folder"], &[&out]);
+    let render = |dump: &Path| {
+        argv(&[
+            &"render",
+            &"-o",
+            &out,
+            &"--width",
+            &"16",
+            &"--height",
+            &"16",
+            &"--samples",
+            &"1",
+            &"--dump-gbuffer",
+            &dump,
+        ])
+    };
+    expect_refused(&render(&missing), &["no-such-folder"], &[&out]);
     let leftovers: Vec<_> = std::fs::read_dir(&d).expect("dir").flatten().map(|e| e.file_name()).collect();
     assert!(leftovers.is_empty(), "left behind: {leftovers:?}");
     let dump = d.join("g.exr");
-    let mut args: Vec<&std::ffi::OsStr> = vec!["render".as_ref(), "-o".as_ref(), out.as_os_str()];
-    args.extend(small.iter().map(std::ffi::OsStr::new));
-    args.extend(["--dump-gbuffer".as_ref(), dump.as_os_str()]);
-    let o = run(&args);
+    let o = run(&render(&dump));
     assert!(o.status.success(), "{}", stderr(&o));
     for f in [&out, &dump, &d.join("g.scene.json")] {
         assert!(std::fs::metadata(f).is_ok_and(|m| m.len() > 0), "{} missing", f.display());
@@ -705,7 +641,7 @@ fn devices_lists_lavapipe() {
     if !have_gpu("cli_devices") {
         return;
     }
-    let o = run(&["devices".as_ref()]);
+    let o = run(&["devices"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.starts_with("0: "), "{s}");

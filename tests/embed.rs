@@ -648,6 +648,27 @@ fn output(host: &Host, n: usize, stride: u64) -> HostBuffer {
     host.buffer(n as u64 * stride, vk::BufferUsageFlags::STORAGE_BUFFER, MemoryLocation::GpuToCpu)
 }
 
+/// Ends and submits `cmd`, waits for it, and checks the output buffer against the f64 reference.
+fn submit_and_check(
+    test: &str,
+    host: &Host,
+    cmd: vk::CommandBuffer,
+    out: &HostBuffer,
+    g: &GBuffer,
+    scene: &Scene,
+) {
+    host.end(cmd);
+    host.submit_and_wait(&[cmd]);
+    common::check_image(
+        test,
+        g.width,
+        g.height,
+        &out.pixels(g.len()),
+        &vkphong::reference::shade(g, scene),
+        TOL,
+    );
+}
+
 fn synthetic(w: u32, h: u32, points: usize, dirs: usize) -> (GBuffer, Scene) {
     (vkphong::synthetic::gbuffer(w, h), vkphong::synthetic::scene(points, dirs, w as f64 / h as f64))
 }
@@ -808,16 +829,7 @@ fn a_missing_feature_is_a_clear_error() {
     let out = output(&host, g.len(), 16);
     let cmd = host.begin();
     pass.record(cmd, &gb.inputs(0, &scene, &out)).expect("record");
-    host.end(cmd);
-    host.submit_and_wait(&[cmd]);
-    common::check_image(
-        test,
-        g.width,
-        g.height,
-        &out.pixels(g.len()),
-        &vkphong::reference::shade(&g, &scene),
-        TOL,
-    );
+    submit_and_check(test, &host, cmd, &out, &g, &scene);
     drop(pass);
     drop(vk);
     gb.destroy(&host);
@@ -860,16 +872,7 @@ fn bad_output_regions_are_refused_before_anything_is_recorded() {
         assert!(e.contains(needle), "{test}: {what}: {e}");
     }
     pass.record(cmd, &good).expect("record");
-    host.end(cmd);
-    host.submit_and_wait(&[cmd]);
-    common::check_image(
-        test,
-        g.width,
-        g.height,
-        &out.pixels(g.len()),
-        &vkphong::reference::shade(&g, &scene),
-        TOL,
-    );
+    submit_and_check(test, &host, cmd, &out, &g, &scene);
     drop(pass);
     drop(vk);
     gb.destroy(&host);

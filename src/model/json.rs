@@ -29,77 +29,101 @@ pub fn parse_scene(text: &str, file: &str) -> Result<Scene> {
 
 /// Parses JSON text, skipping a leading UTF-8 byte-order mark (some editors write one). A key that
 /// appears twice in one object is an error (JSON parsers differ on which one wins, so the file is
-/// ambiguous), named by its path.
+/// ambiguous), named by its path. One pass: the document is checked as its value is built.
 fn parse_json(text: &str, file: &str) -> Result<Value> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let located = |e: serde_json::Error| {
+    let mut de = serde_json::Deserializer::from_str(text);
+    let value = serde::de::DeserializeSeed::deserialize(UniqueKeys { at: None }, &mut de).and_then(|v| {
+        de.end()?;
+        Ok(v)
+    });
+    value.map_err(|e| {
+        if let Some((field, rest)) = e.to_string().split_once('\u{1f}') {
+            // A duplicate key: "<path>\u{1f}the key ..." followed by serde_json's position.
+            return Error::input(file, field, rest.to_string());
+        }
         let kind = if e.is_eof() { "truncated JSON" } else { "malformed JSON" };
         Error::input(file, format!("line {} column {}", e.line(), e.column()), format!("{kind}: {e}"))
-    };
-    let value: Value = serde_json::from_str(text).map_err(located)?;
-    let mut de = serde_json::Deserializer::from_str(text);
-    serde::de::DeserializeSeed::deserialize(UniqueKeys { path: String::new() }, &mut de).map_err(|e| {
-        // The message is "<path>\u{1f}the key ..." followed by serde_json's position.
-        let msg = e.to_string();
-        let (field, rest) = msg.split_once('\u{1f}').unwrap_or(("file", msg.as_str()));
-        Error::input(file, field, rest.to_string())
-    })?;
-    Ok(value)
+    })
 }
 
-/// Walks a JSON document and fails at the first object key that appears twice.
-struct UniqueKeys {
-    path: String,
+/// Where a value sits in the document: a chain on the stack, turned into a path (`lights[2].position`)
+/// only when a duplicate key is found.
+enum Step<'a> {
+    Key(&'a str, Option<&'a Step<'a>>),
+    Index(usize, Option<&'a Step<'a>>),
 }
 
-impl<'de> serde::de::DeserializeSeed<'de> for UniqueKeys {
-    type Value = ();
-    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> std::result::Result<(), D::Error> {
+fn path_of(step: Option<&Step<'_>>) -> String {
+    match step {
+        None => "file".to_string(),
+        Some(Step::Key(k, None)) => k.to_string(),
+        Some(Step::Key(k, parent)) => format!("{}.{k}", path_of(*parent)),
+        Some(Step::Index(i, None)) => format!("[{i}]"),
+        Some(Step::Index(i, parent)) => format!("{}[{i}]", path_of(*parent)),
+    }
+}
+
+/// Builds a JSON value and fails at the first object key that appears twice.
+struct UniqueKeys<'a> {
+    at: Option<&'a Step<'a>>,
+}
+
+impl<'de> serde::de::DeserializeSeed<'de> for UniqueKeys<'_> {
+    type Value = Value;
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> std::result::Result<Value, D::Error> {
         d.deserialize_any(self)
     }
 }
 
-impl<'de> serde::de::Visitor<'de> for UniqueKeys {
-    type Value = ();
+impl<'de> serde::de::Visitor<'de> for UniqueKeys<'_> {
+    type Value = Value;
     fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
         f.write_str("any JSON value")
     }
-    fn visit_bool<E>(self, _: bool) -> std::result::Result<(), E> {
-        Ok(())
+    fn visit_bool<E>(self, v: bool) -> std::result::Result<Value, E> {
+        Ok(Value::Bool(v))
     }
-    fn visit_i64<E>(self, _: i64) -> std::result::Result<(), E> {
-        Ok(())
+    fn visit_i64<E>(self, v: i64) -> std::result::Result<Value, E> {
+        Ok(Value::from(v))
     }
-    fn visit_u64<E>(self, _: u64) -> std::result::Result<(), E> {
-        Ok(())
+    fn visit_u64<E>(self, v: u64) -> std::result::Result<Value, E> {
+        Ok(Value::from(v))
     }
-    fn visit_f64<E>(self, _: f64) -> std::result::Result<(), E> {
-        Ok(())
+    fn visit_f64<E>(self, v: f64) -> std::result::Result<Value, E> {
+        Ok(Value::from(v))
     }
-    fn visit_str<E>(self, _: &str) -> std::result::Result<(), E> {
-        Ok(())
+    fn visit_str<E>(self, v: &str) -> std::result::Result<Value, E> {
+        Ok(Value::String(v.to_owned()))
     }
-    fn visit_unit<E>(self) -> std::result::Result<(), E> {
-        Ok(())
+    fn visit_string<E>(self, v: String) -> std::result::Result<Value, E> {
+        Ok(Value::String(v))
     }
-    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> std::result::Result<(), A::Error> {
-        let mut i = 0usize;
-        while seq.next_element_seed(UniqueKeys { path: format!("{}[{i}]", self.path) })?.is_some() {
-            i += 1;
+    fn visit_unit<E>(self) -> std::result::Result<Value, E> {
+        Ok(Value::Null)
+    }
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> std::result::Result<Value, A::Error> {
+        let mut items = Vec::new();
+        loop {
+            let step = Step::Index(items.len(), self.at);
+            match seq.next_element_seed(UniqueKeys { at: Some(&step) })? {
+                Some(v) => items.push(v),
+                None => return Ok(Value::Array(items)),
+            }
         }
-        Ok(())
     }
-    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> std::result::Result<(), A::Error> {
-        let mut seen = std::collections::HashSet::new();
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> std::result::Result<Value, A::Error> {
+        let mut object = serde_json::Map::new();
         while let Some(key) = map.next_key::<String>()? {
-            let path = if self.path.is_empty() { key.clone() } else { format!("{}.{key}", self.path) };
-            if !seen.insert(key.clone()) {
-                let at = if self.path.is_empty() { "file" } else { self.path.as_str() };
+            if object.contains_key(&key) {
+                let at = path_of(self.at);
                 return Err(serde::de::Error::custom(format!("{at}\u{1f}the key {key:?} appears twice")));
             }
-            map.next_value_seed(UniqueKeys { path })?;
+            let step = Step::Key(&key, self.at);
+            let value = map.next_value_seed(UniqueKeys { at: Some(&step) })?;
+            object.insert(key, value);
         }
-        Ok(())
+        Ok(Value::Object(object))
     }
 }
 

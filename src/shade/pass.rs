@@ -1095,14 +1095,13 @@ impl LightingPass {
             }
             // The last pixel the region writes must lie inside the range.
             let element = output_element_bytes(self.desc.precision);
-            let last = last_element;
-            if last * element > out.range {
+            if last_element * element > out.range {
                 return Err(Error::Usage(format!(
                     "the region needs {} bytes of output buffer ({} bytes per pixel up to element {}), the range \
                      has {}",
-                    last * element,
+                    last_element * element,
                     element,
-                    last,
+                    last_element,
                     out.range
                 )));
             }

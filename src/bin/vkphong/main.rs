@@ -272,8 +272,7 @@ pub(crate) fn out_format(path: &Path) -> Result<OutFormat> {
 
 /// The f64 reference rounded to the output format, saturating at f32's largest value like the GPU.
 fn reference_pixels(g: &GBuffer, scene: &Scene) -> Vec<[f32; 4]> {
-    let saturate = |v: f64| if v > f32::MAX as f64 { f32::MAX } else { v as f32 }; // NaN stays NaN
-    vkphong::reference::shade(g, scene).into_iter().map(|p| p.map(saturate)).collect()
+    vkphong::reference::shade(g, scene).into_iter().map(|p| p.map(|v| metrics::saturate(v) as f32)).collect()
 }
 
 fn cmd_shade(a: &ShadeArgs) -> Result<()> {
