@@ -96,7 +96,7 @@ fn suzanne_lights() {
     assert_eq!(s.materials[0].name.as_deref(), Some("plastic"));
 
     // The camera: perspective, placed at its node (translation (0, 1.5, 6)), rigid.
-    let cam = &s.cameras[0];
+    let cam = s.camera(0).expect("the camera is valid");
     assert_eq!(cam.name.as_deref(), Some("Camera"));
     assert!(matches!(cam.projection, Projection::Perspective { yfov, .. } if (yfov - 0.3996).abs() < 1e-3));
     let eye = cam.view_to_world.transform_point3(DVec3::ZERO);

@@ -317,3 +317,52 @@ fn bad_gltf_is_reported() {
         assert!(!out.exists());
     }
 }
+
+#[test]
+fn a_bad_camera_fails_only_where_it_is_chosen() {
+    let d = tmp("cameras");
+    // One triangle in z = 0, seen by two cameras on +Z: camera 0 has a zero field of view (it images
+    // nothing), camera 1 is good. The file loads; only choosing camera 0 is an error.
+    let f = d.join("two-cameras.gltf");
+    std::fs::write(
+        &f,
+        r#"{"asset":{"version":"2.0"},"buffers":[{"byteLength":36,"uri":"data:application/octet-stream;base64,AACAvwAAgL8AAAAAAACAPwAAgL8AAAAAAAAAAAAAgD8AAAAA"}],
+"bufferViews":[{"buffer":0,"byteLength":36}],"accessors":[{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[-1,-1,0],"max":[1,1,0]}],
+"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],
+"cameras":[{"type":"perspective","perspective":{"yfov":0.0,"znear":0.1}},{"type":"perspective","perspective":{"yfov":0.9,"znear":0.1}}],
+"nodes":[{"mesh":0},{"camera":0,"translation":[0,0,3]},{"camera":1,"translation":[0,0,3]}],"scenes":[{"nodes":[0,1,2]}],"scene":0}"#,
+    )
+    .expect("gltf");
+    let out = d.join("out.png");
+    let render = |extra: &[&str]| {
+        bin()
+            .arg("render")
+            .arg(&f)
+            .args(["--width", "32", "--height", "32", "--samples", "1"])
+            .args(extra)
+            .arg("-o")
+            .arg(&out)
+            .output()
+            .expect("run")
+    };
+    for extra in [&[][..], &["--camera", "0"][..]] {
+        let o = render(extra);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{extra:?}: {err}");
+        assert!(err.contains("two-cameras.gltf: cameras[0].perspective.yfov: must be in (0, pi)"), "{err}");
+        assert!(err.contains("--camera 1 can be used"), "{err}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(!out.exists());
+    }
+    let o = render(&["--camera", "2"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("the file has 2 camera(s)"), "{err}");
+    if device("bad_camera").is_none() {
+        return;
+    }
+    let o = render(&["--camera", "1"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (_, _, px) = vkphong::io::png::read(&out).expect("png");
+    let covered = px.chunks(4).filter(|p| p[3] == 255).count();
+    assert!(covered > 50, "camera 1 sees the triangle: {covered} covered pixels");
+}

@@ -64,7 +64,10 @@
 //!
 //! **Cameras.** Every node with a camera gives a [`Camera`] whose `view_to_world` is the node's world
 //! matrix with any scale removed (a rigid transform; the camera looks along its local -Z with +Y up),
-//! with the perspective or orthographic projection from the file.
+//! with the perspective or orthographic projection from the file. A camera the file describes badly
+//! (a degenerate transform, a field of view outside (0, pi), zfar <= znear, a zero magnification) does
+//! not stop the file from loading: it stays in its place as an [`InvalidCamera`], and only choosing it
+//! ([`GltfScene::camera`]) is an error naming the file and field.
 
 use std::borrow::Cow;
 use std::collections::hash_map::{Entry, HashMap};
@@ -149,6 +152,26 @@ pub struct Camera {
     pub projection: Projection,
 }
 
+/// A camera the file describes badly: a degenerate node transform, or a projection that images nothing.
+/// Loading keeps it in its place among [`GltfScene::cameras`], so a file whose other cameras are good
+/// still loads; the error is raised only where this camera is chosen ([`GltfScene::camera`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct InvalidCamera {
+    /// The file.
+    pub file: String,
+    /// The offending field, for example `cameras[1].perspective.yfov` or `nodes[4]`.
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl InvalidCamera {
+    /// The error that choosing this camera gives ([`Error::Input`]).
+    pub fn to_error(&self) -> Error {
+        Error::input(&self.file, &self.field, &self.message)
+    }
+}
+
 /// What [`load`] returns: the scene's geometry, materials, lights and cameras in world space.
 #[derive(Clone, Debug)]
 pub struct GltfScene {
@@ -159,12 +182,28 @@ pub struct GltfScene {
     pub materials: Vec<Material>,
     /// The KHR_lights_punctual light instances in world space, scaled by `light_scale`.
     pub lights: Vec<Light>,
-    /// Every camera node instance, in node traversal order.
-    pub cameras: Vec<Camera>,
+    /// Every camera node instance, in node traversal order; a badly described one is kept as the
+    /// reason it cannot be used.
+    pub cameras: Vec<Result<Camera, InvalidCamera>>,
     /// How many primitives had no `NORMAL` attribute and got generated normals.
     pub generated_normals: usize,
     /// The exposure applied to every light intensity.
     pub light_scale: f64,
+}
+
+impl GltfScene {
+    /// Camera `index` (in [`GltfScene::cameras`] order), or the error naming what is wrong with it:
+    /// an index past the list, or a camera the file describes badly ([`InvalidCamera`]).
+    pub fn camera(&self, index: usize) -> Result<&Camera> {
+        match self.cameras.get(index) {
+            Some(Ok(c)) => Ok(c),
+            Some(Err(bad)) => Err(bad.to_error()),
+            None => Err(Error::Usage(format!(
+                "camera {index} does not exist: the file has {} camera(s)",
+                self.cameras.len()
+            ))),
+        }
+    }
 }
 
 /// Loads a `.gltf` or `.glb` file.
@@ -571,7 +610,7 @@ impl<'a> Loader<'a> {
                 light_nodes.push((light, node.index(), world));
             }
             if let Some(camera) = node.camera() {
-                cameras.push(self.camera(node, &camera, world)?);
+                cameras.push(self.camera(node, &camera, world));
             }
             Ok(())
         })?;
@@ -1138,19 +1177,25 @@ impl<'a> Loader<'a> {
         Ok((lights, scale))
     }
 
-    /// A camera node instance.
-    fn camera(&self, node: &::gltf::Node, camera: &::gltf::Camera, world: DMat4) -> Result<Camera> {
-        let field = format!("nodes[{}]", node.index());
+    /// A camera node instance, or why it cannot be used.
+    fn camera(
+        &self,
+        node: &::gltf::Node,
+        camera: &::gltf::Camera,
+        world: DMat4,
+    ) -> Result<Camera, InvalidCamera> {
+        let bad = |field: String, message: String| InvalidCamera { file: self.file.clone(), field, message };
         let (scale, rotation, translation) = world.to_scale_rotation_translation();
         if !(rotation.is_finite() && translation.is_finite() && scale.abs().min_element() > 0.0) {
-            return Err(self.bad(field, "the camera's transform is degenerate (zero scale)"));
+            let message = "the camera's transform is degenerate (zero scale)".to_owned();
+            return Err(bad(format!("nodes[{}]", node.index()), message));
         }
         let cam_field = |name: &str| format!("cameras[{}].{name}", camera.index());
         let check = |name: &str, v: f64, ok: bool, rule: &str| {
             if v.is_finite() && ok {
                 Ok(v)
             } else {
-                Err(self.bad(cam_field(name), format!("must be {rule}, got {v}")))
+                Err(bad(cam_field(name), format!("must be {rule}, got {v}")))
             }
         };
         let projection = match camera.projection() {
@@ -1548,12 +1593,12 @@ mod tests {
         doc["scenes"] = json!([{ "nodes": [0, 2] }]);
         let s = run(&doc).unwrap();
         assert_eq!(s.cameras.len(), 2);
-        let c = &s.cameras[0];
+        let c = s.camera(0).unwrap();
         assert_eq!(c.name.as_deref(), Some("cam-node"));
         assert_eq!(c.projection, Projection::Orthographic { xmag: 2.0, ymag: 1.0, znear: 0.5, zfar: 50.0 });
         assert!((c.view_to_world.transform_point3(DVec3::ZERO) - DVec3::new(1.0, 2.0, 3.0)).length() < 1e-9);
         assert!((c.view_to_world.transform_vector3(DVec3::X) - DVec3::X).length() < 1e-9, "scale removed");
-        let c = &s.cameras[1];
+        let c = s.camera(1).unwrap();
         assert_eq!(c.name.as_deref(), Some("persp"));
         let Projection::Perspective { yfov, aspect, znear, zfar } = c.projection else { panic!() };
         assert!(
@@ -1561,10 +1606,22 @@ mod tests {
         );
         assert!((c.view_to_world.transform_vector3(DVec3::X) - DVec3::Y).length() < 1e-6);
 
+        assert!(s.camera(2).unwrap_err().to_string().contains("the file has 2 camera(s)"));
+
+        // A bad camera fails where it is chosen, naming the file and field; the file still loads and
+        // its other camera is usable. glTF camera 1 is instance 0 (node 1), camera 0 instance 1.
+        let bad_camera = |doc: &Value, instance: usize| {
+            let s = run(doc).unwrap();
+            assert!(s.camera(1 - instance).is_ok(), "the other camera stays usable");
+            let e = s.camera(instance).unwrap_err();
+            assert!(matches!(e, Error::Input { .. }), "{e:?}");
+            e.to_string()
+        };
         doc["nodes"][1]["scale"] = json!([0.0, 1.0, 1.0]);
-        assert!(err(&doc).contains("nodes[1]"));
+        let e = bad_camera(&doc, 0);
+        assert!(e.starts_with("t.gltf: nodes[1]: "), "{e}");
         doc["nodes"][1]["scale"] = json!([1.0, 1.0, 1.0]);
-        run(&doc).unwrap();
+        run(&doc).unwrap().camera(0).unwrap();
 
         // Projections that image nothing are refused, naming the field.
         for (camera, field) in [
@@ -1575,7 +1632,8 @@ mod tests {
             (json!({ "yfov": 0.8, "znear": 0.1, "aspectRatio": 0.0 }), "cameras[0].perspective.aspectRatio"),
         ] {
             doc["cameras"][0] = json!({ "type": "perspective", "perspective": camera });
-            assert!(err(&doc).contains(field), "{field}: {}", err(&doc));
+            let e = bad_camera(&doc, 1);
+            assert!(e.contains(field), "{field}: {e}");
         }
         doc["cameras"][0] = json!({ "type": "perspective", "perspective": { "yfov": 0.8, "znear": 0.1 } });
         for (camera, field) in [
@@ -1584,7 +1642,8 @@ mod tests {
             (json!({ "xmag": 2.0, "ymag": 1.0, "znear": 5.0, "zfar": 5.0 }), "cameras[1].orthographic.zfar"),
         ] {
             doc["cameras"][1] = json!({ "type": "orthographic", "orthographic": camera });
-            assert!(err(&doc).contains(field), "{field}: {}", err(&doc));
+            let e = bad_camera(&doc, 0);
+            assert!(e.contains(field), "{field}: {e}");
         }
     }
 

@@ -99,7 +99,20 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<RenderScene> {
         }
         (_, true) => View::framing(lo, hi),
         (i, false) => {
-            let c = &g.cameras[i.unwrap_or(0)];
+            let k = i.unwrap_or(0);
+            let c = match g.camera(k) {
+                Ok(c) => c,
+                Err(e) => {
+                    let good: Vec<String> = (0..g.cameras.len())
+                        .filter(|&j| j != k && g.cameras[j].is_ok())
+                        .map(|j| j.to_string())
+                        .collect();
+                    match good.is_empty() {
+                        true => bail!("{e} (camera {k})"),
+                        false => bail!("{e} (camera {k}; --camera {} can be used)", good.join(", ")),
+                    }
+                }
+            };
             match c.projection {
                 io::gltf::Projection::Perspective { yfov, znear, zfar, .. } => View {
                     view_to_world: c.view_to_world,
