@@ -42,6 +42,7 @@ layout(constant_id = 9) const int SPECULAR_MODE = 1;     // 0 fast pow, 1 accura
 layout(constant_id = 10) const bool COMPENSATED = false; // Kahan-compensated light sums
 layout(constant_id = 11) const bool RANGE = false;       // some light has a range cutoff (position.w = range^2)
 layout(constant_id = 12) const bool SAME_COLORS = false; // every point/spot light has specular == diffuse
+layout(constant_id = 13) const bool SAME_ATTENUATION = false; // every point/spot light has the same a, b, c
 
 #define MAX_POINT 64
 #define MAX_DIR 16
@@ -178,10 +179,11 @@ layout(std430, set = 0, binding = 8) buffer Out { dvec4 out_pixels[]; };
 layout(std430, set = 0, binding = 8) buffer Out { vec4 out_pixels[]; };
 #endif
 
-void point_light(PointLight l, Surface s, inout Sums acc) {
+// att_coef is the light's attenuation, or (SAME_ATTENUATION) the first light's: one read for all lights.
+void point_light(PointLight l, gvec4 att_coef, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
-    point_geometry(l.position, l.position_lo, l.attenuation, s.P, L, att);
+    point_geometry(l.position, l.position_lo, att_coef, s.P, L, att);
     // One colour read per light when specular == diffuse (scalar uniform reads cost ~5 instructions each).
     add_light(s, L, att, l.diffuse.xyz, SAME_COLORS ? l.diffuse.xyz : l.specular.xyz, acc);
 }
@@ -190,10 +192,10 @@ void dir_light(DirLight l, Surface s, inout Sums acc) {
     add_light(s, rvec3(l.direction.xyz), greal(1.0), l.diffuse.xyz, l.specular.xyz, acc);
 }
 
-void spot_light(SpotLight l, Surface s, inout Sums acc) {
+void spot_light(SpotLight l, gvec4 att_coef, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
-    point_geometry(l.light.position, l.light.position_lo, l.light.attenuation, s.P, L, att);
+    point_geometry(l.light.position, l.light.position_lo, att_coef, s.P, L, att);
     att *= spot_falloff(L, l.axis, l.cone);
     add_light(s, L, att, l.light.diffuse.xyz, SAME_COLORS ? l.light.diffuse.xyz : l.light.specular.xyz, acc);
 }
@@ -328,9 +330,11 @@ void aggregate(uint b, Surface s, vec3 x, inout vec3 d_sum, inout vec3 s_sum) {
 #define UNROLL4(F, b) F(b) F((b) + 1) F((b) + 2) F((b) + 3)
 #define UNROLL16(F, b) UNROLL4(F, b) UNROLL4(F, (b) + 4) UNROLL4(F, (b) + 8) UNROLL4(F, (b) + 12)
 #define UNROLL64(F, b) UNROLL16(F, b) UNROLL16(F, (b) + 16) UNROLL16(F, (b) + 32) UNROLL16(F, (b) + 48)
-#define POINT(k) if ((k) < POINT_COUNT) point_light(points[k], s, acc);
+// With SAME_ATTENUATION every light reads the chunk's first light's coefficients: constant offsets, so
+// the compiler loads them once (scalar uniform reads cost ~5 instructions each on lavapipe).
+#define POINT(k) if ((k) < POINT_COUNT) point_light(points[k], points[SAME_ATTENUATION ? 0 : k].attenuation, s, acc);
 #define DIR(k) if ((k) < DIR_COUNT) dir_light(dirs[k], s, acc);
-#define SPOT(k) if ((k) < SPOT_COUNT) spot_light(spots[k], s, acc);
+#define SPOT(k) if ((k) < SPOT_COUNT) spot_light(spots[k], spots[SAME_ATTENUATION ? 0 : k].light.attenuation, s, acc);
 
 #if !defined(TAIL_PREPASS)
 void main() {
@@ -428,7 +432,8 @@ void main() {
     // 3. Every pixel sums the tile's lights.
     uint n = min(tile_count, CULL_CAPACITY);
     for (uint k = 0u; k < n; ++k) {
-        point_light(cull_lights[tile_list[k]], s, acc);
+        PointLight l = cull_lights[tile_list[k]];
+        point_light(l, l.attenuation, s, acc);
     }
 #if defined(CULL_TAIL)
     // 4. The aggregates, straight-line (constant shared offsets: scalar loads on lavapipe).

@@ -160,6 +160,78 @@ fn one_colour_per_light_is_read_only_where_the_colours_agree() {
 }
 
 #[test]
+fn attenuation_is_read_once_only_where_every_light_has_the_same() {
+    use vkphong::model::{Attenuation, Space, SpotLight};
+    let Some(mut e) = engine("same_attenuation") else { return };
+    // 70 point lights: two chunks, each of which reads its own first light's coefficients.
+    let (g, mut scene) = synthetic(96, 54, 70);
+    // Two spot lights with the points' coefficients, aimed down at the terrain.
+    let att = Attenuation { a: 0.05, b: 0.1, c: 1.0 };
+    for (x, colour) in [(-2.0, DVec3::new(0.9, 0.6, 0.2)), (2.5, DVec3::new(0.2, 0.5, 0.9))] {
+        scene.lights.push(Light::Spot(SpotLight {
+            position: DVec3::new(x, 0.5, 3.0),
+            direction: DVec3::new(0.1, 0.0, -1.0),
+            diffuse: colour,
+            specular: colour,
+            attenuation: att,
+            inner_cone: 0.3,
+            outer_cone: 0.6,
+            range: None,
+            space: Space::World,
+        }));
+    }
+    let terms = vkphong::shade::SceneTerms::of(&scene);
+    assert!(terms.same_attenuation && !terms.constant_attenuation, "{terms:?}");
+    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate);
+    assert!(text.contains("attenuation coefficients: read once per chunk"), "{text}");
+    let tol = 1.0 / 65536.0;
+    let (a, _) = shade_and_check(&mut e, "same attenuation", &g, &scene, &ShadeOptions::default(), tol);
+    let general = ShadeOptions { specialize: false, ..Default::default() };
+    let (b, _) = shade_and_check(&mut e, "general", &g, &scene, &general, tol);
+    let max =
+        a.iter().zip(&b).flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs())).fold(0.0f32, f32::max);
+    assert!(max < 1e-6, "same-attenuation and general kernels differ by {max}");
+    // Each light type with one light of its own falloff (a bright, unattenuated one) turns it off,
+    // and that light's falloff must show (against the reference), with and without culling.
+    let culled = ShadeOptions { cull_epsilon: 1e-30, cull_always: true, ..Default::default() };
+    let bright = Attenuation { a: 0.0, b: 0.0, c: 0.25 };
+    for kind in ["point", "spot"] {
+        let mut changed = scene.clone();
+        let light = changed
+            .lights
+            .iter_mut()
+            .rev()
+            .find_map(|l| match l {
+                Light::Point(p) if kind == "point" => Some(&mut p.attenuation),
+                Light::Spot(s) if kind == "spot" => Some(&mut s.attenuation),
+                _ => None,
+            })
+            .expect("a light of that kind");
+        *light = bright;
+        let terms = vkphong::shade::SceneTerms::of(&changed);
+        assert!(!terms.same_attenuation && !terms.constant_attenuation, "{kind}: {terms:?}");
+        let name = format!("one {kind} light of its own falloff");
+        let (c, _) = shade_and_check(&mut e, &name, &g, &changed, &ShadeOptions::default(), tol);
+        let brighter =
+            c.iter().zip(&a).filter(|(x, y)| x[0] + x[1] + x[2] > y[0] + y[1] + y[2] + 1e-3).count();
+        assert!(brighter > 0, "{kind}: the unattenuated light made no pixel brighter");
+        shade_and_check(&mut e, &format!("{name}, culled"), &g, &changed, &culled, tol);
+    }
+    // Constant attenuation shared by every light (att = 1/c, one read of 1/c).
+    let mut constant = scene.clone();
+    for l in &mut constant.lights {
+        match l {
+            Light::Point(p) => p.attenuation = Attenuation { a: 0.0, b: 0.0, c: 40.0 },
+            Light::Spot(s) => s.attenuation = Attenuation { a: 0.0, b: 0.0, c: 40.0 },
+            _ => {}
+        }
+    }
+    let terms = vkphong::shade::SceneTerms::of(&constant);
+    assert!(terms.same_attenuation && terms.constant_attenuation, "{terms:?}");
+    shade_and_check(&mut e, "shared constant attenuation", &g, &constant, &ShadeOptions::default(), tol);
+}
+
+#[test]
 fn culling_at_zero_epsilon_is_the_unculled_output() {
     let Some(mut e) = engine("cull0") else { return };
     let (g, scene) = synthetic(96, 54, 20);

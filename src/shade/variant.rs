@@ -272,6 +272,9 @@ pub struct SceneTerms {
     /// Every point and spot light's specular colour equals its diffuse colour (glTF's lights, and the
     /// scene JSON's default): the kernel reads one colour per light.
     pub same_colors: bool,
+    /// Every point and spot light has the same attenuation coefficients (glTF's lights, the scene
+    /// JSON's default, a rig of identical lamps): the kernel reads them once per chunk, not per light.
+    pub same_attenuation: bool,
 }
 
 impl SceneTerms {
@@ -299,6 +302,13 @@ impl SceneTerms {
             Light::Spot(s) => s.specular == s.diffuse,
             _ => true,
         });
+        let mut attenuations = scene.lights.iter().filter_map(|l| match l {
+            Light::Point(p) => Some(p.attenuation),
+            Light::Spot(s) => Some(s.attenuation),
+            _ => None,
+        });
+        let first = attenuations.next();
+        let same_attenuation = attenuations.all(|a| Some(a) == first);
         SceneTerms {
             specular: any_ks && any_is,
             blinn: scene.specular == SpecularModel::BlinnPhong,
@@ -306,6 +316,7 @@ impl SceneTerms {
             single_material: scene.materials.len() == 1,
             range,
             same_colors,
+            same_attenuation,
         }
     }
 
@@ -318,6 +329,7 @@ impl SceneTerms {
             single_material: false,
             range: true,
             same_colors: false,
+            same_attenuation: false,
         }
     }
 }
@@ -358,6 +370,7 @@ impl KernelSpec {
             .set_bool(10, self.compensated)
             .set_bool(11, self.terms.range)
             .set_bool(12, self.terms.same_colors)
+            .set_bool(13, self.terms.same_attenuation)
     }
 
     /// The specs of every chunk of `plan`.
@@ -429,6 +442,12 @@ pub fn explain(scene: &Scene, terms: SceneTerms, precision: Precision, accuracy:
         line("attenuation: constant (every a = b = 0): att = 1/c from the host, no distance".into());
     } else {
         line("attenuation: full 1/((a d + b) d + c)".into());
+    }
+    if c.point + c.spot > 1 && terms.same_attenuation {
+        line(
+            "attenuation coefficients: read once per chunk (every point and spot light has the same a, b, c)"
+                .into(),
+        );
     }
     if c.point + c.spot > 0 && terms.same_colors {
         line(
@@ -524,5 +543,23 @@ mod tests {
         }
         let t = SceneTerms::of(&s);
         assert!(t.specular && !t.constant_attenuation && !t.single_material);
+        assert!(t.same_attenuation && t.same_colors, "one light agrees with itself");
+        // A second light: the same coefficients keep same_attenuation, others (even a directional light
+        // in between) do not matter, a different c turns it off.
+        s.lights.push(Light::Directional(crate::model::DirectionalLight {
+            direction: DVec3::NEG_Z,
+            diffuse: DVec3::ONE,
+            specular: DVec3::ONE,
+            space: Space::World,
+        }));
+        let mut second = s.lights[0].clone();
+        s.lights.push(second.clone());
+        assert!(SceneTerms::of(&s).same_attenuation);
+        if let Light::Point(p) = &mut second {
+            p.attenuation.c = 1.5;
+        }
+        s.lights.push(second);
+        assert!(!SceneTerms::of(&s).same_attenuation);
+        assert!(!SceneTerms::general().same_attenuation);
     }
 }
