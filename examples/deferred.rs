@@ -661,6 +661,7 @@ fn main() -> anyhow::Result<()> {
             cmd,
             &FrameInputs {
                 frame: k,
+                view: 0,
                 scene: &scenes[k],
                 // The render pass leaves the G-buffer in SHADER_READ_ONLY_OPTIMAL (`GBufferInput::images`);
                 // `GBufferInput::Images { layout, .. }` names another layout, such as GENERAL.

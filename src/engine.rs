@@ -501,6 +501,7 @@ impl Engine {
             }
             let inputs = FrameInputs {
                 frame: 0,
+                view: 0,
                 scene,
                 gbuffer: GBufferInput::Buffers { position: pos_view, normal: nrm_view },
                 output: OutputTarget::Buffer(out_range),

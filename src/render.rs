@@ -908,6 +908,7 @@ impl Renderer {
             // The render pass's outgoing dependency already makes the G-buffer visible to compute.
             let inputs = FrameInputs {
                 frame: 0,
+                view: 0,
                 scene: &scene,
                 gbuffer: GBufferInput::images(
                     targets.position.view(),

@@ -1140,3 +1140,53 @@ fn two_passes_on_one_device_record_into_one_command_buffer() {
     host.destroy_buffer(out_b);
     assert_quiet(test, &host.finish());
 }
+
+#[test]
+fn several_views_of_one_frame_record_into_one_submission() {
+    let _serial = serial();
+    let test = "embed_views";
+    let Some(host) = Host::full(test) else { return };
+    let vk = host.vkphong();
+    // Three views of one frame (a warm rig, a cool rig and a Blinn-Phong one), each recorded into the
+    // same command buffer with its own `view`: every view keeps its own lights until the GPU reads them.
+    let (g, warm) = synthetic(64, 40, 8, 1);
+    let cool = vkphong::synthetic::scene(3, 2, 64.0 / 40.0);
+    let blinn = Scene { specular: vkphong::model::SpecularModel::BlinnPhong, ..cool.clone() };
+    let scenes = [&warm, &cool, &blinn];
+    let references = scenes.map(|s| vkphong::reference::shade(&g, s));
+    let mut pass =
+        LightingPass::new(&vk, LightingPassDesc { frames_in_flight: 1, ..Default::default() }).expect("pass");
+    let gb = HostGBuffer::upload(&host, &g);
+    let mut outs: Vec<HostBuffer> = scenes.iter().map(|_| output(&host, g.len(), 16)).collect();
+    // Twice: the second round reuses every view's slot after the first round's fence.
+    for round in 0..2 {
+        for o in &mut outs {
+            o.fill_zero();
+        }
+        let cmd = host.begin();
+        for (v, s) in scenes.iter().enumerate() {
+            let inputs = FrameInputs { view: v, ..gb.inputs(0, s, &outs[v]) };
+            pass.record(cmd, &inputs).expect("record");
+        }
+        host.end(cmd);
+        host.submit_and_wait(&[cmd]);
+        for (v, out) in outs.iter().enumerate() {
+            let name = format!("{test}-round{round}-view{v}");
+            common::check_image(&name, g.width, g.height, &out.pixels(g.len()), &references[v], TOL);
+        }
+    }
+    // A runaway view index is an error, not an allocation spree.
+    let bad = FrameInputs { view: vkphong::shade::MAX_VIEWS, ..gb.inputs(0, &warm, &outs[0]) };
+    let cmd = host.begin();
+    let e = pass.record(cmd, &bad).expect_err("view out of range");
+    assert!(e.to_string().contains("view 256 is out of range"), "{e}");
+    host.end(cmd);
+    host.submit_and_wait(&[cmd]);
+    drop(pass);
+    drop(vk);
+    gb.destroy(&host);
+    for o in outs {
+        host.destroy_buffer(o);
+    }
+    assert_quiet(test, &host.finish());
+}

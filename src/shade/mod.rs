@@ -7,7 +7,7 @@ mod variant;
 pub use layout::BufferEncoding;
 pub use pass::{
     output_element_bytes, BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc,
-    OutputKind, OutputTarget, RecordInfo,
+    OutputKind, OutputTarget, RecordInfo, MAX_VIEWS,
 };
 pub use variant::{
     cull_radius, explain, max_contribution, Chunk, ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision,

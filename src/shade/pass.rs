@@ -153,13 +153,18 @@ pub enum OutputTarget {
 /// Everything one `record` call needs.
 #[derive(Clone, Copy, Debug)]
 pub struct FrameInputs<'a> {
-    /// Frame-in-flight slot, `0..frames_in_flight`. The caller guarantees the GPU finished the last
-    /// work recorded with this slot before recording it again. That includes recordings into the same
-    /// command buffer: each `record` resets the slot's descriptor pool and rewrites its uniform
-    /// buffers, so one slot serves one `record` per submission. To shade several views or regions in
-    /// one submission, build the pass with `frames_in_flight` = frames x views and give each its own
-    /// slot.
+    /// Frame-in-flight slot, `0..frames_in_flight`. Together with [`FrameInputs::view`] it names the
+    /// uniform buffers and descriptor pool this `record` writes. The caller guarantees the GPU finished
+    /// the last work recorded with the same (`frame`, `view`) before recording it again (the usual fence
+    /// per frame in flight). That includes recordings into the same command buffer: each `record`
+    /// resets its slot's descriptor pool and rewrites its uniform buffers, so one (`frame`, `view`)
+    /// serves one `record` per submission.
     pub frame: usize,
+    /// Which of the frame's views this is, `0..MAX_VIEWS`: to shade several views or regions in one
+    /// submission (split screen, cube faces, tiles), give each `record` of the frame its own view.
+    /// A view's buffers are created on its first use and kept with the pass; `0` for the usual one
+    /// view per frame.
+    pub view: usize,
     /// Lights, materials and eye of this frame (view-space lights are resolved here).
     pub scene: &'a Scene,
     /// The G-buffer.
@@ -201,6 +206,7 @@ impl<'a> FrameInputs<'a> {
     ) -> Self {
         FrameInputs {
             frame,
+            view: 0,
             scene,
             gbuffer,
             output: OutputTarget::Image(output),
@@ -228,6 +234,7 @@ impl<'a> FrameInputs<'a> {
     ) -> Self {
         FrameInputs {
             frame,
+            view: 0,
             scene,
             gbuffer: GBufferInput::Buffers { position, normal },
             output: OutputTarget::Buffer(output),
@@ -254,6 +261,18 @@ pub struct RecordInfo {
 }
 
 const PUSH_BYTES: u32 = 40;
+
+/// Views one frame slot may hold ([`FrameInputs::view`]): a bound that catches a runaway index before
+/// it allocates buffers without end.
+pub const MAX_VIEWS: usize = 256;
+
+/// The debug-name suffix of a frame's view slot: `2` for view 0 of frame 2, `2.1` for its view 1.
+fn slot_label(frame: usize, view: usize) -> String {
+    match view {
+        0 => frame.to_string(),
+        v => format!("{frame}.{v}"),
+    }
+}
 
 /// The compiled kernels of one (precision, input, output) combination.
 struct Kernels {
@@ -518,7 +537,7 @@ fn uniform_buffer(device: &Arc<Device>, name: &str, size: u64) -> Result<Buffer>
 }
 
 impl FrameSlot {
-    fn new(device: &Arc<Device>, p: Precision, index: usize) -> Result<Self> {
+    fn new(device: &Arc<Device>, p: Precision, index: &str) -> Result<Self> {
         let align = device.info().limits.uniform_align;
         let sizes = [
             vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_BUFFER, descriptor_count: 2 },
@@ -624,7 +643,8 @@ impl FrameSlot {
 /// G-buffer region is read through texel-buffer views, so it holds at most maxTexelBufferElements
 /// pixels: shade larger images in bands.
 pub struct LightingPass {
-    frames: Vec<FrameSlot>,
+    /// Per frame in flight, the slots of its views (grown on first use).
+    frames: Vec<Vec<FrameSlot>>,
     kernels: Kernels,
     desc: LightingPassDesc,
     device: Arc<Device>,
@@ -672,7 +692,7 @@ impl LightingPass {
         }
         let kernels = Kernels::new(device, &desc)?;
         let frames = (0..desc.frames_in_flight)
-            .map(|i| FrameSlot::new(device, desc.precision, i))
+            .map(|i| Ok(vec![FrameSlot::new(device, desc.precision, &slot_label(i, 0))?]))
             .collect::<Result<Vec<_>>>()?;
         Ok(LightingPass { frames, kernels, desc, device: device.clone() })
     }
@@ -761,6 +781,12 @@ impl LightingPass {
                 inputs.frame
             )));
         }
+        if inputs.view >= MAX_VIEWS {
+            return Err(Error::Usage(format!(
+                "view {} is out of range: a pass keeps at most {MAX_VIEWS} views per frame",
+                inputs.view
+            )));
+        }
         if inputs.extent[0] == 0 || inputs.extent[1] == 0 {
             return Ok(RecordInfo::default());
         }
@@ -786,8 +812,12 @@ impl LightingPass {
         let device = self.device.clone();
         let align = device.info().limits.uniform_align;
         let packed = layout::pack_lights(&scene, &plan, p, align);
-        let slot = &mut self.frames[inputs.frame];
-        let f = inputs.frame;
+        let views = &mut self.frames[inputs.frame];
+        while views.len() <= inputs.view {
+            views.push(FrameSlot::new(&device, p, &slot_label(inputs.frame, views.len()))?);
+        }
+        let slot = &mut views[inputs.view];
+        let f = slot_label(inputs.frame, inputs.view);
         FrameSlot::ensure(
             &device,
             &mut slot.points,
