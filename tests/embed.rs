@@ -1164,8 +1164,9 @@ fn several_views_of_one_frame_record_into_one_submission() {
             o.fill_zero();
         }
         let cmd = host.begin();
-        for (v, s) in scenes.iter().enumerate() {
-            let inputs = FrameInputs { view: v, ..gb.inputs(0, s, &outs[v]) };
+        // Views need not be consecutive: 0, 7 and 3.
+        for (k, s) in scenes.iter().enumerate() {
+            let inputs = FrameInputs { view: [0, 7, 3][k], ..gb.inputs(0, s, &outs[k]) };
             pass.record(cmd, &inputs).expect("record");
         }
         host.end(cmd);

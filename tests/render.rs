@@ -345,12 +345,12 @@ fn a_bad_camera_fails_only_where_it_is_chosen() {
             .output()
             .expect("run")
     };
-    for extra in [&[][..], &["--camera", "0"][..]] {
+    for (extra, chosen) in [(&[][..], ", the default"), (&["--camera", "0"][..], "")] {
         let o = render(extra);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(1), "{extra:?}: {err}");
         assert!(err.contains("two-cameras.gltf: cameras[0].perspective.yfov: must be in (0, pi)"), "{err}");
-        assert!(err.contains("--camera 1 can be used"), "{err}");
+        assert!(err.contains(&format!("(--camera 0, node 1{chosen}; --camera 1 can be used)")), "{err}");
         assert_eq!(err.trim().lines().count(), 1, "{err}");
         assert!(!out.exists());
     }

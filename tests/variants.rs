@@ -191,9 +191,12 @@ fn attenuation_is_read_once_only_where_every_light_has_the_same() {
     let max =
         a.iter().zip(&b).flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs())).fold(0.0f32, f32::max);
     assert!(max < 1e-6, "same-attenuation and general kernels differ by {max}");
+    // Culled with the flag on: the per-tile loop reads each point light's own coefficients, the
+    // unrolled spot lights the first spot's.
+    let culled = ShadeOptions { cull_epsilon: 1e-30, cull_always: true, ..Default::default() };
+    shade_and_check(&mut e, "same attenuation, culled", &g, &scene, &culled, tol);
     // Each light type with one light of its own falloff (a bright, unattenuated one) turns it off,
     // and that light's falloff must show (against the reference), with and without culling.
-    let culled = ShadeOptions { cull_epsilon: 1e-30, cull_always: true, ..Default::default() };
     let bright = Attenuation { a: 0.0, b: 0.0, c: 0.25 };
     for kind in ["point", "spot"] {
         let mut changed = scene.clone();

@@ -163,6 +163,8 @@ pub struct InvalidCamera {
     pub field: String,
     /// What is wrong.
     pub message: String,
+    /// The index of the node that places the camera.
+    pub node: usize,
 }
 
 impl InvalidCamera {
@@ -192,8 +194,9 @@ pub struct GltfScene {
 }
 
 impl GltfScene {
-    /// Camera `index` (in [`GltfScene::cameras`] order), or the error naming what is wrong with it:
-    /// an index past the list, or a camera the file describes badly ([`InvalidCamera`]).
+    /// Camera `index` (in [`GltfScene::cameras`] order), or the error naming what is wrong with it: a
+    /// camera the file describes badly ([`InvalidCamera`], naming the file and field), or an index past
+    /// the list ([`Error::Usage`]; the scene does not keep its file name, so add it yourself).
     pub fn camera(&self, index: usize) -> Result<&Camera> {
         match self.cameras.get(index) {
             Some(Ok(c)) => Ok(c),
@@ -1184,7 +1187,12 @@ impl<'a> Loader<'a> {
         camera: &::gltf::Camera,
         world: DMat4,
     ) -> Result<Camera, InvalidCamera> {
-        let bad = |field: String, message: String| InvalidCamera { file: self.file.clone(), field, message };
+        let bad = |field: String, message: String| InvalidCamera {
+            file: self.file.clone(),
+            field,
+            message,
+            node: node.index(),
+        };
         let (scale, rotation, translation) = world.to_scale_rotation_translation();
         if !(rotation.is_finite() && translation.is_finite() && scale.abs().min_element() > 0.0) {
             let message = "the camera's transform is degenerate (zero scale)".to_owned();

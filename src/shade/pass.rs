@@ -162,8 +162,8 @@ pub struct FrameInputs<'a> {
     pub frame: usize,
     /// Which of the frame's views this is, `0..MAX_VIEWS`: to shade several views or regions in one
     /// submission (split screen, cube faces, tiles), give each `record` of the frame its own view.
-    /// A view's buffers are created on its first use and kept with the pass; `0` for the usual one
-    /// view per frame.
+    /// A view's buffers are created on its first use (of that view only: views need not be
+    /// consecutive) and kept with the pass; `0` for the usual one view per frame.
     pub view: usize,
     /// Lights, materials and eye of this frame (view-space lights are resolved here).
     pub scene: &'a Scene,
@@ -643,8 +643,8 @@ impl FrameSlot {
 /// G-buffer region is read through texel-buffer views, so it holds at most maxTexelBufferElements
 /// pixels: shade larger images in bands.
 pub struct LightingPass {
-    /// Per frame in flight, the slots of its views (grown on first use).
-    frames: Vec<Vec<FrameSlot>>,
+    /// Per frame in flight, the slots of its views, each created on its first use.
+    frames: Vec<Vec<Option<FrameSlot>>>,
     kernels: Kernels,
     desc: LightingPassDesc,
     device: Arc<Device>,
@@ -692,7 +692,7 @@ impl LightingPass {
         }
         let kernels = Kernels::new(device, &desc)?;
         let frames = (0..desc.frames_in_flight)
-            .map(|i| Ok(vec![FrameSlot::new(device, desc.precision, &slot_label(i, 0))?]))
+            .map(|i| Ok(vec![Some(FrameSlot::new(device, desc.precision, &slot_label(i, 0))?)]))
             .collect::<Result<Vec<_>>>()?;
         Ok(LightingPass { frames, kernels, desc, device: device.clone() })
     }
@@ -813,10 +813,13 @@ impl LightingPass {
         let align = device.info().limits.uniform_align;
         let packed = layout::pack_lights(&scene, &plan, p, align);
         let views = &mut self.frames[inputs.frame];
-        while views.len() <= inputs.view {
-            views.push(FrameSlot::new(&device, p, &slot_label(inputs.frame, views.len()))?);
+        if views.len() <= inputs.view {
+            views.resize_with(inputs.view + 1, || None);
         }
-        let slot = &mut views[inputs.view];
+        let slot = match &mut views[inputs.view] {
+            Some(slot) => slot,
+            empty => empty.insert(FrameSlot::new(&device, p, &slot_label(inputs.frame, inputs.view))?),
+        };
         let f = slot_label(inputs.frame, inputs.view);
         FrameSlot::ensure(
             &device,

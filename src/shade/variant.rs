@@ -445,7 +445,8 @@ pub fn explain(scene: &Scene, terms: SceneTerms, precision: Precision, accuracy:
     }
     if c.point + c.spot > 1 && terms.same_attenuation {
         line(
-            "attenuation coefficients: read once per chunk (every point and spot light has the same a, b, c)"
+            "attenuation coefficients: read once per chunk of unrolled lights (every point and spot light \
+             has the same a, b, c; culling's per-tile loop reads each light's own)"
                 .into(),
         );
     }

@@ -103,13 +103,20 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<RenderScene> {
             let c = match g.camera(k) {
                 Ok(c) => c,
                 Err(e) => {
+                    // --camera counts camera instances in node order; name the node too, since the
+                    // error's field counts the file's `cameras` array.
+                    let node = match &g.cameras[k] {
+                        Err(bad) => format!(", node {}", bad.node),
+                        Ok(_) => String::new(),
+                    };
+                    let chosen = if i.is_some() { "" } else { ", the default" };
                     let good: Vec<String> = (0..g.cameras.len())
                         .filter(|&j| j != k && g.cameras[j].is_ok())
-                        .map(|j| j.to_string())
+                        .map(|j| format!("--camera {j}"))
                         .collect();
                     match good.is_empty() {
-                        true => bail!("{e} (camera {k})"),
-                        false => bail!("{e} (camera {k}; --camera {} can be used)", good.join(", ")),
+                        true => bail!("{e} (--camera {k}{node}{chosen}; no camera of the file can be used)"),
+                        false => bail!("{e} (--camera {k}{node}{chosen}; {} can be used)", good.join(" or ")),
                     }
                 }
             };
