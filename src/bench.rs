@@ -13,7 +13,8 @@ use crate::engine::{Engine, ShadeOptions};
 use crate::error::{Error, Result, VkContext};
 use crate::gbuffer::GBuffer;
 use crate::gpu::{
-    Buffer, Commands, ComputePipeline, Device, Location, ShaderModule, SpecData, TexelView, Timestamps,
+    Buffer, Commands, ComputePipeline, DescriptorPool, DescriptorSetLayout, Device, Location, PipelineLayout,
+    ShaderModule, SpecData, TexelView, Timestamps,
 };
 use crate::model::{Light, Scene};
 use crate::shade::layout::{self, BufferEncoding};
@@ -206,24 +207,13 @@ struct SimpleKernels {
     device: Arc<Device>,
 }
 
+/// One plain kernel. Field order is drop order: the pool and pipeline before the layouts.
 struct Simple {
+    pool: DescriptorPool,
     pipeline: ComputePipeline,
     _module: ShaderModule,
-    layout: vk::PipelineLayout,
-    set_layout: vk::DescriptorSetLayout,
-    pool: vk::DescriptorPool,
-    device: Arc<Device>,
-}
-
-impl Drop for Simple {
-    fn drop(&mut self) {
-        // SAFETY: all work using these objects was waited on.
-        unsafe { self.device.raw().destroy_descriptor_pool(self.pool, None) };
-        // SAFETY: as above.
-        unsafe { self.device.raw().destroy_pipeline_layout(self.layout, None) };
-        // SAFETY: as above.
-        unsafe { self.device.raw().destroy_descriptor_set_layout(self.set_layout, None) };
-    }
+    layout: PipelineLayout,
+    set_layout: DescriptorSetLayout,
 }
 
 impl Simple {
@@ -243,40 +233,31 @@ impl Simple {
                     .stage_flags(vk::ShaderStageFlags::COMPUTE)
             })
             .collect();
-        // SAFETY: valid device and create info.
-        let set_layout = unsafe {
-            device.raw().create_descriptor_set_layout(
-                &vk::DescriptorSetLayoutCreateInfo::default().bindings(&b),
-                None,
-            )
-        }
-        .vk_context("vkCreateDescriptorSetLayout")?;
-        let push = [vk::PushConstantRange::default().stage_flags(vk::ShaderStageFlags::COMPUTE).size(40)];
-        let sl = [set_layout];
-        // SAFETY: valid device and set layout.
-        let layout = unsafe {
-            device.raw().create_pipeline_layout(
-                &vk::PipelineLayoutCreateInfo::default().set_layouts(&sl).push_constant_ranges(&push),
-                None,
-            )
-        }
-        .vk_context("vkCreatePipelineLayout")?;
+        let set_layout = DescriptorSetLayout::new(
+            device,
+            &format!("bench {name} set layout"),
+            &vk::DescriptorSetLayoutCreateInfo::default().bindings(&b),
+        )?;
+        let layout = PipelineLayout::new(
+            device,
+            &format!("bench {name} layout"),
+            &[set_layout.raw()],
+            vk::ShaderStageFlags::COMPUTE,
+            40,
+        )?;
         let sizes = [
             vk::DescriptorPoolSize { ty: vk::DescriptorType::STORAGE_BUFFER, descriptor_count: 8 },
             vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_BUFFER, descriptor_count: 2 },
             vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER, descriptor_count: 2 },
         ];
-        // SAFETY: valid device.
-        let pool = unsafe {
-            device.raw().create_descriptor_pool(
-                &vk::DescriptorPoolCreateInfo::default().max_sets(1).pool_sizes(&sizes),
-                None,
-            )
-        }
-        .vk_context("vkCreateDescriptorPool")?;
+        let pool = DescriptorPool::new(
+            device,
+            &format!("bench {name} descriptors"),
+            &vk::DescriptorPoolCreateInfo::default().max_sets(1).pool_sizes(&sizes),
+        )?;
         let module = ShaderModule::new(device, name, spirv)?;
-        let pipeline = ComputePipeline::new(device, name, &module, layout, &SpecData::default(), None)?;
-        Ok(Simple { pipeline, _module: module, layout, set_layout, pool, device: device.clone() })
+        let pipeline = ComputePipeline::new(device, name, &module, layout.raw(), &SpecData::default(), None)?;
+        Ok(Simple { pool, pipeline, _module: module, layout, set_layout })
     }
 }
 
@@ -332,13 +313,13 @@ impl SimpleKernels {
         let k = if which { &self.baseline } else { &self.copy };
         let d = self.device.raw();
         // SAFETY: no set of the pool is in use (every submission was waited on).
-        unsafe { d.reset_descriptor_pool(k.pool, vk::DescriptorPoolResetFlags::empty()) }
+        unsafe { d.reset_descriptor_pool(k.pool.raw(), vk::DescriptorPoolResetFlags::empty()) }
             .vk_context("vkResetDescriptorPool")?;
-        let sl = [k.set_layout];
+        let sl = [k.set_layout.raw()];
         // SAFETY: the pool was reset.
         let set = unsafe {
             d.allocate_descriptor_sets(
-                &vk::DescriptorSetAllocateInfo::default().descriptor_pool(k.pool).set_layouts(&sl),
+                &vk::DescriptorSetAllocateInfo::default().descriptor_pool(k.pool.raw()).set_layouts(&sl),
             )
         }
         .vk_context("vkAllocateDescriptorSets")?[0];
@@ -385,10 +366,18 @@ impl SimpleKernels {
         // SAFETY: `cmd` is recording; pipeline, layout and set belong together.
         unsafe { d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, k.pipeline.raw()) };
         // SAFETY: as above.
-        unsafe { d.cmd_bind_descriptor_sets(cmd, vk::PipelineBindPoint::COMPUTE, k.layout, 0, &[set], &[]) };
+        unsafe {
+            d.cmd_bind_descriptor_sets(cmd, vk::PipelineBindPoint::COMPUTE, k.layout.raw(), 0, &[set], &[])
+        };
         // SAFETY: 32 bytes of push constants.
         unsafe {
-            d.cmd_push_constants(cmd, k.layout, vk::ShaderStageFlags::COMPUTE, 0, bytemuck::cast_slice(&push))
+            d.cmd_push_constants(
+                cmd,
+                k.layout.raw(),
+                vk::ShaderStageFlags::COMPUTE,
+                0,
+                bytemuck::cast_slice(&push),
+            )
         };
         // SAFETY: the synthetic sizes stay within the workgroup limits.
         unsafe { d.cmd_dispatch(cmd, ew.div_ceil(8), eh.div_ceil(8), 1) };

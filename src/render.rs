@@ -15,10 +15,11 @@ use std::time::Instant;
 use ash::vk;
 use glam::{DMat4, DVec3};
 
-use crate::error::{Error, Result, VkContext};
+use crate::error::{Error, Result};
 use crate::gbuffer::GBuffer;
 use crate::gpu::{
-    memory_barrier, Buffer, Commands, Device, Image, Location, ShaderModule, TexelView, Timestamps,
+    memory_barrier, Buffer, Commands, Device, Framebuffer, GraphicsPipeline, Image, Location, PipelineLayout,
+    RenderPass, ShaderModule, TexelView, Timestamps,
 };
 use crate::mesh::{Mesh, Vertex};
 use crate::model::{DirectionalLight, Light, PointLight, Scene, Space};
@@ -230,10 +231,10 @@ const MAT_FORMAT: vk::Format = vk::Format::R32_UINT;
 const OUT_FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
 const DEPTH_FORMAT: vk::Format = vk::Format::D32_SFLOAT;
 
-/// Render targets of one size.
+/// Render targets of one size. Field order is drop order: the framebuffers before their images.
 struct Targets {
-    gbuffer_fb: vk::Framebuffer,
-    gouraud_fb: vk::Framebuffer,
+    gbuffer_fb: Framebuffer,
+    gouraud_fb: Framebuffer,
     position: Image,
     normal: Image,
     material: Image,
@@ -242,40 +243,16 @@ struct Targets {
     readback: Buffer,
     gbuffer_readback: Option<Buffer>,
     extent: vk::Extent2D,
-    device: Arc<Device>,
 }
 
-impl Drop for Targets {
-    fn drop(&mut self) {
-        // SAFETY: renders wait for their submission, so no framebuffer is in use.
-        unsafe { self.device.raw().destroy_framebuffer(self.gbuffer_fb, None) };
-        // SAFETY: as above.
-        unsafe { self.device.raw().destroy_framebuffer(self.gouraud_fb, None) };
-    }
-}
-
-/// A graphics pipeline with its layout and render pass.
+/// Graphics pipelines with their layout and render pass. Field order is drop order: the pipelines
+/// before the layout and the render pass.
 struct Raster {
-    pipelines: [vk::Pipeline; 2],
-    layout: vk::PipelineLayout,
-    render_pass: vk::RenderPass,
+    pipelines: Vec<GraphicsPipeline>,
+    layout: PipelineLayout,
+    render_pass: RenderPass,
     _modules: [ShaderModule; 2],
     device: Arc<Device>,
-}
-
-impl Drop for Raster {
-    fn drop(&mut self) {
-        for p in self.pipelines {
-            if p != vk::Pipeline::null() {
-                // SAFETY: no submission using the pipeline is pending.
-                unsafe { self.device.raw().destroy_pipeline(p, None) };
-            }
-        }
-        // SAFETY: as above.
-        unsafe { self.device.raw().destroy_pipeline_layout(self.layout, None) };
-        // SAFETY: as above; framebuffers using the pass are destroyed with their targets.
-        unsafe { self.device.raw().destroy_render_pass(self.render_pass, None) };
-    }
 }
 
 fn shader(device: &Arc<Device>, name: &str) -> Result<ShaderModule> {
@@ -359,49 +336,32 @@ impl Raster {
             .attachments(&attachments)
             .subpasses(&subpass)
             .dependencies(&dependencies);
-        // SAFETY: valid device; the create info points at live locals.
-        let render_pass =
-            unsafe { device.raw().create_render_pass(&rp_info, None) }.vk_context("vkCreateRenderPass")?;
-        let push = [vk::PushConstantRange::default()
-            .stage_flags(vk::ShaderStageFlags::VERTEX | vk::ShaderStageFlags::FRAGMENT)
-            .size(80)];
-        let pl_info = vk::PipelineLayoutCreateInfo::default().push_constant_ranges(&push);
-        // SAFETY: valid device.
-        let layout = match unsafe { device.raw().create_pipeline_layout(&pl_info, None) } {
-            Ok(l) => l,
-            Err(r) => {
-                // SAFETY: unused render pass.
-                unsafe { device.raw().destroy_render_pass(render_pass, None) };
-                return Err(Error::vk("vkCreatePipelineLayout", r));
-            }
-        };
+        let render_pass = RenderPass::new(
+            device,
+            if gouraud { "vkphong gouraud pass" } else { "vkphong gbuffer pass" },
+            &rp_info,
+        )?;
+        let layout = PipelineLayout::new(
+            device,
+            "vkphong raster layout",
+            &[],
+            vk::ShaderStageFlags::VERTEX | vk::ShaderStageFlags::FRAGMENT,
+            80,
+        )?;
         let (vs, fs) =
             if gouraud { ("gouraud.vert", "gouraud.frag") } else { ("gbuffer.vert", "gbuffer.frag") };
-        let modules = match (shader(device, vs), shader(device, fs)) {
-            (Ok(v), Ok(f)) => [v, f],
-            (Err(e), _) | (_, Err(e)) => {
-                // SAFETY: unused objects.
-                unsafe { device.raw().destroy_pipeline_layout(layout, None) };
-                // SAFETY: as above.
-                unsafe { device.raw().destroy_render_pass(render_pass, None) };
-                return Err(e);
-            }
-        };
-        let mut raster = Raster {
-            pipelines: [vk::Pipeline::null(); 2],
-            layout,
-            render_pass,
-            _modules: modules,
-            device: device.clone(),
-        };
+        let modules = [shader(device, vs)?, shader(device, fs)?];
+        let mut raster =
+            Raster { pipelines: Vec::new(), layout, render_pass, _modules: modules, device: device.clone() };
         let variants: &[bool] = if gouraud { &[false] } else { &[false, true] };
-        for (i, &flat) in variants.iter().enumerate() {
-            raster.pipelines[i] = raster.pipeline(colors, gouraud, flat)?;
+        for &flat in variants {
+            let p = raster.pipeline(colors, gouraud, flat)?;
+            raster.pipelines.push(p);
         }
         Ok(raster)
     }
 
-    fn pipeline(&self, colors: u32, gouraud: bool, flat: bool) -> Result<vk::Pipeline> {
+    fn pipeline(&self, colors: u32, gouraud: bool, flat: bool) -> Result<GraphicsPipeline> {
         let spec_entry = [vk::SpecializationMapEntry { constant_id: 0, offset: 0, size: 4 }];
         let flat_value = (flat as u32).to_le_bytes();
         let spec = vk::SpecializationInfo::default().map_entries(&spec_entry).data(&flat_value);
@@ -514,24 +474,17 @@ impl Raster {
             .depth_stencil_state(&depth)
             .color_blend_state(&blend)
             .dynamic_state(&dynamic)
-            .layout(self.layout)
-            .render_pass(self.render_pass)
+            .layout(self.layout.raw())
+            .render_pass(self.render_pass.raw())
             .subpass(0)];
-        // SAFETY: every referenced object belongs to this device and outlives the call.
-        let p =
-            unsafe { self.device.raw().create_graphics_pipelines(vk::PipelineCache::null(), &info, None) }
-                .map_err(|(_, r)| Error::vk("creating the G-buffer pipeline", r))?[0];
-        self.device.set_name(
-            p,
-            if gouraud {
-                "vkphong gouraud"
-            } else if flat {
-                "vkphong gbuffer flat"
-            } else {
-                "vkphong gbuffer"
-            },
-        );
-        Ok(p)
+        let name = if gouraud {
+            "vkphong gouraud"
+        } else if flat {
+            "vkphong gbuffer flat"
+        } else {
+            "vkphong gbuffer"
+        };
+        GraphicsPipeline::new(&self.device, name, &info[0])
     }
 }
 
@@ -644,35 +597,25 @@ impl Renderer {
         } else {
             None
         };
-        let fb = |pass: vk::RenderPass, views: &[vk::ImageView], name: &str| -> Result<vk::Framebuffer> {
+        let fb = |pass: &RenderPass, views: &[vk::ImageView], name: &str| {
             let info = vk::FramebufferCreateInfo::default()
-                .render_pass(pass)
+                .render_pass(pass.raw())
                 .attachments(views)
                 .width(extent.width)
                 .height(extent.height)
                 .layers(1);
-            // SAFETY: the views match the render pass's attachments.
-            let f = unsafe { d.raw().create_framebuffer(&info, None) }.vk_context("vkCreateFramebuffer")?;
-            d.set_name(f, name);
-            Ok(f)
+            Framebuffer::new(d, name, &info)
         };
         let gbuffer_fb = fb(
-            self.gbuffer_raster.render_pass,
+            &self.gbuffer_raster.render_pass,
             &[position.view(), normal.view(), material.view(), depth.view()],
             "vkphong gbuffer framebuffer",
         )?;
-        let gouraud_fb = match fb(
-            self.gouraud_raster.render_pass,
+        let gouraud_fb = fb(
+            &self.gouraud_raster.render_pass,
             &[output.view(), depth.view()],
             "vkphong gouraud framebuffer",
-        ) {
-            Ok(f) => f,
-            Err(e) => {
-                // SAFETY: unused framebuffer.
-                unsafe { d.raw().destroy_framebuffer(gbuffer_fb, None) };
-                return Err(e);
-            }
-        };
+        )?;
         self.targets = Some(Targets {
             gbuffer_fb,
             gouraud_fb,
@@ -684,7 +627,6 @@ impl Renderer {
             readback,
             gbuffer_readback,
             extent,
-            device: d.clone(),
         });
         Ok(())
     }
@@ -857,7 +799,7 @@ impl Renderer {
                 cmd,
                 &self.gouraud_raster,
                 0,
-                targets.gouraud_fb,
+                targets.gouraud_fb.raw(),
                 extent,
                 &clears,
                 &push,
@@ -881,7 +823,7 @@ impl Renderer {
                 cmd,
                 &self.gbuffer_raster,
                 pipeline,
-                targets.gbuffer_fb,
+                targets.gbuffer_fb.raw(),
                 extent,
                 &clears,
                 &push,
@@ -1027,14 +969,14 @@ fn draw(
     colors: Option<vk::Buffer>,
 ) {
     let begin = vk::RenderPassBeginInfo::default()
-        .render_pass(raster.render_pass)
+        .render_pass(raster.render_pass.raw())
         .framebuffer(framebuffer)
         .render_area(vk::Rect2D { offset: vk::Offset2D { x: 0, y: 0 }, extent })
         .clear_values(clears);
     // SAFETY: `cmd` is recording outside a render pass; the framebuffer matches the pass.
     unsafe { raw.cmd_begin_render_pass(cmd, &begin, vk::SubpassContents::INLINE) };
     // SAFETY: a graphics pipeline of this render pass.
-    unsafe { raw.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::GRAPHICS, raster.pipelines[pipeline]) };
+    unsafe { raw.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::GRAPHICS, raster.pipelines[pipeline].raw()) };
     let viewport = [vk::Viewport {
         x: 0.0,
         y: 0.0,
@@ -1051,7 +993,7 @@ fn draw(
     unsafe {
         raw.cmd_push_constants(
             cmd,
-            raster.layout,
+            raster.layout.raw(),
             vk::ShaderStageFlags::VERTEX | vk::ShaderStageFlags::FRAGMENT,
             0,
             bytemuck::bytes_of(push),

@@ -11,4 +11,7 @@ pub use context::{
     EnabledFeatures, RequiredDeviceFeatures, ValidationLog,
 };
 pub use memory::{Buffer, Image, Location, TexelView};
-pub use pipeline::{ComputePipeline, PipelineCache, ShaderModule, SpecData};
+pub use pipeline::{
+    ComputePipeline, DescriptorPool, DescriptorSetLayout, Framebuffer, GraphicsPipeline, PipelineCache,
+    PipelineLayout, RenderPass, Sampler, ShaderModule, SpecData,
+};

@@ -40,6 +40,176 @@ impl Drop for ShaderModule {
     }
 }
 
+/// Defines an owner of one Vulkan handle: `raw()` gives the handle, `Drop` destroys it.
+macro_rules! owned_handle {
+    ($(#[$doc:meta])* $name:ident, $raw:ty, $destroy:ident) => {
+        $(#[$doc])*
+        pub struct $name {
+            raw: $raw,
+            device: Arc<Device>,
+        }
+
+        impl $name {
+            /// The handle.
+            pub fn raw(&self) -> $raw {
+                self.raw
+            }
+        }
+
+        impl Drop for $name {
+            fn drop(&mut self) {
+                // SAFETY: the handle was created on this device and is destroyed once, here; its owner
+                // keeps the drop rule in the type's docs.
+                unsafe { self.device.raw().$destroy(self.raw, None) };
+            }
+        }
+    };
+}
+
+owned_handle!(
+    /// A `VkDescriptorSetLayout`. Drop it when no descriptor set of it is being allocated or written;
+    /// its immutable samplers must outlive it.
+    DescriptorSetLayout,
+    vk::DescriptorSetLayout,
+    destroy_descriptor_set_layout
+);
+owned_handle!(
+    /// A `VkPipelineLayout`. Drop it when no command buffer using it is recording.
+    PipelineLayout,
+    vk::PipelineLayout,
+    destroy_pipeline_layout
+);
+owned_handle!(
+    /// A `VkSampler`. Drop it when no pending command buffer and no live set layout uses it.
+    Sampler,
+    vk::Sampler,
+    destroy_sampler
+);
+owned_handle!(
+    /// A `VkDescriptorPool` (destroying it frees its sets). Drop it when no pending command buffer
+    /// uses a set of the pool.
+    DescriptorPool,
+    vk::DescriptorPool,
+    destroy_descriptor_pool
+);
+
+owned_handle!(
+    /// A `VkRenderPass`. Drop it after the framebuffers and pipelines made for it.
+    RenderPass,
+    vk::RenderPass,
+    destroy_render_pass
+);
+owned_handle!(
+    /// A `VkFramebuffer`. Drop it when no pending command buffer uses it, before its image views.
+    Framebuffer,
+    vk::Framebuffer,
+    destroy_framebuffer
+);
+owned_handle!(
+    /// A graphics `VkPipeline`. Drop it when no pending command buffer uses it.
+    GraphicsPipeline,
+    vk::Pipeline,
+    destroy_pipeline
+);
+
+impl RenderPass {
+    /// Creates a render pass.
+    pub fn new(device: &Arc<Device>, name: &str, info: &vk::RenderPassCreateInfo<'_>) -> Result<Self> {
+        // SAFETY: valid device; the info's attachment, subpass and dependency arrays are live.
+        let raw = unsafe { device.raw().create_render_pass(info, None) }
+            .map_err(|r| Error::vk(format!("vkCreateRenderPass ({name})"), r))?;
+        device.set_name(raw, name);
+        Ok(RenderPass { raw, device: device.clone() })
+    }
+}
+
+impl Framebuffer {
+    /// Creates a framebuffer.
+    pub fn new(device: &Arc<Device>, name: &str, info: &vk::FramebufferCreateInfo<'_>) -> Result<Self> {
+        // SAFETY: valid device; the caller's views match the render pass's attachments.
+        let raw = unsafe { device.raw().create_framebuffer(info, None) }
+            .map_err(|r| Error::vk(format!("vkCreateFramebuffer ({name})"), r))?;
+        device.set_name(raw, name);
+        Ok(Framebuffer { raw, device: device.clone() })
+    }
+}
+
+impl GraphicsPipeline {
+    /// Creates one graphics pipeline (no pipeline cache).
+    pub fn new(device: &Arc<Device>, name: &str, info: &vk::GraphicsPipelineCreateInfo<'_>) -> Result<Self> {
+        // SAFETY: every object the info references belongs to this device and outlives the call.
+        let raw = unsafe {
+            device.raw().create_graphics_pipelines(
+                vk::PipelineCache::null(),
+                std::slice::from_ref(info),
+                None,
+            )
+        }
+        .map_err(|(_, r)| Error::vk(format!("creating graphics pipeline {name}"), r))?[0];
+        device.set_name(raw, name);
+        Ok(GraphicsPipeline { raw, device: device.clone() })
+    }
+}
+
+impl DescriptorSetLayout {
+    /// Creates a set layout.
+    pub fn new(
+        device: &Arc<Device>,
+        name: &str,
+        info: &vk::DescriptorSetLayoutCreateInfo<'_>,
+    ) -> Result<Self> {
+        // SAFETY: valid device; the info's pointers (bindings, immutable samplers) are live.
+        let raw = unsafe { device.raw().create_descriptor_set_layout(info, None) }
+            .map_err(|r| Error::vk(format!("vkCreateDescriptorSetLayout ({name})"), r))?;
+        device.set_name(raw, name);
+        Ok(DescriptorSetLayout { raw, device: device.clone() })
+    }
+}
+
+impl PipelineLayout {
+    /// Creates a pipeline layout of `set_layouts` with one push-constant range of `push_bytes` bytes
+    /// (none if 0) visible to `stages`.
+    pub fn new(
+        device: &Arc<Device>,
+        name: &str,
+        set_layouts: &[vk::DescriptorSetLayout],
+        stages: vk::ShaderStageFlags,
+        push_bytes: u32,
+    ) -> Result<Self> {
+        let push = [vk::PushConstantRange::default().stage_flags(stages).size(push_bytes)];
+        let push: &[vk::PushConstantRange] = if push_bytes == 0 { &[] } else { &push };
+        let info =
+            vk::PipelineLayoutCreateInfo::default().set_layouts(set_layouts).push_constant_ranges(push);
+        // SAFETY: valid device; the set layouts are live.
+        let raw = unsafe { device.raw().create_pipeline_layout(&info, None) }
+            .map_err(|r| Error::vk(format!("vkCreatePipelineLayout ({name})"), r))?;
+        device.set_name(raw, name);
+        Ok(PipelineLayout { raw, device: device.clone() })
+    }
+}
+
+impl Sampler {
+    /// Creates a sampler.
+    pub fn new(device: &Arc<Device>, name: &str, info: &vk::SamplerCreateInfo<'_>) -> Result<Self> {
+        // SAFETY: valid device and create info.
+        let raw = unsafe { device.raw().create_sampler(info, None) }
+            .map_err(|r| Error::vk(format!("vkCreateSampler ({name})"), r))?;
+        device.set_name(raw, name);
+        Ok(Sampler { raw, device: device.clone() })
+    }
+}
+
+impl DescriptorPool {
+    /// Creates a pool.
+    pub fn new(device: &Arc<Device>, name: &str, info: &vk::DescriptorPoolCreateInfo<'_>) -> Result<Self> {
+        // SAFETY: valid device and create info.
+        let raw = unsafe { device.raw().create_descriptor_pool(info, None) }
+            .map_err(|r| Error::vk(format!("vkCreateDescriptorPool ({name})"), r))?;
+        device.set_name(raw, name);
+        Ok(DescriptorPool { raw, device: device.clone() })
+    }
+}
+
 /// Specialisation-constant values, all 32-bit (ints, uints and bools alike).
 #[derive(Clone, Debug, Default, PartialEq, Eq, Hash)]
 pub struct SpecData {

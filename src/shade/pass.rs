@@ -13,8 +13,8 @@ use super::layout::{self, BufferEncoding};
 use super::variant::{ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision, SceneTerms, SpecularAccuracy};
 use crate::error::{Error, Result, VkContext};
 use crate::gpu::{
-    memory_barrier, Buffer, ComputePipeline, Device, EnabledFeatures, Location, PipelineCache, ShaderModule,
-    TexelView,
+    memory_barrier, Buffer, ComputePipeline, DescriptorPool, DescriptorSetLayout, Device, EnabledFeatures,
+    Location, PipelineCache, PipelineLayout, Sampler, ShaderModule, TexelView,
 };
 use crate::model::Scene;
 
@@ -281,27 +281,12 @@ struct Kernels {
     tail_prepass: Option<(ShaderModule, ComputePipeline)>,
     cache: PipelineCache,
     module: ShaderModule,
-    layout: vk::PipelineLayout,
-    set_layout: vk::DescriptorSetLayout,
-    sampler: vk::Sampler,
+    layout: PipelineLayout,
+    set_layout: DescriptorSetLayout,
+    /// The immutable sampler of image input (after `set_layout`: it must outlive it).
+    _sampler: Option<Sampler>,
     name: String,
     device: Arc<Device>,
-}
-
-impl Drop for Kernels {
-    fn drop(&mut self) {
-        self.pipelines.clear();
-        self.tail_prepass = None;
-        // SAFETY: the pipelines using the layouts are destroyed above; the owner guarantees no pending
-        // command buffer uses them.
-        unsafe { self.device.raw().destroy_pipeline_layout(self.layout, None) };
-        // SAFETY: as above.
-        unsafe { self.device.raw().destroy_descriptor_set_layout(self.set_layout, None) };
-        if self.sampler != vk::Sampler::null() {
-            // SAFETY: only referenced by the destroyed set layout.
-            unsafe { self.device.raw().destroy_sampler(self.sampler, None) };
-        }
-    }
 }
 
 fn storage_binding(b: u32, ty: vk::DescriptorType) -> vk::DescriptorSetLayoutBinding<'static> {
@@ -350,8 +335,8 @@ impl Kernels {
             .map(|(_, s)| *s)
             .ok_or_else(|| Error::Usage(format!("no shader variant {name}")))?;
 
-        let mut sampler = vk::Sampler::null();
-        if desc.input == InputKind::Images {
+        // Field order in `Kernels` is drop order: pipelines, then the layouts, then the sampler.
+        let sampler = if desc.input == InputKind::Images {
             let info = vk::SamplerCreateInfo::default()
                 .mag_filter(vk::Filter::NEAREST)
                 .min_filter(vk::Filter::NEAREST)
@@ -360,10 +345,11 @@ impl Kernels {
                 .address_mode_v(vk::SamplerAddressMode::CLAMP_TO_EDGE)
                 .address_mode_w(vk::SamplerAddressMode::CLAMP_TO_EDGE)
                 .max_lod(0.0);
-            // SAFETY: valid device and create info.
-            sampler = unsafe { device.raw().create_sampler(&info, None) }.vk_context("vkCreateSampler")?;
-        }
-        let samplers = [sampler];
+            Some(Sampler::new(device, &format!("{name} G-buffer sampler"), &info)?)
+        } else {
+            None
+        };
+        let samplers = [sampler.as_ref().map_or(vk::Sampler::null(), Sampler::raw)];
         let mut bindings = vec![
             storage_binding(0, vk::DescriptorType::UNIFORM_BUFFER),
             storage_binding(1, vk::DescriptorType::UNIFORM_BUFFER_DYNAMIC),
@@ -405,52 +391,16 @@ impl Kernels {
             },
         ));
         let dsl_info = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
-        // SAFETY: valid device; the immutable sampler outlives the layout (destroyed after it).
-        let set_layout = match unsafe { device.raw().create_descriptor_set_layout(&dsl_info, None) } {
-            Ok(l) => l,
-            Err(r) => {
-                if sampler != vk::Sampler::null() {
-                    // SAFETY: unused sampler.
-                    unsafe { device.raw().destroy_sampler(sampler, None) };
-                }
-                return Err(Error::vk("vkCreateDescriptorSetLayout", r));
-            }
-        };
-        let push =
-            [vk::PushConstantRange::default().stage_flags(vk::ShaderStageFlags::COMPUTE).size(PUSH_BYTES)];
-        let set_layouts = [set_layout];
-        let pl_info =
-            vk::PipelineLayoutCreateInfo::default().set_layouts(&set_layouts).push_constant_ranges(&push);
-        // SAFETY: valid device and set layout.
-        let layout = match unsafe { device.raw().create_pipeline_layout(&pl_info, None) } {
-            Ok(l) => l,
-            Err(r) => {
-                // SAFETY: unused set layout and sampler.
-                unsafe { device.raw().destroy_descriptor_set_layout(set_layout, None) };
-                if sampler != vk::Sampler::null() {
-                    // SAFETY: unused sampler.
-                    unsafe { device.raw().destroy_sampler(sampler, None) };
-                }
-                return Err(Error::vk("vkCreatePipelineLayout", r));
-            }
-        };
-        // From here on `Kernels::drop` cleans up.
-        let module = ShaderModule::new(device, &name, spirv);
-        let cache = PipelineCache::new(device, desc.pipeline_cache_on_disk);
-        let (module, cache) = match (module, cache) {
-            (Ok(m), Ok(c)) => (m, c),
-            (Err(e), _) | (_, Err(e)) => {
-                // SAFETY: unused layouts and sampler.
-                unsafe { device.raw().destroy_pipeline_layout(layout, None) };
-                // SAFETY: as above.
-                unsafe { device.raw().destroy_descriptor_set_layout(set_layout, None) };
-                if sampler != vk::Sampler::null() {
-                    // SAFETY: as above.
-                    unsafe { device.raw().destroy_sampler(sampler, None) };
-                }
-                return Err(e);
-            }
-        };
+        let set_layout = DescriptorSetLayout::new(device, &format!("{name} set layout"), &dsl_info)?;
+        let layout = PipelineLayout::new(
+            device,
+            &format!("{name} layout"),
+            &[set_layout.raw()],
+            vk::ShaderStageFlags::COMPUTE,
+            PUSH_BYTES,
+        )?;
+        let module = ShaderModule::new(device, &name, spirv)?;
+        let cache = PipelineCache::new(device, desc.pipeline_cache_on_disk)?;
         let mut kernels = Kernels {
             pipelines: HashMap::new(),
             tail_prepass: None,
@@ -458,7 +408,7 @@ impl Kernels {
             module,
             layout,
             set_layout,
-            sampler,
+            _sampler: sampler,
             name,
             device: device.clone(),
         };
@@ -474,7 +424,7 @@ impl Kernels {
                 device,
                 &pre_name,
                 &module,
-                kernels.layout,
+                kernels.layout.raw(),
                 &crate::gpu::SpecData::default(),
                 Some(&kernels.cache),
             )?;
@@ -499,7 +449,7 @@ impl Kernels {
             &self.device,
             &name,
             &self.module,
-            self.layout,
+            self.layout.raw(),
             &spec.data(),
             Some(&self.cache),
         )?;
@@ -510,8 +460,9 @@ impl Kernels {
     }
 }
 
-/// Per-frame-in-flight resources.
+/// Per-frame-in-flight resources. The pool drops first (its sets refer to the buffers).
 struct FrameSlot {
+    pool: DescriptorPool,
     cull_lights: Option<Buffer>,
     /// Culling's tail estimate: one record of `TAIL_RECORD_BYTES` per supertile of a dispatch.
     tail_data: Option<Buffer>,
@@ -521,15 +472,6 @@ struct FrameSlot {
     spots: Buffer,
     material_view: Option<TexelView>,
     materials: Buffer,
-    pool: vk::DescriptorPool,
-    device: Arc<Device>,
-}
-
-impl Drop for FrameSlot {
-    fn drop(&mut self) {
-        // SAFETY: the owner guarantees no pending command buffer uses the pool's sets.
-        unsafe { self.device.raw().destroy_descriptor_pool(self.pool, None) };
-    }
 }
 
 fn uniform_buffer(device: &Arc<Device>, name: &str, size: u64) -> Result<Buffer> {
@@ -585,11 +527,9 @@ impl FrameSlot {
                 mat_bytes,
             )?)
         };
-        // SAFETY: valid device and create info.
-        let pool = unsafe { device.raw().create_descriptor_pool(&info, None) }
-            .vk_context("vkCreateDescriptorPool")?;
-        device.set_name(pool, &format!("vkphong descriptors {index}"));
+        let pool = DescriptorPool::new(device, &format!("vkphong descriptors {index}"), &info)?;
         Ok(FrameSlot {
+            pool,
             cull_lights: None,
             tail_data: None,
             frame,
@@ -598,8 +538,6 @@ impl FrameSlot {
             spots,
             material_view,
             materials,
-            pool,
-            device: device.clone(),
         })
     }
 
@@ -879,11 +817,12 @@ impl LightingPass {
         // Descriptor set.
         // SAFETY: the caller guarantees this slot's previous work finished, so no set of the pool is in
         // use.
-        unsafe { device.raw().reset_descriptor_pool(slot.pool, vk::DescriptorPoolResetFlags::empty()) }
+        unsafe { device.raw().reset_descriptor_pool(slot.pool.raw(), vk::DescriptorPoolResetFlags::empty()) }
             .vk_context("vkResetDescriptorPool")?;
-        let set_layouts = [self.kernels.set_layout];
-        let alloc =
-            vk::DescriptorSetAllocateInfo::default().descriptor_pool(slot.pool).set_layouts(&set_layouts);
+        let set_layouts = [self.kernels.set_layout.raw()];
+        let alloc = vk::DescriptorSetAllocateInfo::default()
+            .descriptor_pool(slot.pool.raw())
+            .set_layouts(&set_layouts);
         // SAFETY: the pool was reset and holds room for one set of this layout.
         let set = unsafe { device.raw().allocate_descriptor_sets(&alloc) }
             .vk_context("vkAllocateDescriptorSets")?[0];
@@ -995,7 +934,7 @@ impl LightingPass {
                 raw.cmd_bind_descriptor_sets(
                     cmd,
                     vk::PipelineBindPoint::COMPUTE,
-                    self.kernels.layout,
+                    self.kernels.layout.raw(),
                     0,
                     &[set],
                     &offsets,
@@ -1007,7 +946,7 @@ impl LightingPass {
                 unsafe {
                     raw.cmd_push_constants(
                         cmd,
-                        self.kernels.layout,
+                        self.kernels.layout.raw(),
                         vk::ShaderStageFlags::COMPUTE,
                         0,
                         bytemuck::cast_slice(&push),
