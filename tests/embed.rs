@@ -669,6 +669,26 @@ fn submit_and_check(
     );
 }
 
+/// Ends a test that shaded into buffers: drops the passes and vkphong's device, frees the G-buffer
+/// and outputs, then destroys the host device (whose object tracker reports any leak) and fails on
+/// any validation message.
+fn finish_buffers(
+    test: &str,
+    host: Host,
+    passes: Vec<LightingPass>,
+    vk: Arc<vkphong::Device>,
+    gb: HostGBuffer,
+    outs: Vec<HostBuffer>,
+) {
+    drop(passes);
+    drop(vk);
+    gb.destroy(&host);
+    for o in outs {
+        host.destroy_buffer(o);
+    }
+    assert_quiet(test, &host.finish());
+}
+
 fn synthetic(w: u32, h: u32, points: usize, dirs: usize) -> (GBuffer, Scene) {
     (vkphong::synthetic::gbuffer(w, h), vkphong::synthetic::scene(points, dirs, w as f64 / h as f64))
 }
@@ -722,11 +742,7 @@ fn embedded_output_is_bit_identical_to_the_self_contained_engine() {
     // And both are right.
     common::check_image(test, g.width, g.height, &got, &vkphong::reference::shade(&g, &scene), TOL);
 
-    drop(pass);
-    drop(vk);
-    gb.destroy(&host);
-    host.destroy_buffer(out);
-    assert_quiet(test, &host.finish());
+    finish_buffers(test, host, vec![pass], vk, gb, vec![out]);
 }
 
 #[test]
@@ -789,13 +805,7 @@ fn two_frames_in_flight_with_different_lights_match_their_references() {
         }
     }
 
-    drop(pass);
-    drop(vk);
-    gb.destroy(&host);
-    for o in outs {
-        host.destroy_buffer(o);
-    }
-    assert_quiet(test, &host.finish());
+    finish_buffers(test, host, vec![pass], vk, gb, outs.into_iter().collect());
 }
 
 #[test]
@@ -830,11 +840,7 @@ fn a_missing_feature_is_a_clear_error() {
     let cmd = host.begin();
     pass.record(cmd, &gb.inputs(0, &scene, &out)).expect("record");
     submit_and_check(test, &host, cmd, &out, &g, &scene);
-    drop(pass);
-    drop(vk);
-    gb.destroy(&host);
-    host.destroy_buffer(out);
-    assert_quiet(test, &host.finish());
+    finish_buffers(test, host, vec![pass], vk, gb, vec![out]);
 }
 
 #[test]
@@ -873,11 +879,7 @@ fn bad_output_regions_are_refused_before_anything_is_recorded() {
     }
     pass.record(cmd, &good).expect("record");
     submit_and_check(test, &host, cmd, &out, &g, &scene);
-    drop(pass);
-    drop(vk);
-    gb.destroy(&host);
-    host.destroy_buffer(out);
-    assert_quiet(test, &host.finish());
+    finish_buffers(test, host, vec![pass], vk, gb, vec![out]);
 }
 
 #[test]
@@ -1132,13 +1134,7 @@ fn two_passes_on_one_device_record_into_one_command_buffer() {
         &vkphong::reference::shade(&g, &scene_b),
         TOL,
     );
-    drop(pass_a);
-    drop(pass_b);
-    drop(vk);
-    gb.destroy(&host);
-    host.destroy_buffer(out_a);
-    host.destroy_buffer(out_b);
-    assert_quiet(test, &host.finish());
+    finish_buffers(test, host, vec![pass_a, pass_b], vk, gb, vec![out_a, out_b]);
 }
 
 #[test]
@@ -1183,11 +1179,5 @@ fn several_views_of_one_frame_record_into_one_submission() {
     assert!(e.to_string().contains("view 256 is out of range"), "{e}");
     host.end(cmd);
     host.submit_and_wait(&[cmd]);
-    drop(pass);
-    drop(vk);
-    gb.destroy(&host);
-    for o in outs {
-        host.destroy_buffer(o);
-    }
-    assert_quiet(test, &host.finish());
+    finish_buffers(test, host, vec![pass], vk, gb, outs.into_iter().collect());
 }

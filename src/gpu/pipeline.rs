@@ -54,6 +54,19 @@ macro_rules! owned_handle {
             pub fn raw(&self) -> $raw {
                 self.raw
             }
+
+            /// Takes ownership of what a create call returned (naming it), or maps its failure to the
+            /// error naming `call` and `name`.
+            fn adopt(
+                device: &Arc<Device>,
+                name: &str,
+                call: &str,
+                created: std::result::Result<$raw, vk::Result>,
+            ) -> Result<Self> {
+                let raw = created.map_err(|r| Error::vk(format!("{call} ({name})"), r))?;
+                device.set_name(raw, name);
+                Ok($name { raw, device: device.clone() })
+            }
         }
 
         impl Drop for $name {
@@ -116,10 +129,8 @@ impl RenderPass {
     /// Creates a render pass.
     pub fn new(device: &Arc<Device>, name: &str, info: &vk::RenderPassCreateInfo<'_>) -> Result<Self> {
         // SAFETY: valid device; the info's attachment, subpass and dependency arrays are live.
-        let raw = unsafe { device.raw().create_render_pass(info, None) }
-            .map_err(|r| Error::vk(format!("vkCreateRenderPass ({name})"), r))?;
-        device.set_name(raw, name);
-        Ok(RenderPass { raw, device: device.clone() })
+        let created = unsafe { device.raw().create_render_pass(info, None) };
+        Self::adopt(device, name, "vkCreateRenderPass", created)
     }
 }
 
@@ -127,10 +138,8 @@ impl Framebuffer {
     /// Creates a framebuffer.
     pub fn new(device: &Arc<Device>, name: &str, info: &vk::FramebufferCreateInfo<'_>) -> Result<Self> {
         // SAFETY: valid device; the caller's views match the render pass's attachments.
-        let raw = unsafe { device.raw().create_framebuffer(info, None) }
-            .map_err(|r| Error::vk(format!("vkCreateFramebuffer ({name})"), r))?;
-        device.set_name(raw, name);
-        Ok(Framebuffer { raw, device: device.clone() })
+        let created = unsafe { device.raw().create_framebuffer(info, None) };
+        Self::adopt(device, name, "vkCreateFramebuffer", created)
     }
 }
 
@@ -138,16 +147,14 @@ impl GraphicsPipeline {
     /// Creates one graphics pipeline (no pipeline cache).
     pub fn new(device: &Arc<Device>, name: &str, info: &vk::GraphicsPipelineCreateInfo<'_>) -> Result<Self> {
         // SAFETY: every object the info references belongs to this device and outlives the call.
-        let raw = unsafe {
+        let created = unsafe {
             device.raw().create_graphics_pipelines(
                 vk::PipelineCache::null(),
                 std::slice::from_ref(info),
                 None,
             )
-        }
-        .map_err(|(_, r)| Error::vk(format!("creating graphics pipeline {name}"), r))?[0];
-        device.set_name(raw, name);
-        Ok(GraphicsPipeline { raw, device: device.clone() })
+        };
+        Self::adopt(device, name, "vkCreateGraphicsPipelines", created.map(|p| p[0]).map_err(|(_, r)| r))
     }
 }
 
@@ -159,10 +166,8 @@ impl DescriptorSetLayout {
         info: &vk::DescriptorSetLayoutCreateInfo<'_>,
     ) -> Result<Self> {
         // SAFETY: valid device; the info's pointers (bindings, immutable samplers) are live.
-        let raw = unsafe { device.raw().create_descriptor_set_layout(info, None) }
-            .map_err(|r| Error::vk(format!("vkCreateDescriptorSetLayout ({name})"), r))?;
-        device.set_name(raw, name);
-        Ok(DescriptorSetLayout { raw, device: device.clone() })
+        let created = unsafe { device.raw().create_descriptor_set_layout(info, None) };
+        Self::adopt(device, name, "vkCreateDescriptorSetLayout", created)
     }
 }
 
@@ -181,10 +186,8 @@ impl PipelineLayout {
         let info =
             vk::PipelineLayoutCreateInfo::default().set_layouts(set_layouts).push_constant_ranges(push);
         // SAFETY: valid device; the set layouts are live.
-        let raw = unsafe { device.raw().create_pipeline_layout(&info, None) }
-            .map_err(|r| Error::vk(format!("vkCreatePipelineLayout ({name})"), r))?;
-        device.set_name(raw, name);
-        Ok(PipelineLayout { raw, device: device.clone() })
+        let created = unsafe { device.raw().create_pipeline_layout(&info, None) };
+        Self::adopt(device, name, "vkCreatePipelineLayout", created)
     }
 }
 
@@ -192,10 +195,8 @@ impl Sampler {
     /// Creates a sampler.
     pub fn new(device: &Arc<Device>, name: &str, info: &vk::SamplerCreateInfo<'_>) -> Result<Self> {
         // SAFETY: valid device and create info.
-        let raw = unsafe { device.raw().create_sampler(info, None) }
-            .map_err(|r| Error::vk(format!("vkCreateSampler ({name})"), r))?;
-        device.set_name(raw, name);
-        Ok(Sampler { raw, device: device.clone() })
+        let created = unsafe { device.raw().create_sampler(info, None) };
+        Self::adopt(device, name, "vkCreateSampler", created)
     }
 }
 
@@ -203,10 +204,8 @@ impl DescriptorPool {
     /// Creates a pool.
     pub fn new(device: &Arc<Device>, name: &str, info: &vk::DescriptorPoolCreateInfo<'_>) -> Result<Self> {
         // SAFETY: valid device and create info.
-        let raw = unsafe { device.raw().create_descriptor_pool(info, None) }
-            .map_err(|r| Error::vk(format!("vkCreateDescriptorPool ({name})"), r))?;
-        device.set_name(raw, name);
-        Ok(DescriptorPool { raw, device: device.clone() })
+        let created = unsafe { device.raw().create_descriptor_pool(info, None) };
+        Self::adopt(device, name, "vkCreateDescriptorPool", created)
     }
 }
 

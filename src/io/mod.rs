@@ -42,6 +42,13 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
         }
     };
     for &(path, bytes) in files {
+        if std::fs::metadata(path).is_ok_and(|m| m.is_dir()) {
+            remove_all(&written);
+            return Err(Error::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory"),
+            ));
+        }
         let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
         let tmp = dir.join(format!(".{name}.tmp-{}-{}", std::process::id(), written.len()));
@@ -54,14 +61,6 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
             let _ = std::fs::remove_file(&tmp);
             remove_all(&written);
             return Err(Error::io(path, e));
-        }
-        if std::fs::metadata(path).is_ok_and(|m| m.is_dir()) {
-            let _ = std::fs::remove_file(&tmp);
-            remove_all(&written);
-            return Err(Error::io(
-                path,
-                std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory"),
-            ));
         }
         written.push((tmp, path));
     }

@@ -274,7 +274,8 @@ fn slot_label(frame: usize, view: usize) -> String {
     }
 }
 
-/// The compiled kernels of one (precision, input, output) combination.
+/// The compiled kernels of one (precision, input, output) combination. Field order is drop order: the
+/// pipelines, then the layouts, then the sampler.
 struct Kernels {
     pipelines: HashMap<KernelSpec, ComputePipeline>,
     /// The tail prepass of culling with the tail estimate (its module and its one pipeline).
@@ -335,7 +336,6 @@ impl Kernels {
             .map(|(_, s)| *s)
             .ok_or_else(|| Error::Usage(format!("no shader variant {name}")))?;
 
-        // Field order in `Kernels` is drop order: pipelines, then the layouts, then the sampler.
         let sampler = if desc.input == InputKind::Images {
             let info = vk::SamplerCreateInfo::default()
                 .mag_filter(vk::Filter::NEAREST)
@@ -750,15 +750,15 @@ impl LightingPass {
         let device = self.device.clone();
         let align = device.info().limits.uniform_align;
         let packed = layout::pack_lights(&scene, &plan, p, align);
+        let f = slot_label(inputs.frame, inputs.view);
         let views = &mut self.frames[inputs.frame];
         if views.len() <= inputs.view {
             views.resize_with(inputs.view + 1, || None);
         }
         let slot = match &mut views[inputs.view] {
             Some(slot) => slot,
-            empty => empty.insert(FrameSlot::new(&device, p, &slot_label(inputs.frame, inputs.view))?),
+            empty => empty.insert(FrameSlot::new(&device, p, &f)?),
         };
-        let f = slot_label(inputs.frame, inputs.view);
         FrameSlot::ensure(
             &device,
             &mut slot.points,
