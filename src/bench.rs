@@ -176,11 +176,16 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
         driver: device.info().driver.clone(),
         size: cfg.size,
         variant: format!(
-            "{} {} {}{}",
+            "{} {} {}{}{}",
             o.precision.name(),
             o.accuracy.name(),
             o.encoding.name(),
-            if o.specialize { "" } else { " general" }
+            if o.specialize { "" } else { " general" },
+            match o.light_data {
+                crate::shade::LightData::Uniform => "",
+                crate::shade::LightData::Baked => " baked-lights",
+                crate::shade::LightData::Auto => " auto-lights",
+            }
         ),
         repeat,
         rows,

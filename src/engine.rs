@@ -14,7 +14,7 @@ use crate::gpu::{memory_barrier, Buffer, Commands, Device, DeviceOptions, Locati
 use crate::model::Scene;
 use crate::shade::layout::{self, BufferEncoding};
 use crate::shade::{
-    BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc, OutputKind,
+    BufferRange, FrameInputs, GBufferInput, InputKind, LightData, LightingPass, LightingPassDesc, OutputKind,
     OutputTarget, Precision, SpecularAccuracy,
 };
 
@@ -48,6 +48,9 @@ pub struct ShadeOptions {
     pub compensated: bool,
     /// Fixed per-dispatch light counts (see [`LightingPassDesc::light_budget`]).
     pub light_budget: Option<crate::shade::LightBudget>,
+    /// Where the kernel reads its lights from (see [`LightingPassDesc::bake_lights`]). The default
+    /// reads uniform buffers; the CLI uses [`LightData::Auto`].
+    pub light_data: LightData,
 }
 
 impl Default for ShadeOptions {
@@ -64,6 +67,7 @@ impl Default for ShadeOptions {
             cull_tail: false,
             compensated: false,
             light_budget: None,
+            light_data: LightData::Uniform,
         }
     }
 }
@@ -108,6 +112,8 @@ pub struct Shaded {
     /// and whether culling ran. The culling kernel has a fixed cost and reads its lights in a loop,
     /// so it is skipped where [`cull_pays`] expects it to be slower: a few lights, or a large share kept.
     pub culling: Option<(f64, bool)>,
+    /// Whether the lights were baked into the pipeline ([`ShadeOptions::light_data`]).
+    pub baked_lights: bool,
 }
 
 /// The culling kernel's fixed cost (tile bounds, light tests, barriers) in unrolled-light units: on
@@ -269,8 +275,10 @@ impl Engine {
         self.passes.get_mut(&desc).ok_or_else(|| Error::Usage("lighting pass cache".into()))
     }
 
-    /// The pass description `shade` uses for `opts`.
-    pub fn desc_for(opts: &ShadeOptions) -> LightingPassDesc {
+    /// The pass description `shade` uses for `opts` and `scene` (the scene decides
+    /// [`LightData::Auto`]).
+    pub fn desc_for(opts: &ShadeOptions, scene: &Scene) -> LightingPassDesc {
+        let culled = opts.cull_epsilon > 0.0;
         LightingPassDesc {
             precision: opts.precision,
             accuracy: opts.accuracy,
@@ -278,17 +286,18 @@ impl Engine {
             output: OutputKind::Buffer,
             frames_in_flight: 1,
             specialize: opts.specialize,
-            cull: (opts.cull_epsilon > 0.0).then_some(crate::shade::Epsilon(opts.cull_epsilon)),
+            cull: culled.then_some(crate::shade::Epsilon(opts.cull_epsilon)),
             cull_tail: opts.cull_tail && opts.cull_epsilon > 0.0,
             compensated: opts.compensated,
             light_budget: opts.light_budget,
             pipeline_cache_on_disk: true,
+            bake_lights: opts.light_data.bakes(scene, opts.precision, culled),
         }
     }
 
     /// Compiles every pipeline `scene` needs under `opts` (so later timings exclude compilation).
     pub fn prepare(&mut self, scene: &Scene, opts: &ShadeOptions) -> Result<usize> {
-        self.pass(Self::desc_for(opts))?.prepare(scene)
+        self.pass(Self::desc_for(opts, scene))?.prepare(scene)
     }
 
     fn band_budget(&self, opts: &ShadeOptions) -> u64 {
@@ -404,7 +413,7 @@ impl Engine {
             culling = Some((coverage, used));
         }
         let opts = &opts;
-        let desc = Self::desc_for(opts);
+        let desc = Self::desc_for(opts, scene);
         let t_compile = Instant::now();
         let compiled = self.pass(desc)?.prepare(scene)?;
         let compile_ms = if compiled > 0 { t_compile.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
@@ -582,6 +591,7 @@ impl Engine {
             chunks,
             dispatches,
             culling,
+            baked_lights: desc.bake_lights,
         })
     }
 }

@@ -24,8 +24,8 @@ use crate::gpu::{
 use crate::mesh::{Mesh, Vertex};
 use crate::model::{DirectionalLight, Light, PointLight, Scene, Space};
 use crate::shade::{
-    BufferEncoding, BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc,
-    OutputKind, OutputTarget, Precision, SpecularAccuracy,
+    BufferEncoding, BufferRange, FrameInputs, GBufferInput, InputKind, LightData, LightingPass,
+    LightingPassDesc, OutputKind, OutputTarget, Precision, SpecularAccuracy,
 };
 
 /// The lecture's three shading modes.
@@ -171,6 +171,8 @@ pub struct RenderOptions {
     pub accuracy: SpecularAccuracy,
     /// Also read the G-buffer back (at the rendered, supersampled resolution).
     pub keep_gbuffer: bool,
+    /// Where the lighting kernel reads its lights from (see [`LightingPassDesc::bake_lights`]).
+    pub light_data: LightData,
 }
 
 impl Default for RenderOptions {
@@ -183,6 +185,7 @@ impl Default for RenderOptions {
             precision: Precision::F32,
             accuracy: SpecularAccuracy::Accurate,
             keep_gbuffer: false,
+            light_data: LightData::Uniform,
         }
     }
 }
@@ -746,6 +749,7 @@ impl Renderer {
             compensated: false,
             light_budget: None,
             pipeline_cache_on_disk: true,
+            bake_lights: opts.light_data.bakes(&scene, opts.precision, false),
         };
         let device = self.device.clone();
         let pass = if gouraud {

@@ -11,7 +11,7 @@ use crate::gbuffer::GBuffer;
 use crate::gpu::EnabledFeatures;
 use crate::metrics::{self, ErrorStats};
 use crate::model::Scene;
-use crate::shade::{BufferEncoding, Precision, SpecularAccuracy};
+use crate::shade::{BufferEncoding, LightData, Precision, SpecularAccuracy};
 
 /// One variant of the sweep.
 #[derive(Clone, Debug)]
@@ -37,6 +37,7 @@ pub fn variants(view_proj: Option<DMat4>, features: EnabledFeatures) -> Vec<Vari
     v.push(with("f32 fast pow", &|o| o.accuracy = SpecularAccuracy::Fast));
     v.push(with("f32 schlick", &|o| o.accuracy = SpecularAccuracy::Schlick));
     v.push(with("f32 general kernel", &|o| o.specialize = false));
+    v.push(with("f32 baked lights", &|o| o.light_data = LightData::Baked));
     if f64 {
         v.push(with("f64", &|o| o.precision = Precision::F64));
     }

@@ -469,7 +469,10 @@ fn expect_refused<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(
     let o = run(args);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{args:?}: expected exit 1, got {:?}: {err}", o.status.code());
-    assert_eq!(err.trim().lines().count(), 1, "{args:?}: expected one line, got:\n{err}");
+    // `render` prints its stages ("vkphong: [  1.2 s] ...") once it has taken a second, which a busy
+    // machine can reach before the error; the error itself is one line.
+    let lines = err.trim().lines().filter(|l| !l.starts_with("vkphong: [")).count();
+    assert_eq!(lines, 1, "{args:?}: expected one line, got:\n{err}");
     for n in needles {
         assert!(err.contains(n), "{args:?}: {err:?} does not mention {n:?}");
     }
@@ -521,6 +524,13 @@ fn bad_options_are_one_line_with_exit_1() {
         (shade(&["--cull-tail"]), vec!["--cull-tail", "--cull-epsilon"]),
         (shade(&["--backend", "cpu", "--precision", "f16"]), vec!["--backend cpu", "--precision"]),
         (shade(&["--backend", "cpu", "--cull-epsilon", "1/1024"]), vec!["--backend cpu"]),
+        (shade(&["--backend", "cpu", "--light-data", "baked"]), vec!["--backend cpu", "--light-data"]),
+        (shade(&["--light-data", "sometimes"]), vec!["--light-data", "sometimes"]),
+        (shade(&["--light-data", "baked", "--precision", "f64"]), vec!["--light-data baked", "f32"]),
+        (
+            shade(&["--light-data", "baked", "--cull-epsilon", "1/1024"]),
+            vec!["--light-data baked", "--cull-epsilon"],
+        ),
         (shade(&["--encoding", "gamma"]), vec!["--encoding", "gamma"]),
         (shade(&["--gbuffer-encoding", "depth-oct"]), vec!["depth-oct", "view-projection"]),
         (argv(&[&"shade", &"--gbuffer", &gp]), vec!["--scene", "--output"]),

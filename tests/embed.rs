@@ -723,7 +723,7 @@ fn embedded_output_is_bit_identical_to_the_self_contained_engine() {
     // The embedded path: the host's device, buffers, command buffer and queue.
     let Some(host) = Host::full(test) else { return };
     let vk = host.vkphong();
-    let mut pass = LightingPass::new(&vk, Engine::desc_for(&opts)).expect("LightingPass::new");
+    let mut pass = LightingPass::new(&vk, Engine::desc_for(&opts, &scene)).expect("LightingPass::new");
     let gb = HostGBuffer::upload(&host, &g);
     let out = output(&host, g.len(), 16);
     let cmd = host.begin();

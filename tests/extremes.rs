@@ -8,6 +8,7 @@ mod common;
 use common::*;
 use glam::DVec3;
 use vkphong::model::{Attenuation, Light, Material, PointLight, Space};
+use vkphong::shade::LightData;
 use vkphong::{Engine, GBuffer, Precision, Scene, ShadeOptions, SpecularAccuracy, SpecularModel};
 
 /// How a row is judged.
@@ -339,19 +340,23 @@ fn max_rel(test: &[[f64; 4]], reference: &[[f64; 4]]) -> f64 {
 #[test]
 fn extremes_table() {
     let Some(mut e) = engine("extremes") else { return };
-    let variants: Vec<(Precision, SpecularAccuracy)> = vec![
-        (Precision::F32, SpecularAccuracy::Accurate),
-        (Precision::F32, SpecularAccuracy::Fast),
-        (Precision::F32, SpecularAccuracy::Schlick),
-        (Precision::F64, SpecularAccuracy::Accurate),
-        (Precision::F16, SpecularAccuracy::Accurate),
+    // (precision, specular accuracy, lights baked into the pipeline where LightData::Auto bakes: every
+    // case but those of more than AUTO_BAKE_MAX_CHUNKS chunks, which the uniform rows cover)
+    let variants: Vec<(Precision, SpecularAccuracy, bool)> = vec![
+        (Precision::F32, SpecularAccuracy::Accurate, false),
+        (Precision::F32, SpecularAccuracy::Accurate, true),
+        (Precision::F32, SpecularAccuracy::Fast, false),
+        (Precision::F32, SpecularAccuracy::Schlick, false),
+        (Precision::F64, SpecularAccuracy::Accurate, false),
+        (Precision::F16, SpecularAccuracy::Accurate, false),
     ];
     let mut failures = Vec::new();
     println!("{:<44} {:<14} {:>11} {:>11} {:>5}", "case", "variant", "error", "bound", "ok");
     for case in cases() {
         let reference = vkphong::reference::shade(&case.g, &case.scene);
-        for &(p, acc) in &variants {
-            let opts = ShadeOptions { precision: p, accuracy: acc, ..Default::default() };
+        for &(p, acc, bake_lights) in &variants {
+            let light_data = if bake_lights { LightData::Auto } else { LightData::Uniform };
+            let opts = ShadeOptions { precision: p, accuracy: acc, light_data, ..Default::default() };
             let out = run(&mut e, &case, &opts);
             let test: Vec<[f64; 4]> = match &out.pixels_f64 {
                 Some(p64) => p64.clone(),
@@ -369,7 +374,8 @@ fn extremes_table() {
                     (finite && err <= b, b)
                 }
             };
-            let variant = format!("{} {}", p.name(), acc.name());
+            let variant =
+                format!("{} {}{}", p.name(), acc.name(), if bake_lights { " auto-baked" } else { "" });
             println!(
                 "{:<44} {:<14} {:>11.3e} {:>11.3e} {:>5}",
                 case.name,

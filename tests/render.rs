@@ -205,6 +205,39 @@ fn image_input_lighting_matches_the_reference_on_its_own_gbuffer() {
     assert_no_validation_messages(r.device());
 }
 
+#[test]
+fn baked_lights_render_what_uniform_lights_render() {
+    let Some(mut r) = renderer("render_baked") else { return };
+    let rs = vkphong::render::default_scene();
+    for shading in [vkphong::render::ShadingMode::Phong, vkphong::render::ShadingMode::Gouraud] {
+        let opts = RenderOptions {
+            width: 160,
+            height: 90,
+            samples: 1,
+            keep_gbuffer: true,
+            shading,
+            ..Default::default()
+        };
+        let plain = r.render(&rs, &opts).expect("render");
+        let baked = r
+            .render(&rs, &RenderOptions { light_data: vkphong::shade::LightData::Baked, ..opts })
+            .expect("render baked");
+        let d = plain
+            .pixels
+            .iter()
+            .zip(&baked.pixels)
+            .flat_map(|(a, b)| (0..4).map(move |c| (a[c] - b[c]).abs()))
+            .fold(0.0f32, f32::max);
+        assert!(d < 1e-6, "{shading:?}: baked and uniform lights differ by {d}");
+        if shading == vkphong::render::ShadingMode::Phong {
+            let g = baked.gbuffer.expect("gbuffer");
+            let reference = vkphong::reference::shade(&g, &baked.scene);
+            check_image("render_baked", g.width, g.height, &baked.pixels, &reference, 1.0 / 65536.0);
+        }
+    }
+    assert_no_validation_messages(r.device());
+}
+
 fn bin() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_vkphong"));
     c.env("VKPHONG_VALIDATION", "1");

@@ -7,7 +7,7 @@ mod common;
 use common::*;
 use glam::DVec3;
 use vkphong::model::Light;
-use vkphong::shade::{cull_radius, max_contribution, BufferEncoding};
+use vkphong::shade::{cull_radius, max_contribution, BufferEncoding, LightData};
 use vkphong::{Precision, ShadeOptions, SpecularAccuracy};
 
 fn synthetic(w: u32, h: u32, lights: usize) -> (vkphong::GBuffer, vkphong::Scene) {
@@ -373,4 +373,123 @@ fn culling_requires_f32() {
         )
         .expect_err("culling in f64 should be refused");
     assert!(err.to_string().contains("f32"), "{err}");
+}
+
+/// A scene that uses every field the baked kernel bakes: 70 point lights (two chunks), one with a range
+/// and its own falloff and colours, three directional lights and two spot lights (one with a range).
+fn baked_scene() -> (vkphong::GBuffer, vkphong::Scene) {
+    use vkphong::model::{Attenuation, DirectionalLight, Space, SpotLight};
+    let (g, mut scene) = synthetic(96, 54, 70);
+    if let Some(Light::Point(p)) = scene.lights.iter_mut().rev().find(|l| matches!(l, Light::Point(_))) {
+        p.range = Some(2.5);
+        p.attenuation = Attenuation { a: 0.0, b: 0.3, c: 0.5 };
+        p.specular = DVec3::new(0.1, 0.2, 1.5);
+    }
+    for (d, c) in [(DVec3::new(0.4, -0.2, -1.0), 0.3), (DVec3::new(-0.5, 0.6, -0.8), 0.15)] {
+        scene.lights.push(Light::Directional(DirectionalLight {
+            direction: d,
+            diffuse: DVec3::new(c, 0.8 * c, 0.5 * c),
+            specular: DVec3::splat(2.0 * c),
+            space: Space::World,
+        }));
+    }
+    for (x, range) in [(-2.0, None), (2.5, Some(4.0))] {
+        scene.lights.push(Light::Spot(SpotLight {
+            position: DVec3::new(x, 0.5, 3.0),
+            direction: DVec3::new(0.1, 0.0, -1.0),
+            diffuse: DVec3::new(0.9, 0.6, 0.2),
+            specular: DVec3::new(0.3, 0.5, 0.9),
+            attenuation: Attenuation { a: 0.05, b: 0.1 * (x + 3.0), c: 1.0 },
+            inner_cone: 0.3,
+            outer_cone: 0.6,
+            range,
+            space: Space::World,
+        }));
+    }
+    (g, scene)
+}
+
+#[test]
+fn baked_lights_match_the_reference_and_follow_every_change_of_the_lights() {
+    use vkphong::model::SpecularModel;
+    let Some(mut e) = engine("baked") else { return };
+    let (g, scene) = baked_scene();
+    let tol = 1.0 / 65536.0;
+    let baked = ShadeOptions { light_data: LightData::Baked, ..Default::default() };
+    let (a, _) = shade_and_check(&mut e, "baked", &g, &scene, &baked, tol);
+    // The same values through the uniform buffers: the same arithmetic, so all but identical.
+    let (u, _) = shade_and_check(&mut e, "uniform", &g, &scene, &ShadeOptions::default(), tol);
+    let differ = |x: &[[f32; 4]], y: &[[f32; 4]]| {
+        x.iter().zip(y).flat_map(|(p, q)| (0..3).map(move |c| (p[c] - q[c]).abs())).fold(0.0f32, f32::max)
+    };
+    let d = differ(&a, &u);
+    assert!(d < 1e-6, "baked and uniform kernels differ by {d}");
+    // What each choice did: Auto bakes this two-chunk f32 scene, and gives the same image.
+    for (light_data, bakes) in
+        [(LightData::Baked, true), (LightData::Uniform, false), (LightData::Auto, true)]
+    {
+        let out = e.shade(&g, &scene, &ShadeOptions { light_data, ..Default::default() }).expect("shade");
+        assert_eq!(out.baked_lights, bakes, "{light_data:?}");
+        assert_eq!(differ(&out.pixels, if bakes { &a } else { &u }), 0.0, "{light_data:?}");
+    }
+    // Every light type changed in turn: each change must reach the image (a stale pipeline would still
+    // show the old light, and the reference would catch it).
+    let mut changed = scene.clone();
+    let mut edits = 0;
+    for l in changed.lights.iter_mut() {
+        match l {
+            Light::Point(p) if edits == 0 => {
+                p.position += DVec3::new(1.5, -1.0, 0.5);
+                p.diffuse = DVec3::new(2.0, 0.0, 0.0);
+                p.specular = p.diffuse;
+                edits += 1;
+            }
+            Light::Directional(d) if edits == 1 => {
+                d.diffuse = DVec3::new(0.0, 0.9, 0.0);
+                edits += 1;
+            }
+            Light::Spot(s) if edits == 2 => {
+                s.outer_cone = 1.0;
+                s.diffuse *= 3.0;
+                edits += 1;
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(edits, 3);
+    let (b, _) = shade_and_check(&mut e, "baked, lights changed", &g, &changed, &baked, tol);
+    assert!(differ(&a, &b) > 0.01, "changing three lights did not change the baked image");
+    // Blinn-Phong, and the general kernel (every term on) with baked lights.
+    let mut blinn = scene.clone();
+    blinn.specular = SpecularModel::BlinnPhong;
+    shade_and_check(&mut e, "baked, Blinn-Phong", &g, &blinn, &baked, tol);
+    let general = ShadeOptions { specialize: false, ..baked };
+    shade_and_check(&mut e, "baked, general kernel", &g, &scene, &general, tol);
+    // The first scene again: its pipelines are still there and still right.
+    let (c, _) = shade_and_check(&mut e, "baked, first lights again", &g, &scene, &baked, tol);
+    assert_eq!(differ(&a, &c), 0.0);
+}
+
+#[test]
+fn baked_lights_refuse_what_they_cannot_bake() {
+    use vkphong::shade::{Epsilon, LightBudget, LightingPass, LightingPassDesc};
+    let Some(e) = engine("baked_refusals") else { return };
+    let cases = [
+        (LightingPassDesc { precision: Precision::F64, ..Default::default() }, "f32"),
+        (LightingPassDesc { cull: Some(Epsilon(0.01)), ..Default::default() }, "culling"),
+        (
+            LightingPassDesc {
+                light_budget: Some(LightBudget { points: 8, dirs: 1, spots: 0 }),
+                ..Default::default()
+            },
+            "budget",
+        ),
+    ];
+    for (desc, word) in cases {
+        let desc = LightingPassDesc { bake_lights: true, pipeline_cache_on_disk: false, ..desc };
+        match LightingPass::new(e.device(), desc) {
+            Ok(_) => panic!("{desc:?} was accepted"),
+            Err(err) => assert!(err.to_string().contains(word), "{desc:?}: {err}"),
+        }
+    }
 }

@@ -223,6 +223,14 @@ impl SpecData {
         self
     }
 
+    /// Adds constants whose ids are not set yet (a caller's block of distinct ids, such as baked
+    /// light data), without the per-entry search of [`SpecData::set`].
+    pub fn extend(mut self, entries: &[(u32, u32)]) -> Self {
+        debug_assert!(entries.iter().all(|(id, _)| self.entries.iter().all(|(i, _)| i != id)));
+        self.entries.extend_from_slice(entries);
+        self
+    }
+
     /// Sets a boolean constant.
     pub fn set_bool(self, id: u32, value: bool) -> Self {
         self.set(id, value as u32)

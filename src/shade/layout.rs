@@ -204,6 +204,34 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
     }
 }
 
+/// First specialisation-constant id of the baked-lights kernel (mirrors `BAKE_BASE` in build.rs).
+pub const BAKE_BASE: u32 = 100;
+/// Id of the first directional light's first word: after every point slot.
+pub const BAKE_DIR_BASE: u32 = BAKE_BASE + (MAX_POINT_PER_CHUNK * POINT_VEC4S * 4) as u32;
+/// Id of the first spot light's first word.
+pub const BAKE_SPOT_BASE: u32 = BAKE_DIR_BASE + (MAX_DIR_PER_CHUNK * DIR_VEC4S * 4) as u32;
+/// One past the last id (glslang accepts ids up to 2046).
+pub const BAKE_END: u32 = BAKE_SPOT_BASE + (MAX_SPOT_PER_CHUNK * SPOT_VEC4S * 4) as u32;
+
+/// The specialisation constants of chunk `ci` of the baked-lights kernel (f32 only): (id, bits) for
+/// every word of its lights, taken from the same packed blocks the uniform buffers would hold, so the
+/// two kernels see identical values. Slots past the chunk's light counts are left out (the kernel never
+/// reads them).
+pub fn baked_constants(packed: &PackedLights, plan: &ChunkPlan, ci: usize) -> Vec<(u32, u32)> {
+    let chunk = &plan.chunks[ci];
+    let mut out = Vec::new();
+    let mut take = |bytes: &[u8], start: u64, words: usize, base: u32| {
+        let start = start as usize;
+        for (i, w) in bytes[start..start + 4 * words].chunks_exact(4).enumerate() {
+            out.push((base + i as u32, u32::from_le_bytes([w[0], w[1], w[2], w[3]])));
+        }
+    };
+    take(&packed.points, ci as u64 * packed.point_stride, chunk.points.len() * POINT_VEC4S * 4, BAKE_BASE);
+    take(&packed.dirs, ci as u64 * packed.dir_stride, chunk.dirs.len() * DIR_VEC4S * 4, BAKE_DIR_BASE);
+    take(&packed.spots, ci as u64 * packed.spot_stride, chunk.spots.len() * SPOT_VEC4S * 4, BAKE_SPOT_BASE);
+    out
+}
+
 /// Packs every point light for the culling kernel (std430, same struct as the uniform blocks) with
 /// the squared cull radius for `epsilon` in position.w (+inf: never culled) and the squared range in
 /// position_lo.w (+inf: none; the tail estimate leaves a light out beyond it). f32 only.
@@ -563,6 +591,52 @@ mod tests {
         assert_eq!(frame_block_bytes(Precision::F32), 16 + 64 + 16 + 16);
         assert_eq!(material_block_bytes(Precision::F64), 512 * 96);
         assert!(material_block_bytes(Precision::F64) <= 65536);
+    }
+
+    #[test]
+    fn baked_constants_are_the_chunks_uniform_words() {
+        use crate::model::{Attenuation, DirectionalLight, PointLight, Space};
+        // The ids stay below glslang's limit for constant_id (2047).
+        assert_eq!(BAKE_END, 100 + 64 * 20 + 16 * 12 + 16 * 28);
+        const { assert!(BAKE_END <= 2047) };
+        let point = |x: f64| {
+            Light::Point(PointLight {
+                position: DVec3::new(x, 0.1, 2.0),
+                diffuse: DVec3::new(0.5, 0.25, 1.0),
+                specular: DVec3::ONE,
+                attenuation: Attenuation { a: 0.5, b: 0.0, c: 2.0 },
+                range: None,
+                space: Space::World,
+            })
+        };
+        let mut scene = Scene { lights: (0..70).map(|i| point(i as f64)).collect(), ..Default::default() };
+        scene.lights.push(Light::Directional(DirectionalLight {
+            direction: DVec3::new(0.0, 0.0, -2.0),
+            diffuse: DVec3::splat(0.3),
+            specular: DVec3::splat(0.2),
+            space: Space::World,
+        }));
+        let plan = ChunkPlan::for_scene(&scene);
+        assert_eq!(plan.chunks.len(), 2);
+        let packed = pack_lights(&scene, &plan, Precision::F32, 256);
+        for (ci, chunk) in plan.chunks.iter().enumerate() {
+            let c = baked_constants(&packed, &plan, ci);
+            let words = chunk.points.len() * 20 + chunk.dirs.len() * 12;
+            assert_eq!(c.len(), words, "chunk {ci}");
+            let get = |id: u32| c.iter().find(|(i, _)| *i == id).map(|(_, b)| f32::from_bits(*b));
+            // Each chunk's first point light starts at the base id: its x is its index in the scene.
+            let first = chunk.points.start as f32;
+            assert_eq!(get(BAKE_BASE), Some(first), "chunk {ci}");
+            assert_eq!(get(BAKE_BASE + 4), Some(0.5)); // diffuse.r
+            assert_eq!(get(BAKE_BASE + 15), Some(0.5)); // 1/c
+            assert_eq!(get(BAKE_BASE + 20), (chunk.points.len() > 1).then_some(first + 1.0));
+            // position.w: no range is +inf; position_lo.y: the residual of 0.1 in f32.
+            assert_eq!(get(BAKE_BASE + 3), Some(f32::INFINITY));
+            assert_eq!(get(BAKE_BASE + 17), Some(residual(DVec3::splat(0.1), Precision::F32).y as f32));
+            // The directional light: L = -normalize(direction), in the chunk that holds it.
+            assert_eq!(get(BAKE_DIR_BASE + 2), (!chunk.dirs.is_empty()).then_some(1.0));
+            assert!(c.iter().all(|(id, _)| *id >= BAKE_BASE && *id < BAKE_END));
+        }
     }
 
     #[test]

@@ -10,7 +10,7 @@ pub use pass::{
     OutputKind, OutputTarget, RecordInfo, MAX_VIEWS,
 };
 pub use variant::{
-    cull_radius, explain, max_contribution, Chunk, ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision,
-    SceneTerms, SpecularAccuracy, MAX_CULLED_PER_CHUNK, MAX_DIR_PER_CHUNK, MAX_POINT_PER_CHUNK,
-    MAX_SPOT_PER_CHUNK,
+    cull_radius, explain, max_contribution, Chunk, ChunkPlan, Epsilon, KernelSpec, LightBudget, LightData,
+    Precision, SceneTerms, SpecularAccuracy, AUTO_BAKE_MAX_CHUNKS, MAX_CULLED_PER_CHUNK, MAX_DIR_PER_CHUNK,
+    MAX_POINT_PER_CHUNK, MAX_SPOT_PER_CHUNK,
 };

@@ -77,6 +77,13 @@ pub struct LightingPassDesc {
     /// dropped, so a later process compiles nothing. `false` keeps the cache in memory only (no file
     /// I/O), for hosts that manage their own caches.
     pub pipeline_cache_on_disk: bool,
+    /// Bake the lights into the pipeline (f32 only; not with `cull` or `light_budget`): each chunk's
+    /// light data becomes specialisation constants instead of uniform-buffer reads, which makes the
+    /// kernel about 1.4x faster at 64 lights on lavapipe. Every distinct light set (any changed
+    /// position, colour or attenuation) compiles and keeps its own pipelines the first time it is
+    /// recorded, which takes seconds on lavapipe: for static light rigs shaded many times (offline
+    /// rendering, benchmarks), not for lights that move every frame.
+    pub bake_lights: bool,
 }
 
 impl Default for LightingPassDesc {
@@ -93,6 +100,7 @@ impl Default for LightingPassDesc {
             compensated: false,
             light_budget: None,
             pipeline_cache_on_disk: true,
+            bake_lights: false,
         }
     }
 }
@@ -324,9 +332,10 @@ impl Kernels {
         let name = format!(
             "shade.{}.{input_tag}.{output_tag}{}",
             desc.precision.name(),
-            match (desc.cull.is_some(), desc.cull_tail) {
-                (true, true) => ".cull.tail",
-                (true, false) => ".cull",
+            match (desc.cull.is_some(), desc.cull_tail, desc.bake_lights) {
+                (true, true, _) => ".cull.tail",
+                (true, false, _) => ".cull",
+                (false, _, true) => ".baked",
                 _ => "",
             }
         );
@@ -454,7 +463,7 @@ impl Kernels {
             Some(&self.cache),
         )?;
         let raw = p.raw();
-        self.pipelines.insert(*spec, p);
+        self.pipelines.insert(spec.clone(), p);
         *compiled += 1;
         Ok(raw)
     }
@@ -595,6 +604,25 @@ impl LightingPass {
         if desc.frames_in_flight == 0 {
             return Err(Error::Usage("frames_in_flight must be at least 1".into()));
         }
+        if desc.bake_lights {
+            if desc.precision != Precision::F32 {
+                return Err(Error::Usage(format!(
+                    "baked lights are implemented for f32 precision only, not {}",
+                    desc.precision.name()
+                )));
+            }
+            if desc.cull.is_some() {
+                return Err(Error::Usage(
+                    "baked lights and light culling do not combine: culling reads its lights from a storage buffer"
+                        .into(),
+                ));
+            }
+            if desc.light_budget.is_some() {
+                return Err(Error::Usage(
+                    "baked lights and a light budget do not combine: a budget shares pipelines between light sets, baking gives each light set its own".into(),
+                ));
+            }
+        }
         device.require(match desc.precision {
             Precision::F16 => EnabledFeatures { shader_float16: true, ..EnabledFeatures::default() },
             Precision::F64 => EnabledFeatures { shader_float64: true, ..EnabledFeatures::default() },
@@ -686,7 +714,14 @@ impl LightingPass {
         } else {
             ChunkPlan::new(c.point, c.directional, c.spot)
         };
-        let specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy, culled, self.desc.compensated);
+        let mut specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy, culled, self.desc.compensated);
+        if self.desc.bake_lights {
+            let align = self.device.info().limits.uniform_align;
+            let packed = layout::pack_lights(scene, &plan, self.desc.precision, align);
+            for (ci, s) in specs.iter_mut().enumerate() {
+                s.baked = Some(layout::baked_constants(&packed, &plan, ci).into());
+            }
+        }
         Ok((plan, specs))
     }
 

@@ -256,6 +256,52 @@ impl LightBudget {
     }
 }
 
+/// Where the lighting kernel reads its lights from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum LightData {
+    /// Uniform buffers: one pipeline serves every light set with the same counts (lights that change
+    /// every frame).
+    #[default]
+    Uniform,
+    /// Baked into the pipeline as specialisation constants (f32, unculled): faster to shade and, on
+    /// lavapipe, faster to compile, but every light set compiles its own pipeline per chunk.
+    Baked,
+    /// Baked where that pays for a scene shaded once: f32, unculled, and at most
+    /// [`AUTO_BAKE_MAX_CHUNKS`] chunks (each baked chunk compiles its own pipeline).
+    Auto,
+}
+
+/// The most chunks [`LightData::Auto`] bakes. Measured on lavapipe (2026-12-15): a baked 64-light
+/// pipeline compiles in about 0.5 s, the uniform one in about 3.2 s, and a scene of two or more
+/// chunks needs two uniform pipelines (first and accumulating); baking shades about 1.4x faster. So
+/// for one shade, baking pays up to about 16 chunks; 8 keeps a margin.
+pub const AUTO_BAKE_MAX_CHUNKS: usize = 8;
+
+impl LightData {
+    /// Whether `scene` gets baked lights under this choice, for a kernel of `precision` that culls
+    /// (`culled`) or not. [`LightData::Baked`] is returned as asked; the pass refuses what it cannot bake.
+    pub fn bakes(self, scene: &Scene, precision: Precision, culled: bool) -> bool {
+        match self {
+            LightData::Uniform => false,
+            LightData::Baked => true,
+            LightData::Auto => {
+                precision == Precision::F32
+                    && !culled
+                    && ChunkPlan::for_scene(scene).chunks.len() <= AUTO_BAKE_MAX_CHUNKS
+            }
+        }
+    }
+
+    /// The CLI's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            LightData::Uniform => "uniform",
+            LightData::Baked => "baked",
+            LightData::Auto => "auto",
+        }
+    }
+}
+
 /// What a scene uses, which decides the specialisation constants.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct SceneTerms {
@@ -335,7 +381,7 @@ impl SceneTerms {
 }
 
 /// The specialisation constants of one dispatch (mirrors `glsl/shade.comp`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub struct KernelSpec {
     /// Point lights in the chunk.
     pub points: u32,
@@ -351,6 +397,9 @@ pub struct KernelSpec {
     pub accuracy: SpecularAccuracy,
     /// Kahan-compensated light sums.
     pub compensated: bool,
+    /// The baked-lights kernel: the chunk's light data as (constant id, bits), from
+    /// [`super::layout::baked_constants`]. `None` for the kernels that read lights from uniform buffers.
+    pub baked: Option<std::sync::Arc<[(u32, u32)]>>,
 }
 
 impl KernelSpec {
@@ -371,6 +420,7 @@ impl KernelSpec {
             .set_bool(11, self.terms.range)
             .set_bool(12, self.terms.same_colors)
             .set_bool(13, self.terms.same_attenuation)
+            .extend(self.baked.as_deref().unwrap_or(&[]))
     }
 
     /// The specs of every chunk of `plan`.
@@ -392,6 +442,7 @@ impl KernelSpec {
                 accumulate: i > 0,
                 accuracy,
                 compensated,
+                baked: None,
             })
             .collect()
     }
@@ -483,6 +534,21 @@ pub fn explain(scene: &Scene, terms: SceneTerms, precision: Precision, accuracy:
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn auto_bakes_only_f32_unculled_scenes_of_few_chunks() {
+        let scene = |points: usize| crate::synthetic::scene(points, 1, 16.0 / 9.0);
+        let few = scene(64 * AUTO_BAKE_MAX_CHUNKS);
+        let many = scene(64 * AUTO_BAKE_MAX_CHUNKS + 1);
+        assert_eq!(ChunkPlan::for_scene(&few).chunks.len(), AUTO_BAKE_MAX_CHUNKS);
+        assert!(LightData::Auto.bakes(&few, Precision::F32, false));
+        assert!(!LightData::Auto.bakes(&many, Precision::F32, false));
+        assert!(!LightData::Auto.bakes(&few, Precision::F32, true));
+        assert!(!LightData::Auto.bakes(&few, Precision::F64, false));
+        assert!(!LightData::Auto.bakes(&few, Precision::F16, false));
+        assert!(LightData::Baked.bakes(&many, Precision::F64, true));
+        assert!(!LightData::Uniform.bakes(&few, Precision::F32, false));
+    }
     use crate::model::{Attenuation, Material, PointLight, Space};
     use glam::DVec3;
 

@@ -14,7 +14,7 @@ use vkphong::gbuffer::GBuffer;
 use vkphong::gpu::{list_devices, DeviceOptions};
 use vkphong::io;
 use vkphong::metrics::{self, ErrorStats};
-use vkphong::shade::{explain, BufferEncoding, Precision, SceneTerms, SpecularAccuracy};
+use vkphong::shade::{explain, BufferEncoding, LightData, Precision, SceneTerms, SpecularAccuracy};
 use vkphong::Scene;
 
 #[derive(Parser)]
@@ -57,6 +57,23 @@ enum PrecisionArg {
     F16,
     F32,
     F64,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub(crate) enum LightDataArg {
+    Auto,
+    Baked,
+    Uniform,
+}
+
+impl From<LightDataArg> for LightData {
+    fn from(a: LightDataArg) -> Self {
+        match a {
+            LightDataArg::Auto => LightData::Auto,
+            LightDataArg::Baked => LightData::Baked,
+            LightDataArg::Uniform => LightData::Uniform,
+        }
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -105,6 +122,13 @@ pub(crate) struct KernelArgs {
     /// VK_EXT_shader_atomic_float (`vkphong devices`: "cull tail yes").
     #[arg(long = "cull-tail")]
     cull_tail: bool,
+    /// Where the kernel reads its lights from: `baked` compiles them into the pipeline as
+    /// specialisation constants (on lavapipe about 1.4x faster at 64 lights, and faster to compile,
+    /// but each light set compiles its own pipeline per chunk of 64 point lights); `uniform` reads
+    /// uniform buffers, as a renderer whose lights change every frame does; `auto` bakes f32, unculled
+    /// scenes of at most 8 chunks.
+    #[arg(long = "light-data", value_enum, default_value = "auto")]
+    pub(crate) light_data: LightDataArg,
 }
 
 fn parse_epsilon(s: &str) -> std::result::Result<f64, String> {
@@ -146,6 +170,15 @@ fn parse_tolerance(s: &str) -> std::result::Result<f64, String> {
 impl KernelArgs {
     /// Refuses combinations that would silently do something else than asked.
     pub(crate) fn check(&self) -> Result<()> {
+        if self.light_data == LightDataArg::Baked && self.precision != PrecisionArg::F32 {
+            bail!("--light-data baked: baked lights are implemented for --precision f32 only");
+        }
+        if self.light_data == LightDataArg::Baked && self.cull_epsilon > 0.0 {
+            bail!(
+                "--light-data baked: culling reads its lights from a storage buffer, so it cannot bake them; \
+                 drop --cull-epsilon or use --light-data auto"
+            );
+        }
         if self.cull_tail && self.cull_epsilon == 0.0 {
             bail!("--cull-tail: estimates what culling drops, so it needs --cull-epsilon E with E > 0");
         }
@@ -172,6 +205,11 @@ impl KernelArgs {
             || self.general
             || self.cull_epsilon != 0.0
             || self.cull_tail
+            || self.light_data != LightDataArg::Auto
+    }
+
+    fn light_data_name(&self) -> &'static str {
+        self.options().light_data.name()
     }
 
     pub(crate) fn options(&self) -> ShadeOptions {
@@ -195,6 +233,7 @@ impl KernelArgs {
             specialize: !self.general,
             cull_epsilon: self.cull_epsilon,
             cull_tail: self.cull_tail,
+            light_data: self.light_data.into(),
             ..ShadeOptions::default()
         }
     }
@@ -286,7 +325,7 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
     if a.backend == Backend::Cpu && a.kernel.any_set() {
         bail!(
             "--backend cpu: the f64 reference has no kernel options; drop --precision, --specular-accuracy, \
-             --gbuffer-encoding, --general, --cull-epsilon and --cull-tail, or use --backend gpu"
+             --gbuffer-encoding, --general, --cull-epsilon, --cull-tail and --light-data, or use --backend gpu"
         );
     }
     let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
@@ -301,6 +340,17 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
                 print!("{}", explain(&scene, terms, opts.precision, opts.accuracy));
             }
             let out = engine.shade(&g, &scene, &opts)?;
+            if a.explain {
+                println!(
+                    "lights: {} (--light-data {})",
+                    if out.baked_lights {
+                        "baked into the pipeline as specialisation constants"
+                    } else {
+                        "read from uniform buffers"
+                    },
+                    a.kernel.light_data_name()
+                );
+            }
             if let Some((kept, used)) = out.culling {
                 println!(
                     "culling at E = {:.3e}: {:.2}% of the (pixel, point light) pairs are within the cull radii; {}",

@@ -39,7 +39,7 @@ pub(crate) struct BenchArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        conflicts_with_all = ["precision", "specular_accuracy", "gbuffer_encoding", "general"]
+        conflicts_with_all = ["precision", "specular_accuracy", "gbuffer_encoding", "general", "light_data"]
     )]
     variant: Vec<String>,
     /// `lights`: 1, 2, 4, ..., 1024 spread-out point lights (and one directional light) on the terrain
@@ -49,7 +49,7 @@ pub(crate) struct BenchArgs {
         value_enum,
         conflicts_with_all = [
             "lights", "directional", "variant", "baseline", "roofline",
-            "precision", "specular_accuracy", "gbuffer_encoding", "general",
+            "precision", "specular_accuracy", "gbuffer_encoding", "general", "light_data",
         ]
     )]
     sweep: Option<Sweep>,
@@ -247,7 +247,13 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
     let device = vkphong::gpu::Device::new(&device_options(&a.device))?;
     let mut renderer = vkphong::render::Renderer::new(&device)?;
     let rs = render_bench_scene();
-    let opts = vkphong::render::RenderOptions { width: w, height: h, samples: 1, ..Default::default() };
+    let opts = vkphong::render::RenderOptions {
+        width: w,
+        height: h,
+        samples: 1,
+        light_data: a.kernel.light_data.into(),
+        ..Default::default()
+    };
     let first = renderer.render(&rs, &opts)?; // creates targets, compiles pipelines, warms up
     let mut rows = Vec::new();
     for _ in 0..a.repeat.max(1) {

@@ -52,6 +52,10 @@ pub(crate) struct RenderArgs {
     /// `vkphong shade` and `vkphong validate` reproduce the render.
     #[arg(long)]
     pub(crate) dump_gbuffer: Option<PathBuf>,
+    /// Where the lighting kernel reads its lights from: auto (baked into the pipeline where that pays,
+    /// see `shade --help`), baked or uniform.
+    #[arg(long = "light-data", value_enum, default_value = "auto")]
+    pub(crate) light_data: crate::LightDataArg,
     #[command(flatten)]
     pub(crate) device: DeviceArgs,
 }
@@ -241,6 +245,7 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
             ShadingArg::Gouraud => ShadingMode::Gouraud,
         },
         keep_gbuffer: a.dump_gbuffer.is_some(),
+        light_data: a.light_data.into(),
         ..Default::default()
     };
     progress.stage(&format!(
