@@ -280,6 +280,11 @@ fn main() {
         }
     }
     generated.push_str("];\n");
+    let bake_end = BAKE_BASE + BAKE_LIGHTS.iter().map(|(_, slots, words)| slots * words).sum::<usize>();
+    let _ = writeln!(
+        generated,
+        "\n/// One past the last specialisation-constant id of the baked-lights kernel (build.rs).\npub const BAKE_END: u32 = {bake_end};"
+    );
     for path in &tracked {
         println!("cargo:rerun-if-changed={}", path.display());
     }

@@ -62,6 +62,8 @@ pub struct BenchRow {
     pub copy_kernel_ms: Option<f64>,
     /// vkphong's kernel time over the copy kernel's.
     pub ratio_to_copy: Option<f64>,
+    /// Whether this row's lights were baked into the pipeline (`ShadeOptions::light_data`).
+    pub baked_lights: bool,
 }
 
 /// A whole benchmark run.
@@ -125,8 +127,10 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
         let mut k = Vec::new();
         let (mut up, mut rb, mut tot) = (Vec::new(), Vec::new(), Vec::new());
         let (mut base, mut copy) = (Vec::new(), Vec::new());
+        let mut baked_lights = false;
         for _ in 0..repeat {
             let out = engine.shade(&g, &scene, &cfg.options)?;
+            baked_lights = out.baked_lights;
             k.push(out.timings.kernel_ms);
             up.push(out.timings.upload_ms);
             rb.push(out.timings.readback_ms);
@@ -163,6 +167,7 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
             copy_kernel_ms: cfg.roofline.then(|| median(&copy)),
             ratio_to_copy: cfg.roofline.then(|| ratio(&copy)),
             kernel_samples_ms: k,
+            baked_lights,
         };
         progress(&format!(
             "{n} point + {} directional lights: kernel {:.2} ms median, {:.1} M light-evals/s",
@@ -182,9 +187,8 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
             o.encoding.name(),
             if o.specialize { "" } else { " general" },
             match o.light_data {
-                crate::shade::LightData::Uniform => "",
-                crate::shade::LightData::Baked => " baked-lights",
-                crate::shade::LightData::Auto => " auto-lights",
+                crate::shade::LightData::Uniform => String::new(),
+                l => format!(" lights {}", l.name()),
             }
         ),
         repeat,

@@ -279,6 +279,7 @@ impl Engine {
     /// [`LightData::Auto`]).
     pub fn desc_for(opts: &ShadeOptions, scene: &Scene) -> LightingPassDesc {
         let culled = opts.cull_epsilon > 0.0;
+        let shared = !opts.specialize || opts.light_budget.is_some();
         LightingPassDesc {
             precision: opts.precision,
             accuracy: opts.accuracy,
@@ -291,7 +292,15 @@ impl Engine {
             compensated: opts.compensated,
             light_budget: opts.light_budget,
             pipeline_cache_on_disk: true,
-            bake_lights: opts.light_data.bakes(scene, opts.precision, culled),
+            bake_lights: opts.light_data.bakes(scene, opts.precision, culled, shared),
+        }
+    }
+
+    /// Destroys the pipelines of baked light sets kept by this engine's passes
+    /// ([`LightingPass::release_baked_pipelines`]); `shade` waits for its work, so this is always safe.
+    pub fn release_baked_pipelines(&mut self) {
+        for p in self.passes.values_mut() {
+            p.release_baked_pipelines();
         }
     }
 
@@ -393,6 +402,14 @@ impl Engine {
         g.check_layout("<gbuffer>")?;
         scene.validate("<scene>")?;
         g.check_materials(scene, "<gbuffer>")?;
+        if opts.light_data == LightData::Baked && opts.cull_epsilon > 0.0 {
+            return Err(Error::Usage(
+                "baked lights and light culling do not combine: culling reads its lights from a storage buffer"
+                    .into(),
+            ));
+        }
+        // Decided before culling is (maybe) turned off below, so prepare and shade agree.
+        let bake_lights = Self::desc_for(opts, scene).bake_lights;
         let mut opts = *opts;
         let mut culling = None;
         if opts.cull_epsilon > 0.0 && opts.precision != Precision::F32 {
@@ -413,7 +430,7 @@ impl Engine {
             culling = Some((coverage, used));
         }
         let opts = &opts;
-        let desc = Self::desc_for(opts, scene);
+        let desc = LightingPassDesc { bake_lights, ..Self::desc_for(opts, scene) };
         let t_compile = Instant::now();
         let compiled = self.pass(desc)?.prepare(scene)?;
         let compile_ms = if compiled > 0 { t_compile.elapsed().as_secs_f64() * 1e3 } else { 0.0 };

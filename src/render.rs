@@ -711,6 +711,14 @@ impl Renderer {
         s
     }
 
+    /// Destroys the lighting pipelines of baked light sets ([`LightingPass::release_baked_pipelines`]);
+    /// `render` waits for its work, so this is always safe.
+    pub fn release_baked_pipelines(&mut self) {
+        for (_, p) in self.image_pass.iter_mut().chain(self.vertex_pass.iter_mut()) {
+            p.release_baked_pipelines();
+        }
+    }
+
     /// Renders `rs`. The first call with a new size or shading mode also creates render targets and
     /// compiles pipelines (`timings.setup_ms`).
     pub fn render(&mut self, rs: &RenderScene, opts: &RenderOptions) -> Result<Rendered> {
@@ -749,7 +757,7 @@ impl Renderer {
             compensated: false,
             light_budget: None,
             pipeline_cache_on_disk: true,
-            bake_lights: opts.light_data.bakes(&scene, opts.precision, false),
+            bake_lights: opts.light_data.bakes(&scene, opts.precision, false, false),
         };
         let device = self.device.clone();
         let pass = if gouraud {

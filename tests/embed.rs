@@ -809,6 +809,55 @@ fn two_frames_in_flight_with_different_lights_match_their_references() {
 }
 
 #[test]
+fn baked_lights_record_into_the_host_command_buffer_and_are_released_on_request() {
+    let _serial = serial();
+    let test = "embed_baked";
+    let Some(host) = Host::full(test) else { return };
+    let (g, mut warm) = synthetic(64, 40, 8, 1);
+    // A light that moves with the viewer: baked at its world position, as `record` resolves it.
+    warm.lights.push(vkphong::model::Light::Point(vkphong::model::PointLight {
+        position: glam::DVec3::new(0.5, 0.0, -1.0),
+        diffuse: glam::DVec3::splat(0.4),
+        specular: glam::DVec3::splat(0.4),
+        attenuation: vkphong::model::Attenuation { a: 0.05, b: 0.0, c: 1.0 },
+        range: None,
+        space: vkphong::model::Space::View,
+    }));
+    let cool = vkphong::synthetic::scene(3, 2, 64.0 / 40.0);
+    let scenes = [&warm, &cool];
+    let vk = host.vkphong();
+    let desc = LightingPassDesc { frames_in_flight: 2, bake_lights: true, ..Default::default() };
+    let mut pass = LightingPass::new(&vk, desc).expect("pass");
+    // prepare compiles exactly the pipelines record then uses (one chunk each).
+    for s in scenes {
+        assert_eq!(pass.prepare(s).expect("prepare"), 1);
+    }
+    let gb = HostGBuffer::upload(&host, &g);
+    let outs = [output(&host, g.len(), 16), output(&host, g.len(), 16)];
+    // Each light set compiles its own pipeline (one chunk each) once, until released.
+    for round in 0..3 {
+        if round == 2 {
+            pass.release_baked_pipelines();
+            assert_eq!(pass.baked_pipelines(), 0);
+        }
+        let cmd = host.begin();
+        for (k, s) in scenes.iter().enumerate() {
+            let info = pass.record(cmd, &gb.inputs(k, s, &outs[k])).expect("record");
+            assert_eq!(info.compiled, usize::from(round == 2), "round {round}, scene {k}");
+        }
+        assert_eq!(pass.baked_pipelines(), 2);
+        host.end(cmd);
+        host.submit_and_wait(&[cmd]);
+        for (k, (out, s)) in outs.iter().zip(scenes).enumerate() {
+            let name = format!("{test}-round{round}-frame{k}");
+            let reference = vkphong::reference::shade(&g, s);
+            common::check_image(&name, g.width, g.height, &out.pixels(g.len()), &reference, TOL);
+        }
+    }
+    finish_buffers(test, host, vec![pass], vk, gb, outs.into_iter().collect());
+}
+
+#[test]
 fn a_missing_feature_is_a_clear_error() {
     let _serial = serial();
     let test = "embed_missing_feature";

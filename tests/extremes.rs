@@ -374,8 +374,19 @@ fn extremes_table() {
                     (finite && err <= b, b)
                 }
             };
-            let variant =
-                format!("{} {}{}", p.name(), acc.name(), if bake_lights { " auto-baked" } else { "" });
+            let chunks = vkphong::shade::ChunkPlan::for_scene(&case.scene).chunks.len();
+            let auto_bakes = bake_lights && chunks <= vkphong::shade::AUTO_BAKE_MAX_CHUNKS;
+            assert_eq!(out.baked_lights, auto_bakes, "{}: {chunks} chunk(s)", case.name);
+            let variant = format!(
+                "{} {}{}",
+                p.name(),
+                acc.name(),
+                match (bake_lights, out.baked_lights) {
+                    (true, true) => " auto: baked",
+                    (true, false) => " auto: uniform",
+                    _ => "",
+                }
+            );
             println!(
                 "{:<44} {:<14} {:>11.3e} {:>11.3e} {:>5}",
                 case.name,

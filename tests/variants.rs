@@ -115,7 +115,7 @@ fn specialised_and_general_kernels_agree() {
     }
     let terms = vkphong::shade::SceneTerms::of(&scene);
     assert!(!terms.specular);
-    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate);
+    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate, false);
     println!("{text}");
     assert!(text.contains("specular: phong removed"), "{text}");
     assert!(text.contains("attenuation: removed"), "{text}");
@@ -135,7 +135,7 @@ fn one_colour_per_light_is_read_only_where_the_colours_agree() {
     // is bit-identical to the general kernel's evaluation of the same scene up to f32 rounding.
     let terms = vkphong::shade::SceneTerms::of(&scene);
     assert!(terms.same_colors);
-    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate);
+    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate, false);
     assert!(text.contains("light colours: one per light"), "{text}");
     let (a, _) = shade_and_check(&mut e, "same colours", &g, &scene, &ShadeOptions::default(), 1.0 / 65536.0);
     let general = ShadeOptions { specialize: false, ..Default::default() };
@@ -182,7 +182,7 @@ fn attenuation_is_read_once_only_where_every_light_has_the_same() {
     }
     let terms = vkphong::shade::SceneTerms::of(&scene);
     assert!(terms.same_attenuation && !terms.constant_attenuation, "{terms:?}");
-    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate);
+    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate, false);
     assert!(text.contains("attenuation coefficients: read once per chunk"), "{text}");
     let tol = 1.0 / 65536.0;
     let (a, _) = shade_and_check(&mut e, "same attenuation", &g, &scene, &ShadeOptions::default(), tol);
@@ -492,4 +492,58 @@ fn baked_lights_refuse_what_they_cannot_bake() {
             Err(err) => assert!(err.to_string().contains(word), "{desc:?}: {err}"),
         }
     }
+}
+
+#[test]
+fn every_baked_light_slot_reaches_the_image() {
+    use vkphong::model::{Attenuation, SpotLight};
+    let Some(mut e) = engine("baked_slots") else { return };
+    // One full chunk: 64 point, 16 directional and 16 spot lights, every one with values of its own, so
+    // that a wrong constant id in any slot shows against the reference.
+    let (g, mut scene) =
+        (vkphong::synthetic::gbuffer(96, 54), vkphong::synthetic::scene(64, 16, 96.0 / 54.0));
+    for k in 0..16 {
+        let t = k as f64 / 16.0;
+        scene.lights.push(Light::Spot(SpotLight {
+            position: DVec3::new(-3.0 + 6.0 * t, 1.0 - t, 2.0 + t),
+            direction: DVec3::new(0.2 - 0.4 * t, 0.1, -1.0),
+            diffuse: DVec3::new(0.2 + t, 0.5, 1.0 - 0.5 * t) * 0.3,
+            specular: DVec3::new(0.1, 0.3 * t, 0.2),
+            attenuation: Attenuation { a: 0.02 * t, b: 0.1, c: 1.0 + t },
+            inner_cone: 0.2 + 0.02 * k as f64,
+            outer_cone: 0.5 + 0.03 * k as f64,
+            range: (k % 3 == 0).then_some(3.0 + t),
+            space: vkphong::model::Space::World,
+        }));
+    }
+    let plan = vkphong::shade::ChunkPlan::for_scene(&scene);
+    assert_eq!(plan.chunks.len(), 1);
+    let c = &plan.chunks[0];
+    assert_eq!((c.points.len(), c.dirs.len(), c.spots.len()), (64, 16, 16));
+    let tol = 1.0 / 65536.0;
+    let baked = ShadeOptions { light_data: LightData::Baked, ..Default::default() };
+    let (a, _) = shade_and_check(&mut e, "every slot baked", &g, &scene, &baked, tol);
+    // Each slot's light matters: without the last spot light the image changes.
+    let mut fewer = scene.clone();
+    fewer.lights.pop();
+    let (b, _) = shade_and_check(&mut e, "last spot left out", &g, &fewer, &baked, tol);
+    assert!(a.iter().zip(&b).any(|(x, y)| (x[0] - y[0]).abs() > 1e-4), "the last spot light shows nowhere");
+    // Compensated sums and the other buffer encodings with baked lights: the same as with uniform reads.
+    for (name, opts) in [
+        ("compensated", ShadeOptions { compensated: true, ..Default::default() }),
+        ("f16-normal", ShadeOptions { encoding: BufferEncoding::F16Normal, ..Default::default() }),
+        ("oct-normal", ShadeOptions { encoding: BufferEncoding::OctNormal, ..Default::default() }),
+    ] {
+        let u = e.shade(&g, &scene, &opts).expect("uniform");
+        let k = e.shade(&g, &scene, &ShadeOptions { light_data: LightData::Baked, ..opts }).expect("baked");
+        assert!(k.baked_lights && !u.baked_lights);
+        let d = u
+            .pixels
+            .iter()
+            .zip(&k.pixels)
+            .flat_map(|(p, q)| (0..4).map(move |c| (p[c] - q[c]).abs()))
+            .fold(0.0f32, f32::max);
+        assert!(d < 1e-6, "{name}: baked and uniform differ by {d}");
+    }
+    assert_no_validation_messages(e.device());
 }

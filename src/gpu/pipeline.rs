@@ -227,6 +227,7 @@ impl SpecData {
     /// light data), without the per-entry search of [`SpecData::set`].
     pub fn extend(mut self, entries: &[(u32, u32)]) -> Self {
         debug_assert!(entries.iter().all(|(id, _)| self.entries.iter().all(|(i, _)| i != id)));
+        debug_assert!(entries.windows(2).all(|w| w[0].0 < w[1].0), "ids ascending and distinct");
         self.entries.extend_from_slice(entries);
         self
     }

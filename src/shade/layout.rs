@@ -596,8 +596,9 @@ mod tests {
     #[test]
     fn baked_constants_are_the_chunks_uniform_words() {
         use crate::model::{Attenuation, DirectionalLight, PointLight, Space};
-        // The ids stay below glslang's limit for constant_id (2047).
+        // The ids stay below glslang's limit for constant_id (2047), and build.rs generated as many.
         assert_eq!(BAKE_END, 100 + 64 * 20 + 16 * 12 + 16 * 28);
+        assert_eq!(BAKE_END, crate::shaders::BAKE_END);
         const { assert!(BAKE_END <= 2047) };
         let point = |x: f64| {
             Light::Point(PointLight {

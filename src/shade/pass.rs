@@ -81,8 +81,9 @@ pub struct LightingPassDesc {
     /// light data becomes specialisation constants instead of uniform-buffer reads, which makes the
     /// kernel about 1.4x faster at 64 lights on lavapipe. Every distinct light set (any changed
     /// position, colour or attenuation) compiles and keeps its own pipelines the first time it is
-    /// recorded, which takes seconds on lavapipe: for static light rigs shaded many times (offline
-    /// rendering, benchmarks), not for lights that move every frame.
+    /// recorded (about 0.5 s per chunk on lavapipe, where a uniform-buffer pipeline takes about 4 s but
+    /// serves every light set): for light rigs that stay put over many frames, not for lights that move
+    /// every frame. [`LightingPass::release_baked_pipelines`] drops the ones no longer needed.
     pub bake_lights: bool,
 }
 
@@ -446,22 +447,26 @@ impl Kernels {
         if let Some(p) = self.pipelines.get(spec) {
             return Ok(p.raw());
         }
+        // A baked light set is named by a hash of its constants, and kept out of the on-disk pipeline
+        // cache: every light set would otherwise add an entry to the file for good.
+        let baked = spec.baked.as_deref().map(|c| {
+            use std::hash::{Hash, Hasher};
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            c.hash(&mut h);
+            format!(" baked {:08x}", h.finish() as u32)
+        });
         let name = format!(
-            "{} p{} d{} s{}{}",
+            "{} p{} d{} s{}{}{}",
             self.name,
             spec.points,
             spec.dirs,
             spec.spots,
-            if spec.accumulate { " acc" } else { "" }
+            if spec.accumulate { " acc" } else { "" },
+            baked.as_deref().unwrap_or("")
         );
-        let p = ComputePipeline::new(
-            &self.device,
-            &name,
-            &self.module,
-            self.layout.raw(),
-            &spec.data(),
-            Some(&self.cache),
-        )?;
+        let cache = if baked.is_some() { None } else { Some(&self.cache) };
+        let p =
+            ComputePipeline::new(&self.device, &name, &self.module, self.layout.raw(), &spec.data(), cache)?;
         let raw = p.raw();
         self.pipelines.insert(spec.clone(), p);
         *compiled += 1;
@@ -725,10 +730,25 @@ impl LightingPass {
         Ok((plan, specs))
     }
 
+    /// Pipelines this pass keeps for baked light sets ([`LightingPassDesc::bake_lights`]): one per
+    /// chunk of every distinct light set recorded or prepared so far.
+    pub fn baked_pipelines(&self) -> usize {
+        self.kernels.pipelines.keys().filter(|k| k.baked.is_some()).count()
+    }
+
+    /// Destroys the pipelines of baked light sets, so a pass whose lights change now and then does not
+    /// keep one per light set it has ever seen; the next `record` of a light set compiles it again.
+    /// As with dropping the pass, no command buffer recorded with them may still be pending or be
+    /// submitted later: call it after the fences of those submissions.
+    pub fn release_baked_pipelines(&mut self) {
+        self.kernels.pipelines.retain(|k, _| k.baked.is_none());
+    }
+
     /// Compiles every pipeline `scene` needs, so that `record` compiles nothing. Returns how many were
     /// compiled.
     pub fn prepare(&mut self, scene: &Scene) -> Result<usize> {
-        let (_, specs) = self.specs(scene)?;
+        // The lights as `record` packs them: view-space lights moved into world space.
+        let (_, specs) = self.specs(&scene.resolved())?;
         let mut compiled = 0;
         for s in &specs {
             self.kernels.pipeline(s, &mut compiled)?;

@@ -259,34 +259,40 @@ impl LightBudget {
 /// Where the lighting kernel reads its lights from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub enum LightData {
-    /// Uniform buffers: one pipeline serves every light set with the same counts (lights that change
-    /// every frame).
+    /// Uniform buffers: one pipeline serves every light set with the same counts and scene terms
+    /// ([`SceneTerms`]; with a [`LightBudget`], every light set), for lights that change every frame.
     #[default]
     Uniform,
     /// Baked into the pipeline as specialisation constants (f32, unculled): faster to shade and, on
     /// lavapipe, faster to compile, but every light set compiles its own pipeline per chunk.
     Baked,
-    /// Baked where that pays for a scene shaded once: f32, unculled, and at most
-    /// [`AUTO_BAKE_MAX_CHUNKS`] chunks (each baked chunk compiles its own pipeline).
+    /// Baked where that pays for a scene shaded once: f32, no culling asked for, the specialised kernel
+    /// without a light budget, and at most [`AUTO_BAKE_MAX_CHUNKS`] chunks (each baked chunk compiles
+    /// its own pipeline).
     Auto,
 }
 
-/// The most chunks [`LightData::Auto`] bakes. Measured on lavapipe (2026-12-15): a baked 64-light
-/// pipeline compiles in about 0.5 s, the uniform one in about 3.2 s, and a scene of two or more
-/// chunks needs two uniform pipelines (first and accumulating); baking shades about 1.4x faster. So
-/// for one shade, baking pays up to about 16 chunks; 8 keeps a margin.
+/// The most chunks [`LightData::Auto`] bakes. Measured on lavapipe with Mesa's shader cache off
+/// (2026-12-15): a baked chunk compiles in 0.5 to 0.9 s, a uniform-buffer pipeline in about 4 s, and a
+/// scene of two or more chunks needs two of those (the first chunk and the accumulating ones); baking
+/// shades 1.2x to 1.6x faster. So for one shade from a cold cache baking pays up to about 9 chunks (more
+/// at large sizes, where the faster kernel counts). A warm Mesa cache keeps the uniform pipelines across
+/// runs of any light set, the baked ones only for the same light set.
 pub const AUTO_BAKE_MAX_CHUNKS: usize = 8;
 
 impl LightData {
     /// Whether `scene` gets baked lights under this choice, for a kernel of `precision` that culls
-    /// (`culled`) or not. [`LightData::Baked`] is returned as asked; the pass refuses what it cannot bake.
-    pub fn bakes(self, scene: &Scene, precision: Precision, culled: bool) -> bool {
+    /// (`culled`) or not, and whose pipelines are meant to be shared between light sets (`shared`: the
+    /// general kernel or a light budget). [`LightData::Baked`] is returned as asked; the pass refuses
+    /// what it cannot bake.
+    pub fn bakes(self, scene: &Scene, precision: Precision, culled: bool, shared: bool) -> bool {
         match self {
             LightData::Uniform => false,
             LightData::Baked => true,
             LightData::Auto => {
                 precision == Precision::F32
                     && !culled
+                    && !shared
                     && ChunkPlan::for_scene(scene).chunks.len() <= AUTO_BAKE_MAX_CHUNKS
             }
         }
@@ -449,7 +455,15 @@ impl KernelSpec {
 }
 
 /// A human-readable account of the kernel a scene gets (`vkphong shade --explain`).
-pub fn explain(scene: &Scene, terms: SceneTerms, precision: Precision, accuracy: SpecularAccuracy) -> String {
+///
+/// `baked`: whether the lights are baked into the pipeline ([`LightData`]).
+pub fn explain(
+    scene: &Scene,
+    terms: SceneTerms,
+    precision: Precision,
+    accuracy: SpecularAccuracy,
+    baked: bool,
+) -> String {
     let c = scene.light_counts();
     let plan = ChunkPlan::for_scene(scene);
     let mut out = String::new();
@@ -494,14 +508,23 @@ pub fn explain(scene: &Scene, terms: SceneTerms, precision: Precision, accuracy:
     } else {
         line("attenuation: full 1/((a d + b) d + c)".into());
     }
-    if c.point + c.spot > 1 && terms.same_attenuation {
+    if baked {
+        line(
+            "light values: baked into the pipeline as specialisation constants (no uniform reads; \
+             --light-data uniform reads them from uniform buffers)"
+                .into(),
+        );
+    } else {
+        line("light values: read from uniform buffers".into());
+    }
+    if !baked && c.point + c.spot > 1 && terms.same_attenuation {
         line(
             "attenuation coefficients: read once per chunk of unrolled lights (every point and spot light \
              has the same a, b, c; culling's per-tile loop reads each light's own)"
                 .into(),
         );
     }
-    if c.point + c.spot > 0 && terms.same_colors {
+    if !baked && c.point + c.spot > 0 && terms.same_colors {
         line(
             "light colours: one per light (every point and spot light's specular colour is its diffuse)"
                 .into(),
@@ -541,13 +564,14 @@ mod tests {
         let few = scene(64 * AUTO_BAKE_MAX_CHUNKS);
         let many = scene(64 * AUTO_BAKE_MAX_CHUNKS + 1);
         assert_eq!(ChunkPlan::for_scene(&few).chunks.len(), AUTO_BAKE_MAX_CHUNKS);
-        assert!(LightData::Auto.bakes(&few, Precision::F32, false));
-        assert!(!LightData::Auto.bakes(&many, Precision::F32, false));
-        assert!(!LightData::Auto.bakes(&few, Precision::F32, true));
-        assert!(!LightData::Auto.bakes(&few, Precision::F64, false));
-        assert!(!LightData::Auto.bakes(&few, Precision::F16, false));
-        assert!(LightData::Baked.bakes(&many, Precision::F64, true));
-        assert!(!LightData::Uniform.bakes(&few, Precision::F32, false));
+        assert!(LightData::Auto.bakes(&few, Precision::F32, false, false));
+        assert!(!LightData::Auto.bakes(&many, Precision::F32, false, false));
+        assert!(!LightData::Auto.bakes(&few, Precision::F32, true, false));
+        assert!(!LightData::Auto.bakes(&few, Precision::F32, false, true));
+        assert!(!LightData::Auto.bakes(&few, Precision::F64, false, false));
+        assert!(!LightData::Auto.bakes(&few, Precision::F16, false, false));
+        assert!(LightData::Baked.bakes(&many, Precision::F64, true, true));
+        assert!(!LightData::Uniform.bakes(&few, Precision::F32, false, false));
     }
     use crate::model::{Attenuation, Material, PointLight, Space};
     use glam::DVec3;

@@ -208,10 +208,6 @@ impl KernelArgs {
             || self.light_data != LightDataArg::Auto
     }
 
-    fn light_data_name(&self) -> &'static str {
-        self.options().light_data.name()
-    }
-
     pub(crate) fn options(&self) -> ShadeOptions {
         ShadeOptions {
             precision: match self.precision {
@@ -337,20 +333,10 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
             let mut engine = Engine::new(&device_options(&a.device))?;
             if a.explain {
                 let terms = if opts.specialize { SceneTerms::of(&scene) } else { SceneTerms::general() };
-                print!("{}", explain(&scene, terms, opts.precision, opts.accuracy));
+                let baked = Engine::desc_for(&opts, &scene).bake_lights;
+                print!("{}", explain(&scene, terms, opts.precision, opts.accuracy, baked));
             }
             let out = engine.shade(&g, &scene, &opts)?;
-            if a.explain {
-                println!(
-                    "lights: {} (--light-data {})",
-                    if out.baked_lights {
-                        "baked into the pipeline as specialisation constants"
-                    } else {
-                        "read from uniform buffers"
-                    },
-                    a.kernel.light_data_name()
-                );
-            }
             if let Some((kept, used)) = out.culling {
                 println!(
                     "culling at E = {:.3e}: {:.2}% of the (pixel, point light) pairs are within the cull radii; {}",

@@ -171,7 +171,7 @@ struct VariantBench {
 
 fn print_bench_table(report: &BenchReport) {
     println!(
-        "{:>7} {:>4} {:>10} {:>9} {:>9} {:>9} {:>7} {:>9} {:>11} {:>9} {:>8} {:>8}",
+        "{:>7} {:>4} {:>10} {:>9} {:>9} {:>9} {:>7} {:>9} {:>11} {:>9} {:>8} {:>8} {:>8}",
         "points",
         "dirs",
         "kernel ms",
@@ -183,12 +183,13 @@ fn print_bench_table(report: &BenchReport) {
         "Mevals/s",
         "base ms",
         "speedup",
-        "/copy"
+        "/copy",
+        "lights"
     );
     for r in &report.rows {
         let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
         println!(
-            "{:>7} {:>4} {:>10.2} {:>9.2} {:>9.2} {:>9.2} {:>7.1} {:>9.1} {:>11.1} {:>9} {:>8} {:>8}",
+            "{:>7} {:>4} {:>10.2} {:>9.2} {:>9.2} {:>9.2} {:>7.1} {:>9.1} {:>11.1} {:>9} {:>8} {:>8} {:>8}",
             r.point_lights,
             r.directional_lights,
             r.kernel_ms,
@@ -201,6 +202,7 @@ fn print_bench_table(report: &BenchReport) {
             opt(r.baseline_kernel_ms, 2),
             opt(r.baseline_speedup, 2),
             opt(r.ratio_to_copy, 2),
+            if r.baked_lights { "baked" } else { "uniform" },
         );
     }
 }
@@ -385,8 +387,13 @@ fn sweep_specialisation(a: &BenchArgs, size: [u32; 2]) -> Result<()> {
     let general = vkphong::ShadeOptions { specialize: false, ..Default::default() };
     let r = interleaved(&mut engine, &g, &[(&scene, specialised), (&scene, general)], a.repeat)?;
     let terms = vkphong::shade::SceneTerms::of(&scene);
-    let text =
-        vkphong::shade::explain(&scene, terms, vkphong::Precision::F32, vkphong::SpecularAccuracy::Accurate);
+    let text = vkphong::shade::explain(
+        &scene,
+        terms,
+        vkphong::Precision::F32,
+        vkphong::SpecularAccuracy::Accurate,
+        false,
+    );
     if a.json {
         println!(
             "{}",
