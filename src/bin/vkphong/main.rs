@@ -415,12 +415,17 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
             "background_pixels": g.background_count(),
             "tolerance": a.tolerance,
             "pass": pass,
+            "baked_lights": out.baked_lights,
             "stats": stats,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!("device: {}", engine.device().info().name);
         println!("background pixels: {}", g.background_count());
+        println!(
+            "lights: {}",
+            if out.baked_lights { "baked into the pipeline" } else { "read from uniform buffers" }
+        );
         print_stats(&stats, a.tolerance);
         println!("{}", if pass { "PASS" } else { "FAIL" });
     }

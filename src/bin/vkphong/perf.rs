@@ -272,9 +272,12 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
         med(|t| t.readback_ms),
         med(|t| t.total_ms),
     );
+    let baked =
+        opts.light_data.bakes(&vkphong::render::Renderer::scene_for_view(&rs), opts.precision, false, false);
     if a.json {
         let v = serde_json::json!({
             "device": device.info().name, "size": [w, h], "triangles": first.triangles, "lights": 8,
+            "baked_lights": baked,
             "first_render_setup_ms": first.timings.setup_ms, "first_render_total_ms": first.timings.total_ms,
             "median": {"upload_ms": up, "gbuffer_ms": gb, "shading_ms": sh, "readback_ms": rb, "total_ms": tot},
             "runs": rows,
@@ -284,8 +287,9 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
     }
     println!("device: {} ({})", device.info().name, device.info().driver);
     println!(
-        "render bench: {} triangles, 8 point lights, {w}x{h}, median of {} runs after a warm-up",
+        "render bench: {} triangles, 8 point lights ({}), {w}x{h}, median of {} runs after a warm-up",
         first.triangles,
+        if baked { "baked" } else { "uniform buffers" },
         rows.len()
     );
     println!(
