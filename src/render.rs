@@ -226,6 +226,8 @@ pub struct Rendered {
     pub timings: RenderTimings,
     /// Triangles drawn.
     pub triangles: usize,
+    /// Whether the lights were baked into the lighting pipeline ([`RenderOptions::light_data`]).
+    pub baked_lights: bool,
 }
 
 const POS_FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
@@ -963,6 +965,7 @@ impl Renderer {
                 setup_ms,
             },
             triangles: rs.mesh.triangle_count(),
+            baked_lights: desc.bake_lights,
         })
     }
 }

@@ -659,8 +659,13 @@ fn submit_and_check(
 ) {
     host.end(cmd);
     host.submit_and_wait(&[cmd]);
+    check_output(test, out, g, scene);
+}
+
+/// Checks the output buffer against the f64 reference of `scene` on `g`.
+fn check_output(name: &str, out: &HostBuffer, g: &GBuffer, scene: &Scene) {
     common::check_image(
-        test,
+        name,
         g.width,
         g.height,
         &out.pixels(g.len()),
@@ -849,9 +854,7 @@ fn baked_lights_record_into_the_host_command_buffer_and_are_released_on_request(
         host.end(cmd);
         host.submit_and_wait(&[cmd]);
         for (k, (out, s)) in outs.iter().zip(scenes).enumerate() {
-            let name = format!("{test}-round{round}-frame{k}");
-            let reference = vkphong::reference::shade(&g, s);
-            common::check_image(&name, g.width, g.height, &out.pixels(g.len()), &reference, TOL);
+            check_output(&format!("{test}-round{round}-frame{k}"), out, &g, s);
         }
     }
     finish_buffers(test, host, vec![pass], vk, gb, outs.into_iter().collect());
@@ -1167,22 +1170,8 @@ fn two_passes_on_one_device_record_into_one_command_buffer() {
     pass_b.record(cmd, &gb.inputs(0, &scene_b, &out_b)).expect("record b");
     host.end(cmd);
     host.submit_and_wait(&[cmd]);
-    common::check_image(
-        &format!("{test}-a"),
-        g.width,
-        g.height,
-        &out_a.pixels(g.len()),
-        &vkphong::reference::shade(&g, &scene_a),
-        TOL,
-    );
-    common::check_image(
-        &format!("{test}-b"),
-        g.width,
-        g.height,
-        &out_b.pixels(g.len()),
-        &vkphong::reference::shade(&g, &scene_b),
-        TOL,
-    );
+    check_output(&format!("{test}-a"), &out_a, &g, &scene_a);
+    check_output(&format!("{test}-b"), &out_b, &g, &scene_b);
     finish_buffers(test, host, vec![pass_a, pass_b], vk, gb, vec![out_a, out_b]);
 }
 

@@ -222,12 +222,7 @@ fn baked_lights_render_what_uniform_lights_render() {
         let baked = r
             .render(&rs, &RenderOptions { light_data: vkphong::shade::LightData::Baked, ..opts })
             .expect("render baked");
-        let d = plain
-            .pixels
-            .iter()
-            .zip(&baked.pixels)
-            .flat_map(|(a, b)| (0..4).map(move |c| (a[c] - b[c]).abs()))
-            .fold(0.0f32, f32::max);
+        let d = max_abs_difference(&plain.pixels, &baked.pixels, 4);
         assert!(d < 1e-6, "{shading:?}: baked and uniform lights differ by {d}");
         if shading == vkphong::render::ShadingMode::Phong {
             let g = baked.gbuffer.expect("gbuffer");

@@ -122,8 +122,7 @@ fn specialised_and_general_kernels_agree() {
     let (a, _) = shade_and_check(&mut e, "specialised", &g, &scene, &ShadeOptions::default(), 1.0 / 65536.0);
     let general = ShadeOptions { specialize: false, ..Default::default() };
     let (b, _) = shade_and_check(&mut e, "general", &g, &scene, &general, 1.0 / 65536.0);
-    let max =
-        a.iter().zip(&b).flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs())).fold(0.0f32, f32::max);
+    let max = max_abs_difference(&a, &b, 3);
     assert!(max < 1e-6, "specialised and general kernels differ by {max}");
 }
 
@@ -140,8 +139,7 @@ fn one_colour_per_light_is_read_only_where_the_colours_agree() {
     let (a, _) = shade_and_check(&mut e, "same colours", &g, &scene, &ShadeOptions::default(), 1.0 / 65536.0);
     let general = ShadeOptions { specialize: false, ..Default::default() };
     let (b, _) = shade_and_check(&mut e, "general", &g, &scene, &general, 1.0 / 65536.0);
-    let max =
-        a.iter().zip(&b).flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs())).fold(0.0f32, f32::max);
+    let max = max_abs_difference(&a, &b, 3);
     assert!(max < 1e-6, "same-colour and general kernels differ by {max}");
     // One light whose specular colour differs (a strong blue highlight on a red light) turns it off, and
     // that light's own specular colour must show in the result (checked against the reference).
@@ -188,8 +186,7 @@ fn attenuation_is_read_once_only_where_every_light_has_the_same() {
     let (a, _) = shade_and_check(&mut e, "same attenuation", &g, &scene, &ShadeOptions::default(), tol);
     let general = ShadeOptions { specialize: false, ..Default::default() };
     let (b, _) = shade_and_check(&mut e, "general", &g, &scene, &general, tol);
-    let max =
-        a.iter().zip(&b).flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs())).fold(0.0f32, f32::max);
+    let max = max_abs_difference(&a, &b, 3);
     assert!(max < 1e-6, "same-attenuation and general kernels differ by {max}");
     // Culled with the flag on: the per-tile loop reads each point light's own coefficients, the
     // unrolled spot lights the first spot's.
@@ -419,9 +416,7 @@ fn baked_lights_match_the_reference_and_follow_every_change_of_the_lights() {
     let (a, _) = shade_and_check(&mut e, "baked", &g, &scene, &baked, tol);
     // The same values through the uniform buffers: the same arithmetic, so all but identical.
     let (u, _) = shade_and_check(&mut e, "uniform", &g, &scene, &ShadeOptions::default(), tol);
-    let differ = |x: &[[f32; 4]], y: &[[f32; 4]]| {
-        x.iter().zip(y).flat_map(|(p, q)| (0..3).map(move |c| (p[c] - q[c]).abs())).fold(0.0f32, f32::max)
-    };
+    let differ = |x: &[[f32; 4]], y: &[[f32; 4]]| max_abs_difference(x, y, 3);
     let d = differ(&a, &u);
     assert!(d < 1e-6, "baked and uniform kernels differ by {d}");
     // What each choice did: Auto bakes this two-chunk f32 scene, and gives the same image.
@@ -537,12 +532,7 @@ fn every_baked_light_slot_reaches_the_image() {
         let u = e.shade(&g, &scene, &opts).expect("uniform");
         let k = e.shade(&g, &scene, &ShadeOptions { light_data: LightData::Baked, ..opts }).expect("baked");
         assert!(k.baked_lights && !u.baked_lights);
-        let d = u
-            .pixels
-            .iter()
-            .zip(&k.pixels)
-            .flat_map(|(p, q)| (0..4).map(move |c| (p[c] - q[c]).abs()))
-            .fold(0.0f32, f32::max);
+        let d = max_abs_difference(&u.pixels, &k.pixels, 4);
         assert!(d < 1e-6, "{name}: baked and uniform differ by {d}");
     }
     assert_no_validation_messages(e.device());

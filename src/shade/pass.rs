@@ -678,7 +678,21 @@ impl LightingPass {
         &self.device
     }
 
-    fn specs(&self, scene: &Scene) -> Result<(ChunkPlan, Vec<KernelSpec>)> {
+    /// The chunk plan, each chunk's kernel and the packed light blocks (the uniform data, and with
+    /// baked lights also the constants).
+    fn specs(&self, scene: &Scene) -> Result<(ChunkPlan, Vec<KernelSpec>, layout::PackedLights)> {
+        let (plan, mut specs) = self.plan(scene)?;
+        let align = self.device.info().limits.uniform_align;
+        let packed = layout::pack_lights(scene, &plan, self.desc.precision, align);
+        if self.desc.bake_lights {
+            for (ci, s) in specs.iter_mut().enumerate() {
+                s.baked = Some(layout::baked_constants(&packed, &plan, ci).into());
+            }
+        }
+        Ok((plan, specs, packed))
+    }
+
+    fn plan(&self, scene: &Scene) -> Result<(ChunkPlan, Vec<KernelSpec>)> {
         let c = scene.light_counts();
         let culled = self.desc.cull.is_some();
         if let Some(b) = self.desc.light_budget {
@@ -719,14 +733,7 @@ impl LightingPass {
         } else {
             ChunkPlan::new(c.point, c.directional, c.spot)
         };
-        let mut specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy, culled, self.desc.compensated);
-        if self.desc.bake_lights {
-            let align = self.device.info().limits.uniform_align;
-            let packed = layout::pack_lights(scene, &plan, self.desc.precision, align);
-            for (ci, s) in specs.iter_mut().enumerate() {
-                s.baked = Some(layout::baked_constants(&packed, &plan, ci).into());
-            }
-        }
+        let specs = KernelSpec::for_plan(&plan, terms, self.desc.accuracy, culled, self.desc.compensated);
         Ok((plan, specs))
     }
 
@@ -748,7 +755,7 @@ impl LightingPass {
     /// compiled.
     pub fn prepare(&mut self, scene: &Scene) -> Result<usize> {
         // The lights as `record` packs them: view-space lights moved into world space.
-        let (_, specs) = self.specs(&scene.resolved())?;
+        let (_, specs, _) = self.specs(&scene.resolved())?;
         let mut compiled = 0;
         for s in &specs {
             self.kernels.pipeline(s, &mut compiled)?;
@@ -796,15 +803,13 @@ impl LightingPass {
                 hint: String::new(),
             });
         }
-        let (plan, specs) = self.specs(&scene)?;
+        let (plan, specs, packed) = self.specs(&scene)?;
         let mut info = RecordInfo { chunks: plan.chunks.len(), ..Default::default() };
         let pipelines =
             specs.iter().map(|s| self.kernels.pipeline(s, &mut info.compiled)).collect::<Result<Vec<_>>>()?;
 
         // Uniform data of this frame slot.
         let device = self.device.clone();
-        let align = device.info().limits.uniform_align;
-        let packed = layout::pack_lights(&scene, &plan, p, align);
         let f = slot_label(inputs.frame, inputs.view);
         let views = &mut self.frames[inputs.frame];
         if views.len() <= inputs.view {

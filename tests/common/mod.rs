@@ -174,3 +174,8 @@ pub fn point(position: DVec3, diffuse: DVec3, specular: DVec3, attenuation: Atte
 pub fn directional(direction: DVec3, diffuse: DVec3, specular: DVec3) -> Light {
     Light::Directional(DirectionalLight { direction, diffuse, specular, space: Space::World })
 }
+
+/// The largest absolute difference between two images over their first `channels` channels.
+pub fn max_abs_difference(a: &[[f32; 4]], b: &[[f32; 4]], channels: usize) -> f32 {
+    a.iter().zip(b).flat_map(|(x, y)| (0..channels).map(move |c| (x[c] - y[c]).abs())).fold(0.0f32, f32::max)
+}

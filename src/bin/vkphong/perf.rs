@@ -272,8 +272,7 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
         med(|t| t.readback_ms),
         med(|t| t.total_ms),
     );
-    let baked =
-        opts.light_data.bakes(&vkphong::render::Renderer::scene_for_view(&rs), opts.precision, false, false);
+    let baked = first.baked_lights;
     if a.json {
         let v = serde_json::json!({
             "device": device.info().name, "size": [w, h], "triangles": first.triangles, "lights": 8,
