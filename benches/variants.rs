@@ -6,7 +6,8 @@
 //! `cargo bench --bench variants` measures (10 flat samples per benchmark; the f16 and f64 variants
 //! are slow on lavapipe, so the whole run takes several minutes; pass a filter such as
 //! `-- "f32 exact"` to measure fewer). `cargo test --bench variants` and `cargo test --all-targets`
-//! run each benchmark once on a 64x36 G-buffer with 1 and 8 lights only, to stay fast.
+//! run each benchmark once on a 64x36 G-buffer with 1 and 8 lights only, to stay fast. With
+//! `VKPHONG_VALIDATION=1` (as `scripts/test` sets it) a validation message fails the run.
 
 use std::time::Duration;
 
@@ -85,4 +86,9 @@ fn main() {
         group.finish();
     }
     c.final_summary();
+    // With validation on (VKPHONG_VALIDATION=1, as scripts/test runs it) any message fails the bench.
+    let messages = engine.device().validation_messages();
+    if !messages.is_empty() {
+        fail(&format!("{} Vulkan validation message(s):\n{}", messages.len(), messages.join("\n")));
+    }
 }

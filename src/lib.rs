@@ -15,7 +15,8 @@
 //! # fn main() -> vkphong::Result<()> {
 //! let gbuffer = vkphong::synthetic::gbuffer(64, 36);          // or vkphong::io::exr::read_gbuffer(path)?
 //! let scene = vkphong::synthetic::scene(8, 1, 64.0 / 36.0);   // or vkphong::io::read_scene(path)?
-//! # if vkphong::gpu::list_devices().map_or(true, |d| d.is_empty()) { return Ok(()); }
+//! # let require = std::env::var("VKPHONG_REQUIRE_GPU").is_ok_and(|v| v == "1");
+//! # if !require && vkphong::gpu::list_devices().map_or(true, |d| d.is_empty()) { return Ok(()); }
 //! let mut engine = Engine::new(&DeviceOptions::default())?;
 //! let out = engine.shade(&gbuffer, &scene, &ShadeOptions::default())?;
 //! println!("kernel {:.2} ms on {}", out.timings.kernel_ms, engine.device().info().name);
@@ -24,6 +25,7 @@
 //! let reference = vkphong::reference::shade(&gbuffer, &scene);
 //! let stats = vkphong::metrics::compare(&out.pixels, &reference);
 //! assert!(stats.passes(vkphong::metrics::DEFAULT_TOLERANCE));
+//! # assert!(engine.device().validation_messages().is_empty());
 //! # Ok(())
 //! # }
 //! ```

@@ -32,7 +32,8 @@ pub struct ErrorStats {
     pub srgb8_max_diff: u32,
     /// Number of non-finite values in the test image (all four channels).
     pub non_finite: u64,
-    /// Pixels whose coverage differs.
+    /// Pixels whose coverage differs, and background pixels (coverage 0 in the reference) whose value
+    /// is not exactly 0: the output of a background pixel is 0 with coverage 0.
     pub coverage_mismatch: u64,
 }
 
@@ -76,7 +77,7 @@ pub fn compare_f64(test: &[[f64; 4]], reference: &[[f64; 4]]) -> ErrorStats {
     for (t, r) in test.iter().zip(reference) {
         s.non_finite += t.iter().filter(|v| !v.is_finite()).count() as u64;
         let covered = r[3] > 0.0;
-        if (t[3] > 0.0) != covered {
+        if (t[3] > 0.0) != covered || (!covered && t.iter().any(|&v| v != 0.0)) {
             s.coverage_mismatch += 1;
         }
         if !covered {
@@ -146,6 +147,17 @@ impl ErrorStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_background_pixel_that_is_not_zero_is_a_mismatch() {
+        let reference = [[0.5, 0.5, 0.5, 1.0], [0.0; 4]];
+        assert_eq!(compare(&[[0.5, 0.5, 0.5, 1.0], [0.0; 4]], &reference).coverage_mismatch, 0);
+        for background in [[0.1, 0.0, 0.0, 0.0], [0.0, 0.0, f32::NAN, 0.0], [0.0, 0.0, 0.0, 1.0]] {
+            let s = compare(&[[0.5, 0.5, 0.5, 1.0], background], &reference);
+            assert_eq!(s.coverage_mismatch, 1, "{background:?}");
+            assert!(!s.passes(1.0));
+        }
+    }
 
     #[test]
     fn ulp_of_one_is_epsilon() {

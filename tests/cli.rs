@@ -182,11 +182,20 @@ fn validate_passes_and_prints_json() {
 type TestLayer<'a> = (Option<&'a str>, (usize, usize), Vec<(&'a str, Vec<f32>)>);
 
 fn write_exr(path: &Path, layers: Vec<TestLayer<'_>>) {
+    write_exr_at(path, layers.into_iter().map(|l| (l, (0, 0))).collect());
+}
+
+/// As `write_exr`, each layer's data window starting at the given pixel.
+fn write_exr_at(path: &Path, layers: Vec<(TestLayer<'_>, (i32, i32))>) {
     let layers: Vec<Layer<AnyChannels<FlatSamples>>> = layers
         .into_iter()
-        .map(|(name, size, chans)| {
+        .map(|((name, size, chans), at)| {
             let list = chans.into_iter().map(|(n, v)| AnyChannel::new(n, FlatSamples::F32(v))).collect();
-            let attrs = LayerAttributes { layer_name: name.map(Text::from), ..Default::default() };
+            let attrs = LayerAttributes {
+                layer_name: name.map(Text::from),
+                layer_position: Vec2(at.0, at.1),
+                ..Default::default()
+            };
             Layer::new(size, attrs, Encoding::FAST_LOSSLESS, AnyChannels::sort(list))
         })
         .collect();
@@ -312,15 +321,36 @@ fn bad_gbuffer_files_are_reported() {
     let bytes = std::fs::read(&gp).expect("g");
     let cut = d.join("cut.exr");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("cut");
-    expect_bad("truncated", &cut, &sp, &["cut.exr"]);
+    expect_bad("truncated", &cut, &sp, &["cut.exr: file: truncated OpenEXR file"]);
+    let folder = d.join("folder.exr");
+    std::fs::create_dir_all(&folder).expect("folder");
+    expect_bad("folder", &folder, &sp, &["folder.exr: file: is a folder, not a file"]);
     let g = small();
     let no_n = d.join("no-normals.exr");
     let mut chans = plain_channels(&g, vec![0.0; 16]);
     chans.retain(|(n, _)| !n.starts_with('N'));
     write_exr(&no_n, vec![(None, (4, 4), chans)]);
-    expect_bad("missing channels", &no_n, &sp, &["no-normals.exr", "N.X"]);
-    let mism = d.join("mismatch.exr");
+    expect_bad("missing channels", &no_n, &sp, &["no-normals.exr: N: missing channels N.X, N.Y, N.Z"]);
+    let no_nz = d.join("no-nz.exr");
+    let mut chans = plain_channels(&g, vec![0.0; 16]);
+    chans.retain(|(n, _)| *n != "N.Z");
+    write_exr(&no_nz, vec![(None, (4, 4), chans)]);
+    expect_bad("missing N.Z", &no_nz, &sp, &["no-nz.exr: N: missing channel N.Z (the file has N.X, N.Y)"]);
+    // Parts of one size whose data windows start at different pixels cover different pixels.
+    let offset = d.join("offset.exr");
     let c = |v: &[[f32; 3]], k: usize| v.iter().map(|p| p[k]).collect::<Vec<f32>>();
+    let pass = |name: &'static [&'static str; 3], v: &[[f32; 3]]| -> Vec<(&'static str, Vec<f32>)> {
+        (0..3).map(|k| (name[k], c(v, k))).collect()
+    };
+    let position =
+        pass(&["ViewLayer.Position.X", "ViewLayer.Position.Y", "ViewLayer.Position.Z"], &g.position);
+    let normal = pass(&["ViewLayer.Normal.X", "ViewLayer.Normal.Y", "ViewLayer.Normal.Z"], &g.normal);
+    write_exr_at(
+        &offset,
+        vec![((Some("a"), (4, 4), position), (0, 0)), ((Some("b"), (4, 4), normal), (8, 8))],
+    );
+    expect_bad("offset windows", &offset, &sp, &["offset.exr", "data window starts at pixel (8, 8)"]);
+    let mism = d.join("mismatch.exr");
     write_exr(
         &mism,
         vec![
@@ -398,7 +428,7 @@ fn bad_scene_files_are_reported() {
         (
             "huge number",
             SCENE.replace("\"kd\": [0.6,0.6,0.6]", "\"kd\": [0.6,1e999,0.6]"),
-            vec!["malformed JSON"],
+            vec!["materials[0].kd[1]: malformed JSON at line", "number out of range"],
         ),
         (
             "negative shininess",
@@ -532,6 +562,17 @@ fn bad_options_are_one_line_with_exit_1() {
             vec!["--light-data baked", "--cull-epsilon"],
         ),
         (shade(&["--encoding", "gamma"]), vec!["--encoding", "gamma"]),
+        (shade(&["--backend", "cpu", "--device", "0"]), vec!["--backend cpu", "--device"]),
+        (shade(&["--backend", "cpu", "--explain"]), vec!["--backend cpu", "--explain"]),
+        (
+            argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &sp, &"-o", &x, &"--encoding", &"linear"]),
+            vec!["--encoding", ".png output only"],
+        ),
+        (shade(&["--device", "-1"]), vec!["-1"]),
+        (
+            argv(&[&"validate", &"--gbuffer", &gp, &"--scene", &sp, &"--tolerance", &"-1"]),
+            vec!["--tolerance", "-1", ">= 0"],
+        ),
         (shade(&["--gbuffer-encoding", "depth-oct"]), vec!["depth-oct", "view-projection"]),
         (argv(&[&"shade", &"--gbuffer", &gp]), vec!["--scene", "--output"]),
         (
@@ -589,6 +630,27 @@ fn an_unknown_device_is_a_clear_error() {
         let args = argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &sp, &"-o", &out, &"--device", &sel]);
         expect_refused(&args, &[needle, "vkphong devices"], &[&out]);
     }
+    // VKPHONG_DEVICE chooses the device too, and --device overrides it.
+    let shade = |extra: &[&str]| {
+        let mut v = argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &sp, &"-o", &out]);
+        v.extend(extra.iter().map(std::ffi::OsString::from));
+        v
+    };
+    let o = bin().env("VKPHONG_DEVICE", "no such device").args(shade(&[])).output().expect("run");
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("\"no such device\"") && stderr(&o).contains("VKPHONG_DEVICE"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists());
+    let o =
+        bin().env("VKPHONG_DEVICE", "no such device").args(shade(&["--device", "0"])).output().expect("run");
+    assert!(o.status.success(), "--device 0 over a bad VKPHONG_DEVICE: {}", stderr(&o));
+    assert!(out.exists());
+    std::fs::remove_file(&out).expect("remove");
+    let o = bin().env("VKPHONG_DEVICE", "0").args(shade(&[])).output().expect("run");
+    assert!(o.status.success(), "VKPHONG_DEVICE=0: {}", stderr(&o));
 }
 
 #[test]

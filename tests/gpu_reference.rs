@@ -415,3 +415,24 @@ fn background_pixels_have_zero_coverage_and_are_counted() {
     }
     assert_no_validation_messages(e.device());
 }
+
+#[test]
+fn the_validation_messenger_records_a_misuse_and_the_process_count_grows() {
+    // Proves the validation checks of every test (and the CLI's exit status) can fail: an invalid
+    // call on vkphong's own device is recorded by its messenger and counted for the process.
+    let Some(d) = device("validation_misuse") else { return };
+    let before = vkphong::gpu::validation_message_count();
+    let info = ash::vk::BufferCreateInfo::default()
+        .size(0) // VUID-VkBufferCreateInfo-size-00912: size must be greater than 0
+        .usage(ash::vk::BufferUsageFlags::STORAGE_BUFFER);
+    println!("validation_misuse: a zero-sized buffer; the validation error below is expected");
+    // SAFETY: deliberately invalid (size 0); lavapipe creates the buffer anyway, and it is destroyed.
+    if let Ok(buffer) = unsafe { d.raw().create_buffer(&info, None) } {
+        // SAFETY: the buffer was just created and is not in use.
+        unsafe { d.raw().destroy_buffer(buffer, None) };
+    }
+    let messages = d.validation_messages();
+    assert!(messages.iter().any(|m| m.contains("00912")), "the misuse was not reported: {messages:?}");
+    assert!(vkphong::gpu::validation_message_count() > before);
+    d.clear_validation_messages();
+}

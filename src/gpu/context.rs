@@ -170,6 +170,16 @@ pub fn required_device_features() -> RequiredDeviceFeatures {
     }
 }
 
+/// Validation messages of severity warning or error recorded by every vkphong device of this process.
+static VALIDATION_MESSAGES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// How many validation messages of severity warning or error the debug messengers of every device this
+/// process created have recorded, including devices already destroyed (their last messages come at
+/// destruction). The CLI fails a run that recorded any.
+pub fn validation_message_count() -> usize {
+    VALIDATION_MESSAGES.load(std::sync::atomic::Ordering::SeqCst)
+}
+
 /// Validation-layer messages of severity warning or error, collected by the debug messenger.
 #[derive(Debug, Default)]
 pub struct ValidationLog {
@@ -190,6 +200,7 @@ impl ValidationLog {
     }
 
     fn push(&self, msg: String) {
+        VALIDATION_MESSAGES.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
         if let Ok(mut m) = self.messages.lock() {
             m.push(msg);
         }

@@ -7,8 +7,8 @@ mod pipeline;
 
 pub use commands::{memory_barrier, Commands, Timestamps};
 pub use context::{
-    list_devices, required_device_features, Device, DeviceInfo, DeviceKind, DeviceLimits, DeviceOptions,
-    EnabledFeatures, RequiredDeviceFeatures, ValidationLog,
+    list_devices, required_device_features, validation_message_count, Device, DeviceInfo, DeviceKind,
+    DeviceLimits, DeviceOptions, EnabledFeatures, RequiredDeviceFeatures, ValidationLog,
 };
 pub use memory::{Buffer, Image, Location, TexelView};
 pub use pipeline::{

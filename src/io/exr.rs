@@ -26,6 +26,13 @@ fn exr_error(path: &Path, e: ::exr::error::Error) -> VkError {
         ::exr::error::Error::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
             bad(path, "file", "truncated OpenEXR file")
         }
+        // The decoder reports a file cut short as a chunk or table that points past its end.
+        ::exr::error::Error::Invalid(m) if m.contains("missing bytes") => {
+            bad(path, "file", format!("truncated OpenEXR file ({m})"))
+        }
+        ::exr::error::Error::NotSupported(m) => {
+            bad(path, "file", format!("an OpenEXR feature vkphong does not read: {m}"))
+        }
         other => bad(path, "file", format!("not a valid OpenEXR file: {other}")),
     }
 }
@@ -79,6 +86,29 @@ fn find_vector(
         ));
     }
     Ok(found.pop())
+}
+
+/// Why no complete vector pass was found: the channels a partial set lacks (`missing channel N.Z (the
+/// file has N.X, N.Y)`), or every name the pass may have when there is none of it at all.
+fn missing_vector(names: &[String], short: &str, blender: &str) -> String {
+    let mut sets: Vec<[String; 3]> = vec![["X", "Y", "Z"].map(|a| format!("{short}.{a}"))];
+    let mut prefixes: Vec<&str> = names
+        .iter()
+        .filter_map(|n| ["X", "Y", "Z"].iter().find_map(|a| n.strip_suffix(&format!("{blender}.{a}"))))
+        .filter(|p| p.is_empty() || p.ends_with('.'))
+        .collect();
+    prefixes.sort_unstable();
+    prefixes.dedup();
+    sets.extend(prefixes.into_iter().map(|p| ["X", "Y", "Z"].map(|a| format!("{p}{blender}.{a}"))));
+    for set in &sets {
+        let (have, lack): (Vec<&String>, Vec<&String>) = set.iter().partition(|n| names.contains(n));
+        if !have.is_empty() {
+            let list = |v: &[&String]| v.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ");
+            let plural = if lack.len() > 1 { "s" } else { "" };
+            return format!("missing channel{plural} {} (the file has {})", list(&lack), list(&have));
+        }
+    }
+    format!("missing channels {short}.X, {short}.Y, {short}.Z (or Blender's <layer>.{blender}.X/Y/Z)")
 }
 
 /// Most decoded bytes one byte of a file can hold under `compression`, about twice the best ratio each
@@ -167,6 +197,7 @@ fn check_tile_levels(path: &Path, headers: &[::exr::meta::header::Header]) -> Re
 /// Reads a G-buffer EXR. Sizes are checked from the header before any pixel is read.
 pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
     let file = path.display().to_string();
+    crate::io::input_metadata(path)?;
     let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
     let mut total_channels = 0;
     for h in &meta.headers {
@@ -204,9 +235,11 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
         .map_err(|e| exr_error(path, e))?;
 
     // Flatten layers into full channel names with their sizes.
-    let mut channels: HashMap<String, (Vec2<usize>, &FlatSamples)> = HashMap::new();
+    // Each channel's size, the pixel its data window starts at, and its samples.
+    let mut channels: HashMap<String, (Vec2<usize>, Vec2<i32>, &FlatSamples)> = HashMap::new();
     let mut names = Vec::new();
     for layer in &image.layer_data {
+        let origin = layer.attributes.layer_position;
         let prefix = layer.attributes.layer_name.as_ref().map(|t| t.to_string());
         for ch in &layer.channel_data.list {
             let name = match &prefix {
@@ -215,16 +248,15 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
             };
             let size = Vec2(layer.size.0 / ch.sampling.0.max(1), layer.size.1 / ch.sampling.1.max(1));
             names.push(name.clone());
-            channels.insert(name, (size, &ch.sample_data));
+            channels.insert(name, (size, origin, &ch.sample_data));
         }
     }
-    let (pos_layer, pos) =
-        find_vector(&names, "P", "Position").map_err(|m| bad(path, "P", m))?.ok_or_else(|| {
-            bad(path, "P", "missing channels P.X, P.Y, P.Z (or Blender's <layer>.Position.X/Y/Z)")
-        })?;
-    let (_, nrm) = find_vector(&names, "N", "Normal").map_err(|m| bad(path, "N", m))?.ok_or_else(|| {
-        bad(path, "N", "missing channels N.X, N.Y, N.Z (or Blender's <layer>.Normal.X/Y/Z)")
-    })?;
+    let (pos_layer, pos) = find_vector(&names, "P", "Position")
+        .map_err(|m| bad(path, "P", m))?
+        .ok_or_else(|| bad(path, "P", missing_vector(&names, "P", "Position")))?;
+    let (_, nrm) = find_vector(&names, "N", "Normal")
+        .map_err(|m| bad(path, "N", m))?
+        .ok_or_else(|| bad(path, "N", missing_vector(&names, "N", "Normal")))?;
     // The material index: Blender's IndexMA of the positions' layer, else the file's only material
     // channel (M or an IndexMA); several candidates and none of the positions' layer are ambiguous.
     let candidates: Vec<&String> = names
@@ -251,7 +283,7 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
         }
     };
 
-    let (size, _) = channels[&pos[0]];
+    let (size, origin, _) = channels[&pos[0]];
     let (w, h) = (size.0, size.1);
     check_size(w as u32, h as u32, &file)?;
     let mut all: Vec<&String> = pos.iter().chain(nrm.iter()).collect();
@@ -259,7 +291,19 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
         all.push(m);
     }
     for name in &all {
-        let (s, data) = channels[*name];
+        let (s, o, data) = channels[*name];
+        if o != origin {
+            // Parts of a multi-part file may cover different pixels; samples are paired by index.
+            return Err(bad(
+                path,
+                name,
+                format!(
+                    "data window starts at pixel ({}, {}) but {}'s starts at ({}, {}): the channels \
+                     must cover the same pixels",
+                    o.0, o.1, pos[0], origin.0, origin.1
+                ),
+            ));
+        }
         if s != size || data.len() != w * h {
             return Err(bad(
                 path,
@@ -274,7 +318,7 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
             ));
         }
     }
-    let get = |name: &String| samples_f32(channels[name].1);
+    let get = |name: &String| samples_f32(channels[name].2);
     let (px, py, pz) = (get(&pos[0]), get(&pos[1]), get(&pos[2]));
     let (nx, ny, nz) = (get(&nrm[0]), get(&nrm[1]), get(&nrm[2]));
     let n = w * h;

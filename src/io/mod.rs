@@ -120,19 +120,10 @@ pub fn check_output_is_not_an_input(output: &Path, inputs: &[(&str, &Path)]) -> 
     Ok(())
 }
 
-/// Reads a file, refusing files larger than `limit` bytes (by their size before reading, and by what
-/// is read, so a device or a pipe cannot make it read forever).
-pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>> {
-    use std::io::Read as _;
-    let too_large = |value: u64| Error::Limit {
-        what: format!("{}: the file size", path.display()),
-        value,
-        limit,
-        hint: String::new(),
-    };
+/// The metadata of an input file, refusing a folder or a device: a device never ends (and may block), a
+/// folder has no contents. Pipes (`<(...)`) are accepted.
+pub fn input_metadata(path: &Path) -> Result<std::fs::Metadata> {
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    // A device never ends (and may block); a folder has no contents. Pipes (`<(...)`) are read, up to
-    // the limit.
     #[cfg(unix)]
     let device = {
         use std::os::unix::fs::FileTypeExt as _;
@@ -147,6 +138,20 @@ pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>> {
             if device { "is a device, not a file" } else { "is a folder, not a file" },
         ));
     }
+    Ok(meta)
+}
+
+/// Reads a file, refusing files larger than `limit` bytes (by their size before reading, and by what
+/// is read, so a device or a pipe cannot make it read forever).
+pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>> {
+    use std::io::Read as _;
+    let too_large = |value: u64| Error::Limit {
+        what: format!("{}: the file size", path.display()),
+        value,
+        limit,
+        hint: String::new(),
+    };
+    let meta = input_metadata(path)?;
     if meta.len() > limit {
         return Err(too_large(meta.len()));
     }

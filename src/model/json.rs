@@ -43,8 +43,82 @@ fn parse_json(text: &str, file: &str) -> Result<Value> {
             return Error::input(file, field, rest.to_string());
         }
         let kind = if e.is_eof() { "truncated JSON" } else { "malformed JSON" };
-        Error::input(file, format!("line {} column {}", e.line(), e.column()), format!("{kind}: {e}"))
+        // serde_json's message ends with the position, which the line gives before it.
+        let full = e.to_string();
+        let position = format!(" at line {} column {}", e.line(), e.column());
+        let message = full.strip_suffix(&position).unwrap_or(&full);
+        Error::input(
+            file,
+            path_at(text, e.line(), e.column()),
+            format!("{kind} at line {} column {}: {message}", e.line(), e.column()),
+        )
     })
+}
+
+/// The path (`materials[0].kd[1]`) of the value being read at 1-based `line` and byte `column` of the
+/// JSON text, for errors the parser reports only by position (a syntax error, a number out of range).
+/// "file" at the top level. A scan of the text up to that point: strings are skipped with their
+/// escapes, and each open object or array is one step of the path.
+fn path_at(text: &str, line: usize, column: usize) -> String {
+    enum Frame {
+        Object { key: Option<String>, value: bool },
+        Array(usize),
+    }
+    let start = text.split_inclusive('\n').take(line.saturating_sub(1)).map(str::len).sum::<usize>();
+    let end = (start + column.saturating_sub(1)).min(text.len()); // before the offending byte
+    let bytes = &text.as_bytes()[..end];
+    let mut stack: Vec<Frame> = Vec::new();
+    let mut i = 0;
+    while i < bytes.len() {
+        match bytes[i] {
+            b'{' => stack.push(Frame::Object { key: None, value: false }),
+            b'[' => stack.push(Frame::Array(0)),
+            b'}' | b']' => {
+                stack.pop();
+            }
+            b':' => {
+                if let Some(Frame::Object { value, .. }) = stack.last_mut() {
+                    *value = true;
+                }
+            }
+            b',' => match stack.last_mut() {
+                Some(Frame::Object { key, value }) => (*key, *value) = (None, false),
+                Some(Frame::Array(n)) => *n += 1,
+                None => {}
+            },
+            b'"' => {
+                let from = i + 1;
+                i += 1;
+                while i < bytes.len() && bytes[i] != b'"' {
+                    i += if bytes[i] == b'\\' { 2 } else { 1 };
+                }
+                if let Some(Frame::Object { key, value: false }) = stack.last_mut() {
+                    let to = i.min(bytes.len());
+                    *key = Some(String::from_utf8_lossy(&bytes[from..to]).into_owned());
+                }
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    let mut path = String::new();
+    for frame in &stack {
+        match frame {
+            Frame::Object { key: Some(k), .. } => {
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(k);
+            }
+            Frame::Object { key: None, .. } => break,
+            Frame::Array(n) => path.push_str(&format!("[{n}]")),
+        }
+    }
+    if path.is_empty() {
+        "file".to_string()
+    } else {
+        path
+    }
 }
 
 /// Where a value sits in the document: a chain on the stack, turned into a path (`lights[2].position`)
@@ -485,7 +559,7 @@ impl Parser<'_> {
     fn space(&self, m: &Map<String, Value>, path: &str) -> Result<Space> {
         match self.string(m, path, "space")? {
             None | Some("world") => Ok(Space::World),
-            Some("view") | Some("camera") => Ok(Space::View),
+            Some("view") => Ok(Space::View),
             Some(other) => Err(self.err(
                 join(path, "space"),
                 format!("unknown space {other:?} (expected \"world\" or \"view\")"),
@@ -689,7 +763,21 @@ mod tests {
         let e = err(&EXAMPLE.replace("\"attenuation\"", "\"attenuaton\""));
         assert!(e.contains("lights[0].attenuaton: unknown field"), "{e}");
         let e = err(&EXAMPLE[..EXAMPLE.len() / 2]);
-        assert!(e.contains("truncated JSON"), "{e}");
+        assert!(e.contains("truncated JSON at line"), "{e}");
+        // Errors the parser reports by position name the value being read too.
+        let e = err(&EXAMPLE.replace("\"kd\": [0.6,0.6,0.6]", "\"kd\": [0.6,1e999,0.6]"));
+        assert!(e.starts_with("bad.json: materials[0].kd[1]: malformed JSON at line "), "{e}");
+        assert!(e.ends_with("number out of range"), "{e}");
+        let e = err(&EXAMPLE.replace("\"shininess\": 32", "\"shininess\" 32"));
+        assert!(e.starts_with("bad.json: materials[0].shininess: malformed JSON at line "), "{e}");
+        let e = err(&EXAMPLE.replace("[1,2,3]", "[1,2,,3]"));
+        assert!(e.starts_with("bad.json: lights[0].position[2]: malformed JSON"), "{e}");
+        let e = err("{\"eye\": [0, 0, 0]} x");
+        assert!(
+            e.starts_with("bad.json: file: malformed JSON at line 1 column 20: trailing characters"),
+            "{e}"
+        );
+        assert_eq!(path_at("{\"a\\\"]\": {\"b\": [1, {\"c\": 2", 1, 101), "a\\\"].b[1].c");
         let e = err("{\"eye\": [0,0,0], \"materials\": 3}");
         assert!(e.contains("materials: expected an array"), "{e}");
     }

@@ -94,7 +94,7 @@ enum GbufEncodingArg {
 #[derive(Args, Clone)]
 pub(crate) struct DeviceArgs {
     /// Device index or name substring (see `vkphong devices`); overrides VKPHONG_DEVICE.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub(crate) device: Option<String>,
 }
 
@@ -249,9 +249,9 @@ struct ShadeArgs {
     /// gpu (Vulkan) or cpu (the f64 reference).
     #[arg(long, value_enum, default_value = "gpu")]
     backend: Backend,
-    /// PNG transfer encoding.
-    #[arg(long, value_enum, default_value = "srgb")]
-    encoding: PngEncoding,
+    /// PNG transfer encoding [default: srgb] (.png output only).
+    #[arg(long, value_enum)]
+    encoding: Option<PngEncoding>,
     /// Print which kernel variant was chosen and why.
     #[arg(long)]
     explain: bool,
@@ -270,7 +270,7 @@ struct ValidateArgs {
     #[arg(long)]
     scene: PathBuf,
     /// Largest accepted error relative to max(|ref|, 1).
-    #[arg(long, default_value_t = metrics::DEFAULT_TOLERANCE, value_parser = parse_tolerance)]
+    #[arg(long, default_value_t = metrics::DEFAULT_TOLERANCE, value_parser = parse_tolerance, allow_negative_numbers = true)]
     tolerance: f64,
     /// Print the figures as JSON.
     #[arg(long)]
@@ -324,6 +324,12 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
              --gbuffer-encoding, --general, --cull-epsilon, --cull-tail and --light-data, or use --backend gpu"
         );
     }
+    if a.backend == Backend::Cpu && (a.device.device.is_some() || a.explain) {
+        bail!("--backend cpu: the f64 reference runs on the host; drop --device and --explain, or use --backend gpu");
+    }
+    if matches!(format, OutFormat::Exr) && a.encoding.is_some() {
+        bail!("--encoding: applies to .png output only (.exr output is always linear f32)");
+    }
     let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
     let opts = a.kernel.options();
     let t = std::time::Instant::now();
@@ -368,7 +374,7 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
             g.width,
             g.height,
             &pixels,
-            match a.encoding {
+            match a.encoding.unwrap_or(PngEncoding::Srgb) {
                 PngEncoding::Srgb => io::png::Encoding::Srgb,
                 PngEncoding::Linear => io::png::Encoding::Linear,
             },
@@ -475,7 +481,15 @@ fn main() -> ExitCode {
         Command::Tradeoff(a) => perf::cmd_tradeoff(a).map(|_| true),
         Command::Render(a) => render::cmd_render(a).map(|_| true),
     };
+    // Every device is gone by now, so this counts the messages of their destruction too (leaked
+    // objects). With validation on (VKPHONG_VALIDATION=1, as in every test), any warning or error
+    // fails the run, whatever the command.
+    let messages = vkphong::gpu::validation_message_count();
     match result {
+        Ok(_) if messages > 0 => {
+            eprintln!("vkphong: error: {messages} Vulkan validation message(s) (see above)");
+            ExitCode::from(1)
+        }
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::from(1),
         Err(e) => {

@@ -293,9 +293,5 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         t.total_ms,
         a.output.display()
     );
-    let msgs = device.validation_messages();
-    if !msgs.is_empty() {
-        bail!("{} Vulkan validation message(s) (see above)", msgs.len());
-    }
     Ok(())
 }
