@@ -249,7 +249,10 @@ impl Host {
         unsafe { self.device.begin_command_buffer(self.cmd, &begin) }
             .unwrap_or_else(|r| fail(&format!("vkBeginCommandBuffer: {r}")));
         let t = Instant::now();
-        let info = pass.record(self.cmd, inputs).unwrap_or_else(|e| fail(&format!("record: {e}")));
+        // SAFETY: the command buffer is recording on the host device; the inputs are this bench's
+        // G-buffer and output, which outlive every submission (each is waited on), and the frame slot
+        // is free because nothing recorded is pending.
+        let info = unsafe { pass.record(self.cmd, inputs) }.unwrap_or_else(|e| fail(&format!("record: {e}")));
         let spent = t.elapsed();
         if info.compiled > 0 {
             fail("record compiled a pipeline: prepare did not cover the scene");
@@ -361,7 +364,8 @@ fn main() {
 
     // The G-buffer in the host's buffers, F32 texel layout; the output buffer.
     let g = vkphong::synthetic::gbuffer(w, h);
-    let (pos, nrm) = layout::encode_gbuffer(&g, 0..h, BufferEncoding::F32, None);
+    let (pos, nrm) =
+        layout::encode_gbuffer(&g, 0..h, BufferEncoding::F32, None).unwrap_or_else(|e| fail(&e.to_string()));
     let texel = vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER;
     let mut position = host.buffer(pos.len() as u64, texel, MemoryLocation::CpuToGpu);
     position.write(&pos);

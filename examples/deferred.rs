@@ -657,28 +657,38 @@ fn main() -> anyhow::Result<()> {
         //     vkphong begins with a barrier from them to its compute reads. `frame` picks vkphong's
         //     uniform buffers for this frame in flight; the lights of `scenes[k]` are written into them.
         let t_record = Instant::now();
-        let info = lighting.record(
-            cmd,
-            &FrameInputs {
-                frame: k,
-                view: 0,
-                scene: &scenes[k],
-                // The render pass leaves the G-buffer in SHADER_READ_ONLY_OPTIMAL (`GBufferInput::images`);
-                // `GBufferInput::Images { layout, .. }` names another layout, such as GENERAL.
-                gbuffer: GBufferInput::images(frame.position.view, frame.normal.view, frame.material.view),
-                output: OutputTarget::Image(frame.output.view),
-                extent: [WIDTH, HEIGHT],
-                origin: [0, 0],
-                base_index: 0,
-                row_stride: WIDTH,
-                full_extent: [WIDTH, HEIGHT],
-                inv_view_proj: None,
-                wait: Some((
-                    vk::PipelineStageFlags::COLOR_ATTACHMENT_OUTPUT,
-                    vk::AccessFlags::COLOR_ATTACHMENT_WRITE,
-                )),
-            },
-        )?;
+        // SAFETY: `cmd` is recording on the device `vk` wraps, from a pool of its queue family; the
+        // G-buffer and output views are frame `k`'s, in the layouts the barriers above leave them in,
+        // and they and `lighting` live until both frames' fences are waited on (step 10); each frame
+        // has its own vkphong slot `k`, recorded once.
+        let info = unsafe {
+            lighting.record(
+                cmd,
+                &FrameInputs {
+                    frame: k,
+                    view: 0,
+                    scene: &scenes[k],
+                    // The render pass leaves the G-buffer in SHADER_READ_ONLY_OPTIMAL (`GBufferInput::images`);
+                    // `GBufferInput::Images { layout, .. }` names another layout, such as GENERAL.
+                    gbuffer: GBufferInput::images(
+                        frame.position.view,
+                        frame.normal.view,
+                        frame.material.view,
+                    ),
+                    output: OutputTarget::Image(frame.output.view),
+                    extent: [WIDTH, HEIGHT],
+                    origin: [0, 0],
+                    base_index: 0,
+                    row_stride: WIDTH,
+                    full_extent: [WIDTH, HEIGHT],
+                    inv_view_proj: None,
+                    wait: Some((
+                        vk::PipelineStageFlags::COLOR_ATTACHMENT_OUTPUT,
+                        vk::AccessFlags::COLOR_ATTACHMENT_WRITE,
+                    )),
+                },
+            )
+        }?;
         record_us[k] = t_record.elapsed().as_secs_f64() * 1e6;
         println!(
             "frame {k}: {} lights, {} dispatch(es), recorded in {:.1} us",

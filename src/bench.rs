@@ -252,7 +252,7 @@ impl Simple {
             &format!("bench {name} layout"),
             &[set_layout.raw()],
             vk::ShaderStageFlags::COMPUTE,
-            40,
+            layout::KERNEL_PUSH_BYTES,
         )?;
         let sizes = [
             vk::DescriptorPoolSize { ty: vk::DescriptorType::STORAGE_BUFFER, descriptor_count: 8 },
@@ -277,7 +277,7 @@ impl SimpleKernels {
         let baseline = Simple::new(device, "baseline", &[(0, u), (1, s), (4, s), (5, s), (6, s), (8, s)])?;
         let t = vk::DescriptorType::UNIFORM_TEXEL_BUFFER;
         let copy = Simple::new(device, "copy", &[(5, t), (6, t), (8, s)])?;
-        let (pos, nrm) = layout::encode_gbuffer(g, 0..g.height, BufferEncoding::F32, None);
+        let (pos, nrm) = layout::encode_gbuffer(g, 0..g.height, BufferEncoding::F32, None)?;
         let usage = vk::BufferUsageFlags::STORAGE_BUFFER;
         let in_usage = usage | vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER;
         let mut position =
@@ -332,6 +332,7 @@ impl SimpleKernels {
             )
         }
         .vk_context("vkAllocateDescriptorSets")?[0];
+        self.device.set_name(set, if which { "bench baseline set" } else { "bench copy set" });
         let info =
             |b: &Buffer| [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range: vk::WHOLE_SIZE }];
         let (fi, mi, pi, ni, oi) = (
@@ -371,21 +372,27 @@ impl SimpleKernels {
             ts.write(cmd, 0);
         }
         let [ew, eh] = self.extent;
-        let push = [ew, eh, 0, 0, ew, 0, material_max, 0, light_count, 0];
+        let push = layout::KernelPush {
+            extent: [ew, eh],
+            row_stride: ew,
+            material_max,
+            light_count,
+            ..layout::KernelPush::default()
+        };
         // SAFETY: `cmd` is recording; pipeline, layout and set belong together.
         unsafe { d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, k.pipeline.raw()) };
         // SAFETY: as above.
         unsafe {
             d.cmd_bind_descriptor_sets(cmd, vk::PipelineBindPoint::COMPUTE, k.layout.raw(), 0, &[set], &[])
         };
-        // SAFETY: 32 bytes of push constants.
+        // SAFETY: KERNEL_PUSH_BYTES, the layout's whole push-constant range.
         unsafe {
             d.cmd_push_constants(
                 cmd,
                 k.layout.raw(),
                 vk::ShaderStageFlags::COMPUTE,
                 0,
-                bytemuck::cast_slice(&push),
+                bytemuck::bytes_of(&push),
             )
         };
         // SAFETY: the synthetic sizes stay within the workgroup limits.

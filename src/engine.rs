@@ -166,9 +166,12 @@ pub fn cull_coverage(g: &GBuffer, scene: &Scene, epsilon: f64) -> f64 {
     if radii.is_empty() {
         return 0.0;
     }
-    let step = (g.len() / 1024).max(1);
+    // Only the pixels every channel holds (a G-buffer of inconsistent channels is refused by
+    // `Engine::shade`; here it is sampled as far as it goes).
+    let n = g.len().min(g.position.len()).min(g.normal.len());
+    let step = (n / 1024).max(1);
     let (mut kept, mut total) = (0u64, 0u64);
-    for i in (0..g.len()).step_by(step) {
+    for i in (0..n).step_by(step) {
         if crate::gbuffer::is_background(g.position[i], g.normal[i]) {
             continue;
         }
@@ -541,7 +544,10 @@ impl Engine {
             };
             let pass =
                 self.passes.get_mut(&desc).ok_or_else(|| Error::Usage("lighting pass missing".into()))?;
-            let info = pass.record(cmd, &inputs)?;
+            // SAFETY: `cmd` is recording on the engine's device and queue family; the views and the
+            // output range are the engine's band buffers, which live with the engine, and this
+            // function submits and waits before it returns (so the frame slot is free again too).
+            let info = unsafe { pass.record(cmd, &inputs) }?;
             chunks = info.chunks;
             dispatches += info.dispatches;
             if let Some(ts) = &self.timestamps {

@@ -81,8 +81,10 @@ impl GBuffer {
         Ok(())
     }
 
-    /// Checks that every covered pixel's material index is inside the scene's table.
+    /// Checks that every covered pixel's material index is inside the scene's table (and, first, the
+    /// layout: [`GBuffer::check_layout`]).
     pub fn check_materials(&self, scene: &Scene, file: &str) -> Result<()> {
+        self.check_layout(file)?;
         let count = scene.materials.len() as u32;
         for (i, &m) in self.material.iter().enumerate() {
             if m >= count && !is_background(self.position[i], self.normal[i]) {

@@ -22,7 +22,7 @@
 //! println!("kernel {:.2} ms on {}", out.timings.kernel_ms, engine.device().info().name);
 //!
 //! // Check it against the f64 reference.
-//! let reference = vkphong::reference::shade(&gbuffer, &scene);
+//! let reference = vkphong::reference::shade(&gbuffer, &scene)?;
 //! let stats = vkphong::metrics::compare(&out.pixels, &reference);
 //! assert!(stats.passes(vkphong::metrics::DEFAULT_TOLERANCE));
 //! # assert!(engine.device().validation_messages().is_empty());
@@ -58,7 +58,9 @@
 //! pass.prepare(scene)?; // compile the scene's pipelines now rather than in the first frame
 //! // Per frame: G-buffer images in SHADER_READ_ONLY_OPTIMAL, output (RGBA32F storage) in GENERAL.
 //! let gbuffer = GBufferInput::images(position, normal, material);
-//! pass.record(cmd, &FrameInputs::images(0, scene, [1280, 720], gbuffer, output))?;
+//! // SAFETY: `cmd` is recording on `device`; the views live, in those layouts, until the frame's
+//! // fence signals, and the frame slot 0 is not in use by a pending submission.
+//! unsafe { pass.record(cmd, &FrameInputs::images(0, scene, [1280, 720], gbuffer, output)) }?;
 //! # Ok(())
 //! # }
 //! ```

@@ -132,11 +132,12 @@ pub fn vertex_normals(positions: &[[f32; 3]], indices: &[u32]) -> Vec<[f32; 3]> 
 
 /// A UV sphere with shared vertices and smooth (analytic) normals: one vertex at each pole and
 /// `rings - 1` latitude rings of `segments` vertices, `2 * segments * (rings - 1)` triangles, all with
-/// material `material`. The poles lie on the Z axis. `segments` is raised to at least 3 and `rings` to
-/// at least 2.
+/// material `material`. The poles lie on the Z axis. `segments` is clamped to 3..=4096 and `rings` to
+/// 2..=4096.
 pub fn uv_sphere(center: [f32; 3], radius: f32, segments: u32, rings: u32, material: u32) -> Mesh {
-    let segments = segments.max(3);
-    let rings = rings.max(2);
+    // Bounded so that the vertex and index counts fit u32 (4096 x 4096 is 16.8M vertices).
+    let segments = segments.clamp(3, 4096);
+    let rings = rings.clamp(2, 4096);
     let c = to_f64(center);
     let r = radius as f64;
     let mut vertices = Vec::with_capacity((segments * (rings - 1) + 2) as usize);

@@ -10,6 +10,7 @@
 
 use glam::DVec3;
 
+use crate::error::{Error, Result};
 use crate::gbuffer::{is_background, GBuffer};
 use crate::model::{Light, Material, Scene, SpecularModel};
 
@@ -108,11 +109,12 @@ fn texel(scene: &Scene, p: [f32; 3], n: [f32; 3], material: u32) -> Option<(DVec
     if is_background(p, n) {
         return None;
     }
-    let m = &scene.materials[(material as usize).min(scene.materials.len() - 1)];
+    // No material at all shades like background (`shade` and `magnitude` refuse such a scene).
+    let m = scene.materials.get((material as usize).min(scene.materials.len().saturating_sub(1)))?;
     Some((DVec3::from_array(p.map(f64::from)), DVec3::from_array(n.map(f64::from)), m))
 }
 
-/// Shades one G-buffer texel: RGB plus coverage (0 for background).
+/// Shades one G-buffer texel: RGB plus coverage (0 for background, and for a scene without materials).
 pub fn shade_texel(scene: &Scene, p: [f32; 3], n: [f32; 3], material: u32) -> [f64; 4] {
     let Some((pd, nd, m)) = texel(scene, p, n, material) else { return [0.0; 4] };
     let c = shade_point(scene, pd, nd, m);
@@ -149,22 +151,36 @@ pub fn magnitude_point(scene: &Scene, p: DVec3, material: &Material) -> DVec3 {
     sum
 }
 
+/// The two things the per-texel code relies on: channels as long as the image and a material table
+/// to index.
+fn check_inputs(gbuffer: &GBuffer, scene: &Scene) -> Result<()> {
+    gbuffer.check_layout("<gbuffer>")?;
+    if scene.materials.is_empty() {
+        return Err(Error::input("<scene>", "materials", "the material table is empty"));
+    }
+    Ok(())
+}
+
 /// [`magnitude_point`] for every texel of a G-buffer, 0 for background. Returns row-major RGBA with
-/// the coverage in the fourth channel, as [`shade`] does.
-pub fn magnitude(gbuffer: &GBuffer, scene: &Scene) -> Vec<[f64; 4]> {
+/// the coverage in the fourth channel, as [`shade`] does. Fails on a G-buffer whose channels are not
+/// `width x height` long or a scene without materials.
+pub fn magnitude(gbuffer: &GBuffer, scene: &Scene) -> Result<Vec<[f64; 4]>> {
+    check_inputs(gbuffer, scene)?;
     let scene = scene.resolved();
-    (0..gbuffer.len())
+    Ok((0..gbuffer.len())
         .map(|i| {
             let t = texel(&scene, gbuffer.position[i], gbuffer.normal[i], gbuffer.material[i]);
             let Some((p, _, m)) = t else { return [0.0; 4] };
             let c = magnitude_point(&scene, p, m);
             [c.x, c.y, c.z, 1.0]
         })
-        .collect()
+        .collect())
 }
 
-/// Shades a whole G-buffer on the CPU in f64, using every core. Returns row-major RGBA.
-pub fn shade(gbuffer: &GBuffer, scene: &Scene) -> Vec<[f64; 4]> {
+/// Shades a whole G-buffer on the CPU in f64, using every core. Returns row-major RGBA. Fails on a
+/// G-buffer whose channels are not `width x height` long or a scene without materials.
+pub fn shade(gbuffer: &GBuffer, scene: &Scene) -> Result<Vec<[f64; 4]>> {
+    check_inputs(gbuffer, scene)?;
     let scene = scene.resolved();
     let n = gbuffer.len();
     let mut out = vec![[0.0; 4]; n];
@@ -182,12 +198,32 @@ pub fn shade(gbuffer: &GBuffer, scene: &Scene) -> Vec<[f64; 4]> {
             });
         }
     });
-    out
+    Ok(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inconsistent_inputs_are_refused_not_indexed() {
+        let g = crate::synthetic::gbuffer(8, 4);
+        let scene = crate::synthetic::scene(2, 1, 2.0);
+        assert!(shade(&g, &scene).is_ok() && magnitude(&g, &scene).is_ok());
+        let mut short = g.clone();
+        short.normal.truncate(5);
+        let e = shade(&short, &scene).unwrap_err().to_string();
+        assert!(e.contains("normal") && e.contains("has 5 pixels"), "{e}");
+        assert!(magnitude(&short, &scene).is_err());
+        let mut empty = scene.clone();
+        empty.materials.clear();
+        let e = shade(&g, &empty).unwrap_err().to_string();
+        assert!(e.contains("materials") && e.contains("empty"), "{e}");
+        assert!(magnitude(&g, &empty).is_err());
+        assert_eq!(shade_texel(&empty, [0.0; 3], [0.0, 0.0, 1.0], 0), [0.0; 4]);
+        let e = short.check_materials(&scene, "g.exr").unwrap_err().to_string();
+        assert!(e.contains("g.exr: normal"), "{e}");
+    }
     use crate::model::{Attenuation, DirectionalLight, PointLight, Space};
 
     fn material(shininess: f64) -> Material {

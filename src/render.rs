@@ -667,7 +667,7 @@ impl Renderer {
                 g.normal[i] = v.normal;
                 g.material[i] = v.material;
             }
-            let (pb, nb) = crate::shade::layout::encode_gbuffer(&g, 0..h, BufferEncoding::F32, None);
+            let (pb, nb) = crate::shade::layout::encode_gbuffer(&g, 0..h, BufferEncoding::F32, None)?;
             let texel = vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER;
             let mut pos =
                 Buffer::new(d, "vkphong vertex gbuffer positions", pb.len() as u64, texel, Location::Upload)?;
@@ -796,7 +796,10 @@ impl Renderer {
             let range = BufferRange { buffer: gb.colors.raw(), offset: 0, range: gb.colors.size() };
             let inputs =
                 FrameInputs::buffers(0, &scene, gb.extent, gb.pos_view.raw(), Some(gb.nrm_view.raw()), range);
-            pass.record(cmd, &inputs)?;
+            // SAFETY: `cmd` is recording on the renderer's device; the vertex G-buffer's views and
+            // colour buffer belong to the mesh, which lives with the renderer, and the render submits
+            // and waits before it returns.
+            unsafe { pass.record(cmd, &inputs) }?;
             memory_barrier(
                 raw,
                 cmd,
@@ -880,7 +883,10 @@ impl Renderer {
                 inv_view_proj: None,
                 wait: None,
             };
-            pass.record(cmd, &inputs)?;
+            // SAFETY: `cmd` is recording on the renderer's device; the G-buffer and output images are
+            // the renderer's targets, in the layouts the pass expects after the raster pass's
+            // barrier, and the render submits and waits before it returns.
+            unsafe { pass.record(cmd, &inputs) }?;
             if let Some(ts) = &self.timestamps {
                 ts.write(cmd, 2);
             }

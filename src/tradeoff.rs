@@ -125,7 +125,7 @@ pub fn run(
     repeat: usize,
     progress: &mut dyn FnMut(usize, usize, &str),
 ) -> Result<Report> {
-    let reference = crate::reference::shade(g, scene);
+    let reference = crate::reference::shade(g, scene)?;
     let repeat = repeat.max(1);
     let total = variants.len() * (repeat + 1);
     let mut done = 0;

@@ -82,7 +82,7 @@ fn shade_exr_round_trip_matches_the_reference() {
     let (w, h, px) = vkphong::io::exr::read_rgba(&out).expect("read output");
     assert_eq!((w, h), (64, 36));
     let scene = vkphong::model::parse_scene(SCENE, "s").expect("scene");
-    let reference = vkphong::reference::shade(&gbuffer(), &scene);
+    let reference = vkphong::reference::shade(&gbuffer(), &scene).expect("reference");
     common::check_image("cli_exr", w, h, &px, &reference, 1.0 / 65536.0);
 }
 
@@ -321,7 +321,7 @@ fn bad_gbuffer_files_are_reported() {
     let bytes = std::fs::read(&gp).expect("g");
     let cut = d.join("cut.exr");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("cut");
-    expect_bad("truncated", &cut, &sp, &["cut.exr: file: truncated OpenEXR file"]);
+    expect_bad("truncated", &cut, &sp, &["cut.exr: file: truncated or corrupt OpenEXR file"]);
     let folder = d.join("folder.exr");
     std::fs::create_dir_all(&folder).expect("folder");
     expect_bad("folder", &folder, &sp, &["folder.exr: file: is a folder, not a file"]);
@@ -569,6 +569,7 @@ fn bad_options_are_one_line_with_exit_1() {
             vec!["--encoding", ".png output only"],
         ),
         (shade(&["--device", "-1"]), vec!["-1"]),
+        (shade(&["--device", "--explain"]), vec!["--device"]),
         (
             argv(&[&"validate", &"--gbuffer", &gp, &"--scene", &sp, &"--tolerance", &"-1"]),
             vec!["--tolerance", "-1", ">= 0"],
@@ -796,7 +797,7 @@ fn shade_culls_with_cull_epsilon_and_states_it() {
     let json = spread_scene_json();
     std::fs::write(&sp, &json).expect("write scene");
     let scene = vkphong::model::parse_scene(&json, "s").expect("scene");
-    let reference = vkphong::reference::shade(&gbuffer(), &scene);
+    let reference = vkphong::reference::shade(&gbuffer(), &scene).expect("reference");
     let eps = 1.0 / 1024.0;
     let mut sq_err = Vec::new();
     for (arg, culls, tail) in [("1/1024", true, false), ("0", false, false), ("1/1024", true, true)] {

@@ -21,7 +21,7 @@ use gpu_allocator::MemoryLocation;
 use vkphong::gpu::EnabledFeatures;
 use vkphong::shade::layout::{self, BufferEncoding};
 use vkphong::shade::{
-    BufferRange, Epsilon, GBufferInput, InputKind, LightingPassDesc, OutputKind, OutputTarget,
+    BufferRange, Epsilon, GBufferInput, InputKind, LightingPassDesc, OutputKind, OutputTarget, RecordInfo,
 };
 use vkphong::{Engine, FrameInputs, GBuffer, LightingPass, Precision, Scene, ShadeOptions};
 
@@ -493,7 +493,7 @@ struct HostGBuffer {
 impl HostGBuffer {
     fn upload(host: &Host, g: &GBuffer) -> HostGBuffer {
         let e = BufferEncoding::F32;
-        let (pos, nrm) = layout::encode_gbuffer(g, 0..g.height, e, None);
+        let (pos, nrm) = layout::encode_gbuffer(g, 0..g.height, e, None).expect("encode");
         let usage = vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER;
         let mut position = host.buffer(pos.len() as u64, usage, MemoryLocation::CpuToGpu);
         position.write(&pos);
@@ -669,7 +669,7 @@ fn check_output(name: &str, out: &HostBuffer, g: &GBuffer, scene: &Scene) {
         g.width,
         g.height,
         &out.pixels(g.len()),
-        &vkphong::reference::shade(g, scene),
+        &vkphong::reference::shade(g, scene).expect("reference"),
         TOL,
     );
 }
@@ -712,6 +712,18 @@ fn vm_rss_kib() -> u64 {
 // The tests.
 // ---------------------------------------------------------------------------------------------------
 
+/// `LightingPass::record` for these tests. Every command buffer comes from `Host::begin` (recording, on
+/// the host's device and queue family); every input is the host's G-buffer and outputs, which outlive
+/// the `Host::submit` that waits for the work, and no pass is dropped or frame slot reused before it.
+fn record(
+    pass: &mut LightingPass,
+    cmd: vk::CommandBuffer,
+    inputs: &FrameInputs<'_>,
+) -> vkphong::Result<RecordInfo> {
+    // SAFETY: as the function's comment says: the tests keep that discipline.
+    unsafe { pass.record(cmd, inputs) }
+}
+
 #[test]
 fn embedded_output_is_bit_identical_to_the_self_contained_engine() {
     let _serial = serial();
@@ -732,7 +744,7 @@ fn embedded_output_is_bit_identical_to_the_self_contained_engine() {
     let gb = HostGBuffer::upload(&host, &g);
     let out = output(&host, g.len(), 16);
     let cmd = host.begin();
-    let info = pass.record(cmd, &gb.inputs(0, &scene, &out)).expect("record");
+    let info = record(&mut pass, cmd, &gb.inputs(0, &scene, &out)).expect("record");
     host.end(cmd);
     host.submit_and_wait(&[cmd]);
     let got = out.pixels(g.len());
@@ -745,7 +757,14 @@ fn embedded_output_is_bit_identical_to_the_self_contained_engine() {
     assert!(lit > g.len() / 2, "{test}: the image is mostly dark ({lit} lit pixels)");
     assert_eq!(differing, 0, "{test}: the embedded and self-contained outputs differ");
     // And both are right.
-    common::check_image(test, g.width, g.height, &got, &vkphong::reference::shade(&g, &scene), TOL);
+    common::check_image(
+        test,
+        g.width,
+        g.height,
+        &got,
+        &vkphong::reference::shade(&g, &scene).expect("reference"),
+        TOL,
+    );
 
     finish_buffers(test, host, vec![pass], vk, gb, vec![out]);
 }
@@ -759,7 +778,7 @@ fn two_frames_in_flight_with_different_lights_match_their_references() {
     let cool = vkphong::synthetic::scene(3, 2, 64.0 / 40.0);
     assert_ne!(warm.lights, cool.lights);
     let scenes = [&warm, &cool];
-    let references = scenes.map(|s| vkphong::reference::shade(&g, s));
+    let references = scenes.map(|s| vkphong::reference::shade(&g, s).expect("reference"));
     let vk = host.vkphong();
     let mut pass =
         LightingPass::new(&vk, LightingPassDesc { frames_in_flight: 2, ..Default::default() }).expect("pass");
@@ -773,7 +792,7 @@ fn two_frames_in_flight_with_different_lights_match_their_references() {
     // unread by the GPU; each frame reads its own slot.
     let cmd = host.begin();
     for (k, s) in scenes.iter().enumerate() {
-        pass.record(cmd, &gb.inputs(k, s, &outs[k])).expect("record");
+        record(&mut pass, cmd, &gb.inputs(k, s, &outs[k])).expect("record");
     }
     host.end(cmd);
     host.submit_and_wait(&[cmd]);
@@ -797,7 +816,7 @@ fn two_frames_in_flight_with_different_lights_match_their_references() {
         let mut fences = Vec::new();
         for (k, s) in scenes.iter().enumerate() {
             let cmd = host.begin();
-            pass.record(cmd, &gb.inputs(k, s, &outs[k])).expect("record");
+            record(&mut pass, cmd, &gb.inputs(k, s, &outs[k])).expect("record");
             host.end(cmd);
             fences.push(host.submit(&[cmd]));
         }
@@ -847,7 +866,7 @@ fn baked_lights_record_into_the_host_command_buffer_and_are_released_on_request(
         }
         let cmd = host.begin();
         for (k, s) in scenes.iter().enumerate() {
-            let info = pass.record(cmd, &gb.inputs(k, s, &outs[k])).expect("record");
+            let info = record(&mut pass, cmd, &gb.inputs(k, s, &outs[k])).expect("record");
             assert_eq!(info.compiled, usize::from(round == 2), "round {round}, scene {k}");
         }
         assert_eq!(pass.baked_pipelines(), 2);
@@ -890,7 +909,7 @@ fn a_missing_feature_is_a_clear_error() {
     let gb = HostGBuffer::upload(&host, &g);
     let out = output(&host, g.len(), 16);
     let cmd = host.begin();
-    pass.record(cmd, &gb.inputs(0, &scene, &out)).expect("record");
+    record(&mut pass, cmd, &gb.inputs(0, &scene, &out)).expect("record");
     submit_and_check(test, &host, cmd, &out, &g, &scene);
     finish_buffers(test, host, vec![pass], vk, gb, vec![out]);
 }
@@ -926,10 +945,10 @@ fn bad_output_regions_are_refused_before_anything_is_recorded() {
     bad.push(("indices past 32 bits", huge, "32-bit"));
     let cmd = host.begin();
     for (what, inputs, needle) in bad {
-        let e = pass.record(cmd, &inputs).expect_err(what).to_string();
+        let e = record(&mut pass, cmd, &inputs).expect_err(what).to_string();
         assert!(e.contains(needle), "{test}: {what}: {e}");
     }
-    pass.record(cmd, &good).expect("record");
+    record(&mut pass, cmd, &good).expect("record");
     submit_and_check(test, &host, cmd, &out, &g, &scene);
     finish_buffers(test, host, vec![pass], vk, gb, vec![out]);
 }
@@ -942,7 +961,7 @@ fn g_buffer_images_in_any_readable_layout_shade_like_the_reference() {
     let vk = host.vkphong();
     let (g, scene) = synthetic(48, 27, 6, 1);
     let extent = [g.width, g.height];
-    let reference = vkphong::reference::shade(&g, &scene);
+    let reference = vkphong::reference::shade(&g, &scene).expect("reference");
     let desc = LightingPassDesc { input: InputKind::Images, output: OutputKind::Image, ..Default::default() };
     let mut pass = LightingPass::new(&vk, desc).expect("pass");
     // The G-buffer as RGBA32F position and normal and R32UI material images.
@@ -1002,9 +1021,9 @@ fn g_buffer_images_in_any_readable_layout_shade_like_the_reference() {
             material: images[2].view,
             layout: vk::ImageLayout::TRANSFER_DST_OPTIMAL,
         };
-        let e = pass.record(cmd, &wrong).expect_err("TRANSFER_DST_OPTIMAL").to_string();
+        let e = record(&mut pass, cmd, &wrong).expect_err("TRANSFER_DST_OPTIMAL").to_string();
         assert!(e.contains("cannot be sampled"), "{test}: {e}");
-        pass.record(cmd, &inputs).expect("record");
+        record(&mut pass, cmd, &inputs).expect("record");
         host.transition(cmd, out.image, vk::ImageLayout::GENERAL, vk::ImageLayout::TRANSFER_SRC_OPTIMAL);
         host.copy_to_buffer(cmd, &out, &readback, extent);
         host.transition(cmd, out.image, vk::ImageLayout::TRANSFER_SRC_OPTIMAL, vk::ImageLayout::GENERAL);
@@ -1061,14 +1080,14 @@ fn dropped_passes_leave_nothing_behind_on_the_host_device() {
     // A full cycle (compile, record every frame slot, submit, wait, drop) for the F32-buffer passes.
     let (g, scene) = synthetic(48, 27, 20, 1);
     let gb = HostGBuffer::upload(&host, &g);
-    let reference = vkphong::reference::shade(&g, &scene);
+    let reference = vkphong::reference::shade(&g, &scene).expect("reference");
     for d in descs.iter().filter(|d| d.input == InputKind::Buffers(BufferEncoding::F32)) {
         let mut pass = LightingPass::new(&vk, *d).expect("LightingPass::new");
         let stride = if d.precision == Precision::F64 { 32 } else { 16 };
         let outs: Vec<HostBuffer> = (0..d.frames_in_flight).map(|_| output(&host, g.len(), stride)).collect();
         let cmd = host.begin();
         for (k, o) in outs.iter().enumerate() {
-            pass.record(cmd, &gb.inputs(k, &scene, o)).expect("record");
+            record(&mut pass, cmd, &gb.inputs(k, &scene, o)).expect("record");
         }
         host.end(cmd);
         host.submit_and_wait(&[cmd]);
@@ -1166,8 +1185,8 @@ fn two_passes_on_one_device_record_into_one_command_buffer() {
     let out_a = output(&host, g.len(), 16);
     let out_b = output(&host, g.len(), 16);
     let cmd = host.begin();
-    pass_a.record(cmd, &gb.inputs(0, &scene_a, &out_a)).expect("record a");
-    pass_b.record(cmd, &gb.inputs(0, &scene_b, &out_b)).expect("record b");
+    record(&mut pass_a, cmd, &gb.inputs(0, &scene_a, &out_a)).expect("record a");
+    record(&mut pass_b, cmd, &gb.inputs(0, &scene_b, &out_b)).expect("record b");
     host.end(cmd);
     host.submit_and_wait(&[cmd]);
     check_output(&format!("{test}-a"), &out_a, &g, &scene_a);
@@ -1187,7 +1206,7 @@ fn several_views_of_one_frame_record_into_one_submission() {
     let cool = vkphong::synthetic::scene(3, 2, 64.0 / 40.0);
     let blinn = Scene { specular: vkphong::model::SpecularModel::BlinnPhong, ..cool.clone() };
     let scenes = [&warm, &cool, &blinn];
-    let references = scenes.map(|s| vkphong::reference::shade(&g, s));
+    let references = scenes.map(|s| vkphong::reference::shade(&g, s).expect("reference"));
     let mut pass =
         LightingPass::new(&vk, LightingPassDesc { frames_in_flight: 1, ..Default::default() }).expect("pass");
     let gb = HostGBuffer::upload(&host, &g);
@@ -1201,7 +1220,7 @@ fn several_views_of_one_frame_record_into_one_submission() {
         // Views need not be consecutive: 0, 7 and 3.
         for (k, s) in scenes.iter().enumerate() {
             let inputs = FrameInputs { view: [0, 7, 3][k], ..gb.inputs(0, s, &outs[k]) };
-            pass.record(cmd, &inputs).expect("record");
+            record(&mut pass, cmd, &inputs).expect("record");
         }
         host.end(cmd);
         host.submit_and_wait(&[cmd]);
@@ -1213,7 +1232,7 @@ fn several_views_of_one_frame_record_into_one_submission() {
     // A runaway view index is an error, not an allocation spree.
     let bad = FrameInputs { view: vkphong::shade::MAX_VIEWS, ..gb.inputs(0, &warm, &outs[0]) };
     let cmd = host.begin();
-    let e = pass.record(cmd, &bad).expect_err("view out of range");
+    let e = record(&mut pass, cmd, &bad).expect_err("view out of range");
     assert!(e.to_string().contains("view 256 is out of range"), "{e}");
     host.end(cmd);
     host.submit_and_wait(&[cmd]);

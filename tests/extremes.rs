@@ -353,7 +353,7 @@ fn extremes_table() {
     let mut failures = Vec::new();
     println!("{:<44} {:<14} {:>11} {:>11} {:>5}", "case", "variant", "error", "bound", "ok");
     for case in cases() {
-        let reference = vkphong::reference::shade(&case.g, &case.scene);
+        let reference = vkphong::reference::shade(&case.g, &case.scene).expect("reference");
         for &(p, acc, bake_lights) in &variants {
             let light_data = if bake_lights { LightData::Auto } else { LightData::Uniform };
             let opts = ShadeOptions { precision: p, accuracy: acc, light_data, ..Default::default() };
@@ -419,7 +419,7 @@ fn culling_and_its_tail_estimate_stay_finite_and_bounded_at_the_extremes() {
     }
     let mut failures = Vec::new();
     for case in cases() {
-        let reference = vkphong::reference::shade(&case.g, &case.scene);
+        let reference = vkphong::reference::shade(&case.g, &case.scene).expect("reference");
         let points = case.scene.lights.iter().filter(|l| matches!(l, Light::Point(_))).count() as f64;
         for &tail in &modes {
             let opts =
@@ -483,7 +483,7 @@ fn an_overflowing_tail_aggregate_is_dropped_not_nan() {
         shininess: 8.0,
     };
     let scene = scene1(m, lights, DVec3::new(0.0, 0.0, 10.0), SpecularModel::Phong);
-    let reference = vkphong::reference::shade(&g, &scene);
+    let reference = vkphong::reference::shade(&g, &scene).expect("reference");
     let eps = 1.0 / 1024.0;
     let opts = ShadeOptions { cull_epsilon: eps, cull_always: true, cull_tail: true, ..Default::default() };
     let out = e.shade(&g, &scene, &opts).expect("shade");
@@ -534,7 +534,10 @@ fn scale_invariance() {
             .zip(&reference)
             .flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs() as f64 / (b[c].abs() as f64).max(1.0)))
             .fold(0.0, f64::max);
-        let vs_ref = vkphong::metrics::compare(&out.pixels, &vkphong::reference::shade(&g, &scene));
+        let vs_ref = vkphong::metrics::compare(
+            &out.pixels,
+            &vkphong::reference::shade(&g, &scene).expect("reference"),
+        );
         println!("scale {s:e}: max difference to the unscaled image {worst:.3e}; to its own reference {:.3e} (bound 2^-16)", vs_ref.max_rel);
         assert!(worst <= 2f64.powi(-16), "scale {s}: {worst}");
         assert!(vs_ref.max_rel <= 2f64.powi(-16));
@@ -546,7 +549,7 @@ fn scale_invariance() {
 fn compensated_sum_against_naive_with_4096_lights() {
     let Some(mut e) = engine("kahan") else { return };
     let case = cases().into_iter().find(|c| c.name.starts_with("4096")).expect("case");
-    let reference = vkphong::reference::shade(&case.g, &case.scene);
+    let reference = vkphong::reference::shade(&case.g, &case.scene).expect("reference");
     for compensated in [false, true] {
         let opts = ShadeOptions { compensated, ..Default::default() };
         let out = e.shade(&case.g, &case.scene, &opts).expect("shade");
@@ -568,7 +571,14 @@ fn gigantic_inputs_work_in_chunks_or_are_refused() {
     assert_eq!(scene.lights.len(), vkphong::model::MAX_LIGHTS);
     let out = e.shade(&g, &scene, &ShadeOptions::default()).expect("65536 lights");
     assert_eq!(out.chunks, 1024);
-    check_image("65536-lights", 8, 8, &out.pixels, &vkphong::reference::shade(&g, &scene), 2f64.powi(-16));
+    check_image(
+        "65536-lights",
+        8,
+        8,
+        &out.pixels,
+        &vkphong::reference::shade(&g, &scene).expect("reference"),
+        2f64.powi(-16),
+    );
     scene.lights.push(Light::Ambient(DVec3::ZERO));
     let err = scene.validate("s.json").expect_err("65537 lights must be refused").to_string();
     assert!(err.contains("65536"), "{err}");

@@ -263,7 +263,7 @@ fn many_lights_are_shaded_in_chunks() {
     }
     let out = e.shade(&g, &scene, &ShadeOptions::default()).expect("shade");
     assert_eq!(out.chunks, 3);
-    let reference = vkphong::reference::shade(&g, &scene);
+    let reference = vkphong::reference::shade(&g, &scene).expect("reference");
     check_image("chunks", g.width, g.height, &out.pixels, &reference, TOL);
     assert_no_validation_messages(e.device());
 }
@@ -294,7 +294,7 @@ fn gbuffer_wider_than_one_dispatch_is_split() {
         let opts = ShadeOptions { max_band_pixels: band, ..Default::default() };
         let out = e.shade(&g, &scene, &opts).expect("shade");
         assert!(out.dispatches >= 2, "expected the dispatch to be split, got {}", out.dispatches);
-        let reference = vkphong::reference::shade(&g, &scene);
+        let reference = vkphong::reference::shade(&g, &scene).expect("reference");
         check_image("wide", w, h, &out.pixels, &reference, TOL);
     }
     assert_no_validation_messages(e.device());

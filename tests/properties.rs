@@ -158,8 +158,8 @@ fn without_grazing(case: &Case, reference: &[[f64; 4]], limit: f64) -> Vec<[f64;
 
 /// Every variant's output is finite; inside the valid range each one is within its bound.
 fn check(e: &mut Engine, case: &Case) -> Result<(), TestCaseError> {
-    let reference = vkphong::reference::shade(&case.g, &case.scene);
-    let magnitude = vkphong::reference::magnitude(&case.g, &case.scene);
+    let reference = vkphong::reference::shade(&case.g, &case.scene).expect("reference");
+    let magnitude = vkphong::reference::magnitude(&case.g, &case.scene).expect("reference");
     // Inside the valid range: the true result is representable in f32 with margin, and the
     // specular power is not at the x^alpha cliff of alpha < 1 at R.V ~ 0 (see numerics.md).
     let representable = reference.iter().all(|p| p.iter().all(|v| v.abs() < 1e36));
@@ -290,7 +290,7 @@ fn a_light_at_grazing_incidence_with_shininess_zero_is_finite_and_the_rest_bound
     );
     // The case is what the test says: pixel 2 grazes within f16's limit (and pixel 3, whose normal is
     // +y, has N.L = 0 exactly for the two lights along z); pixels 0 and 1 are judged.
-    let reference = vkphong::reference::shade(&case.g, &case.scene);
+    let reference = vkphong::reference::shade(&case.g, &case.scene).expect("reference");
     let judged = without_grazing(&case, &reference, grazing_limit(Precision::F16));
     assert_eq!(judged.iter().map(|r| r[3]).collect::<Vec<_>>(), [1.0, 1.0, 0.0, 0.0]);
     with_engine(|e| check(e, &case)).unwrap_or_else(|err| panic!("{err}"));

@@ -200,7 +200,7 @@ fn image_input_lighting_matches_the_reference_on_its_own_gbuffer() {
         RenderOptions { width: 320, height: 180, samples: 1, keep_gbuffer: true, ..Default::default() };
     let out = r.render(&rs, &opts).expect("render");
     let g = out.gbuffer.expect("gbuffer");
-    let reference = vkphong::reference::shade(&g, &out.scene);
+    let reference = vkphong::reference::shade(&g, &out.scene).expect("reference");
     check_image("image_path", g.width, g.height, &out.pixels, &reference, 1.0 / 65536.0);
     assert_no_validation_messages(r.device());
 }
@@ -226,7 +226,7 @@ fn baked_lights_render_what_uniform_lights_render() {
         assert!(d < 1e-6, "{shading:?}: baked and uniform lights differ by {d}");
         if shading == vkphong::render::ShadingMode::Phong {
             let g = baked.gbuffer.expect("gbuffer");
-            let reference = vkphong::reference::shade(&g, &baked.scene);
+            let reference = vkphong::reference::shade(&g, &baked.scene).expect("reference");
             check_image("render_baked", g.width, g.height, &baked.pixels, &reference, 1.0 / 65536.0);
         }
     }

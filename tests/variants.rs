@@ -20,7 +20,7 @@ fn f64_is_within_1e_12_of_the_reference() {
     let (g, scene) = synthetic(160, 90, 70); // two chunks
     let opts = ShadeOptions { precision: Precision::F64, ..Default::default() };
     let out = e.shade(&g, &scene, &opts).expect("shade f64");
-    let reference = vkphong::reference::shade(&g, &scene);
+    let reference = vkphong::reference::shade(&g, &scene).expect("reference");
     let p64 = out.pixels_f64.expect("f64 output");
     let mut worst: f64 = 0.0;
     for (a, b) in p64.iter().zip(&reference) {
@@ -65,7 +65,7 @@ fn accurate_specular_beats_the_fast_path_at_high_shininess() {
         vec![directional(DVec3::new(-1.0, 0.0, -1.0), DVec3::ZERO, DVec3::ONE)],
         DVec3::new(-10.0, 0.0, 10.0),
     );
-    let reference = vkphong::reference::shade(&g, &s);
+    let reference = vkphong::reference::shade(&g, &s).expect("reference");
     let mut errs = Vec::new();
     for acc in [SpecularAccuracy::Fast, SpecularAccuracy::Accurate] {
         let out = e.shade(&g, &s, &ShadeOptions { accuracy: acc, ..Default::default() }).expect("shade");
@@ -307,7 +307,7 @@ fn culling_error_obeys_e_times_culled_lights() {
     let (w, h) = (240u32, 135u32);
     let g = vkphong::synthetic::scaled_gbuffer(w, h, 10.0);
     let scene = vkphong::synthetic::spread_scene(300, w as f64 / h as f64, 10.0);
-    let reference = vkphong::reference::shade(&g, &scene);
+    let reference = vkphong::reference::shade(&g, &scene).expect("reference");
     for eps in [1.0 / 1024.0, 1.0 / 64.0] {
         check_cull_bound(
             &mut e,
@@ -337,7 +337,7 @@ fn the_culling_tail_estimate_keeps_the_bound_and_removes_most_of_the_error() {
     let (w, h) = (480u32, 270u32);
     let g = vkphong::synthetic::scaled_gbuffer(w, h, 10.0);
     let scene = vkphong::synthetic::spread_scene(1100, w as f64 / h as f64, 10.0);
-    let reference = vkphong::reference::shade(&g, &scene);
+    let reference = vkphong::reference::shade(&g, &scene).expect("reference");
     let eps = 1.0 / 1024.0;
     let drop = ShadeOptions { cull_epsilon: eps, cull_always: true, ..Default::default() };
     let tail = ShadeOptions { cull_tail: true, ..drop };

@@ -749,8 +749,9 @@ impl Device {
         &self.info
     }
 
-    /// The memory allocator (shared with the host when it supplied one).
-    pub fn allocator(&self) -> &Arc<Mutex<Allocator>> {
+    /// The memory allocator (shared with the host when it supplied one). A reference, not the `Arc`:
+    /// a clone kept past the device would free its memory blocks after vkphong destroyed the device.
+    pub fn allocator(&self) -> &Mutex<Allocator> {
         &self.allocator
     }
 
@@ -812,6 +813,7 @@ impl Device {
         // SAFETY: a plain fence create.
         let fence = unsafe { self.raw.create_fence(&vk::FenceCreateInfo::default(), None) }
             .vk_context("vkCreateFence")?;
+        self.set_name(fence, &format!("vkphong fence ({what})"));
         let cmds = [cmd];
         let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
         let result = (|| {
@@ -840,16 +842,18 @@ impl Device {
 
 impl Drop for Device {
     fn drop(&mut self) {
-        // SAFETY: this drops vkphong's reference to the allocator, before the device it allocates
-        // from goes away; it is never used again.
+        if self.owned.is_some() {
+            // SAFETY: vkphong created this device; every object built on it holds an Arc<Device>, so
+            // none is left, and no other thread can submit to its queue.
+            let _ = unsafe { self.raw.device_wait_idle() };
+        }
+        // SAFETY: this drops vkphong's reference to the allocator, after the device went idle and
+        // before it is destroyed. vkphong never hands the Arc out (`allocator` lends a reference), so
+        // for a device vkphong created this is the last one and frees every memory block now; a host
+        // that supplied the allocator to `from_host` keeps its own reference under that contract.
         unsafe { ManuallyDrop::drop(&mut self.allocator) };
         if let Some(owned) = self.owned.take() {
-            // SAFETY: vkphong created this device and instance; every object built on it holds an
-            // Arc<Device>, so none is left. Waiting for idle first makes destruction safe.
-            unsafe {
-                let _ = self.raw.device_wait_idle();
-            }
-            // SAFETY: as above.
+            // SAFETY: vkphong created this device, it is idle, and its memory is freed (above).
             unsafe { self.raw.destroy_device(None) };
             if let Some(m) = &owned.messenger {
                 // SAFETY: created by this Device; the instance is still alive.

@@ -5,13 +5,14 @@ mod context;
 mod memory;
 mod pipeline;
 
-pub use commands::{memory_barrier, Commands, Timestamps};
+pub(crate) use commands::{memory_barrier, Commands, Timestamps};
 pub use context::{
     list_devices, required_device_features, validation_message_count, Device, DeviceInfo, DeviceKind,
     DeviceLimits, DeviceOptions, EnabledFeatures, RequiredDeviceFeatures, ValidationLog,
 };
-pub use memory::{Buffer, Image, Location, TexelView};
-pub use pipeline::{
+pub(crate) use memory::TexelView;
+pub use memory::{Buffer, Image, Location};
+pub(crate) use pipeline::{
     ComputePipeline, DescriptorPool, DescriptorSetLayout, Framebuffer, GraphicsPipeline, PipelineCache,
     PipelineLayout, RenderPass, Sampler, ShaderModule, SpecData,
 };

@@ -290,6 +290,7 @@ impl PipelineCache {
         // SAFETY: the initial data was checked against this device's cache header.
         let raw =
             unsafe { device.raw().create_pipeline_cache(&info, None) }.vk_context("vkCreatePipelineCache")?;
+        device.set_name(raw, "vkphong pipeline cache");
         Ok(PipelineCache { raw, path, device: device.clone() })
     }
 

@@ -26,10 +26,13 @@ fn exr_error(path: &Path, e: ::exr::error::Error) -> VkError {
         ::exr::error::Error::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
             bad(path, "file", "truncated OpenEXR file")
         }
-        // The decoder reports a file cut short as a chunk or table that points past its end.
-        ::exr::error::Error::Invalid(m) if m.contains("missing bytes") => {
-            bad(path, "file", format!("truncated OpenEXR file ({m})"))
-        }
+        // The decoder reports a file cut short (or an offset table that is wrong) as a chunk or table
+        // that points past its end.
+        ::exr::error::Error::Invalid(m) if m.contains("missing bytes") => bad(
+            path,
+            "file",
+            format!("truncated or corrupt OpenEXR file: a chunk or table points past its end ({m})"),
+        ),
         ::exr::error::Error::NotSupported(m) => {
             bad(path, "file", format!("an OpenEXR feature vkphong does not read: {m}"))
         }

@@ -47,11 +47,10 @@ fn parse_json(text: &str, file: &str) -> Result<Value> {
         let full = e.to_string();
         let position = format!(" at line {} column {}", e.line(), e.column());
         let message = full.strip_suffix(&position).unwrap_or(&full);
-        Error::input(
-            file,
-            path_at(text, e.line(), e.column()),
-            format!("{kind} at line {} column {}: {message}", e.line(), e.column()),
-        )
+        // At the end of the input serde_json points at the last byte rather than past it: scan it all.
+        let path =
+            if e.is_eof() { path_at(text, usize::MAX, 0) } else { path_at(text, e.line(), e.column()) };
+        Error::input(file, path, format!("{kind} at line {} column {}: {message}", e.line(), e.column()))
     })
 }
 
@@ -65,7 +64,11 @@ fn path_at(text: &str, line: usize, column: usize) -> String {
         Array(usize),
     }
     let start = text.split_inclusive('\n').take(line.saturating_sub(1)).map(str::len).sum::<usize>();
-    let end = (start + column.saturating_sub(1)).min(text.len()); // before the offending byte
+    let end = if line == usize::MAX {
+        text.len() // the whole text (an error at its end)
+    } else {
+        (start + column.saturating_sub(1)).min(text.len()) // before the offending byte
+    };
     let bytes = &text.as_bytes()[..end];
     let mut stack: Vec<Frame> = Vec::new();
     let mut i = 0;
@@ -772,6 +775,16 @@ mod tests {
         assert!(e.starts_with("bad.json: materials[0].shininess: malformed JSON at line "), "{e}");
         let e = err(&EXAMPLE.replace("[1,2,3]", "[1,2,,3]"));
         assert!(e.starts_with("bad.json: lights[0].position[2]: malformed JSON"), "{e}");
+        // Cut short: the path is where the text ends, whatever its last byte.
+        for (text, path) in [
+            ("{\"eye\": [0,0,5], \"materials\": [{\"kd\": [1,1,1]}", "materials[0]"),
+            ("{\"eye\": [0,0,5],", "file"),
+            ("{\"a\": [1, 2,", "a[2]"),
+            ("{\"x\": {\"y\": 1}", "x"),
+        ] {
+            let e = err(text);
+            assert!(e.starts_with(&format!("bad.json: {path}: truncated JSON")), "{text}: {e}");
+        }
         let e = err("{\"eye\": [0, 0, 0]} x");
         assert!(
             e.starts_with("bad.json: file: malformed JSON at line 1 column 20: trailing characters"),

@@ -216,13 +216,15 @@ pub const BAKE_END: u32 = BAKE_SPOT_BASE + (MAX_SPOT_PER_CHUNK * SPOT_VEC4S * 4)
 /// The specialisation constants of chunk `ci` of the baked-lights kernel (f32 only): (id, bits) for
 /// every word of its lights, taken from the same packed blocks the uniform buffers would hold, so the
 /// two kernels see identical values. Slots past the chunk's light counts are left out (the kernel never
-/// reads them).
+/// reads them). `packed` is [`pack_lights`] of the scene `plan` was made for; a chunk or words past
+/// what it holds give no constants.
 pub fn baked_constants(packed: &PackedLights, plan: &ChunkPlan, ci: usize) -> Vec<(u32, u32)> {
-    let chunk = &plan.chunks[ci];
+    let Some(chunk) = plan.chunks.get(ci) else { return Vec::new() };
     let mut out = Vec::new();
     let mut take = |bytes: &[u8], start: u64, words: usize, base: u32| {
         let start = start as usize;
-        for (i, w) in bytes[start..start + 4 * words].chunks_exact(4).enumerate() {
+        let block = bytes.get(start..start.saturating_add(4 * words)).unwrap_or_default();
+        for (i, w) in block.chunks_exact(4).enumerate() {
             out.push((base + i as u32, u32::from_le_bytes([w[0], w[1], w[2], w[3]])));
         }
     };
@@ -405,6 +407,33 @@ pub fn oct_encode(n: [f32; 3]) -> u32 {
 /// The octahedral code that marks a background pixel.
 pub const OCT_BACKGROUND: u32 = 0x8000_8000;
 
+/// The push constants of the lighting, tail-prepass, copy and baseline kernels: the `Push` block of
+/// `glsl/include/gbuffer.glsl` (repeated in `copy.comp` and `baseline.comp`), member for member.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct KernelPush {
+    /// Band size in pixels.
+    pub extent: [u32; 2],
+    /// Band origin within the full image.
+    pub origin: [u32; 2],
+    /// Buffer elements per band row.
+    pub row_stride: u32,
+    /// Buffer element of the band's first pixel.
+    pub base_index: u32,
+    /// Material count - 1: indices are clamped to the table.
+    pub material_max: u32,
+    /// Culling: first point light of this dispatch in the cull list.
+    pub light_base: u32,
+    /// Culling (and the baseline kernel): point lights of this dispatch.
+    pub light_count: u32,
+    /// Culling: the bound E, as f32 bits.
+    pub cull_epsilon: u32,
+}
+
+/// Bytes of [`KernelPush`], the push-constant range of the kernels' pipeline layouts.
+pub const KERNEL_PUSH_BYTES: u32 = 40;
+const _: () = assert!(std::mem::size_of::<KernelPush>() == KERNEL_PUSH_BYTES as usize);
+
 /// Decodes [`oct_encode`] (not unit length; callers normalise), as the shader does.
 pub fn oct_decode(code: u32) -> [f32; 3] {
     let s = |h: u32| ((h as u16 as i16) as f32 / 32767.0).max(-1.0);
@@ -423,18 +452,26 @@ pub fn encode_gbuffer(
     rows: std::ops::Range<u32>,
     encoding: BufferEncoding,
     view_proj: Option<DMat4>,
-) -> (Vec<u8>, Vec<u8>) {
+) -> crate::Result<(Vec<u8>, Vec<u8>)> {
+    g.check_layout("<gbuffer>")?;
+    if rows.start > rows.end || rows.end > g.height {
+        return Err(crate::Error::Usage(format!(
+            "rows {}..{} are not within the G-buffer's {} rows",
+            rows.start, rows.end, g.height
+        )));
+    }
     let (sp, sn) = encoding.strides();
     let count = (rows.end - rows.start) as usize * g.width as usize;
     let mut pos = vec![0u8; count * sp as usize];
     let mut nrm = vec![0u8; count * sn as usize];
     encode_into(g, rows.start as usize * g.width as usize, count, encoding, view_proj, &mut pos, &mut nrm);
-    (pos, nrm)
+    Ok((pos, nrm))
 }
 
 /// Encodes `count` pixels starting at pixel `first` into `pos` and `nrm` (sized by
 /// [`BufferEncoding::strides`]), using every core. Used to write straight into mapped device memory.
-pub fn encode_into(
+/// The caller checked the G-buffer's layout and sized the slices (the engine does both).
+pub(crate) fn encode_into(
     g: &GBuffer,
     first: usize,
     count: usize,
@@ -578,6 +615,48 @@ pub fn f16_to_f32(h: u16) -> f32 {
 
 #[cfg(test)]
 mod tests {
+    /// The members of a GLSL `layout(push_constant) uniform Push { ... }` block, in order.
+    fn push_members(glsl: &str) -> Vec<String> {
+        let start = glsl.find("uniform Push {").expect("a Push block") + "uniform Push {".len();
+        let body = &glsl[start..start + glsl[start..].find('}').expect("its end")];
+        body.split(';')
+            .filter_map(|decl| {
+                let decl: String = decl.lines().map(|l| l.split("//").next().unwrap_or("")).collect();
+                decl.split_whitespace().last().map(str::to_string)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn kernel_push_mirrors_every_shaders_push_block() {
+        let expected = [
+            "extent",
+            "origin",
+            "row_stride",
+            "base_index",
+            "material_max",
+            "light_base",
+            "light_count",
+            "cull_epsilon",
+        ];
+        assert_eq!(push_members(include_str!("../../glsl/include/gbuffer.glsl")), expected);
+        // The simple kernels name the last member pad0.
+        for glsl in [include_str!("../../glsl/copy.comp"), include_str!("../../glsl/baseline.comp")] {
+            assert_eq!(push_members(glsl)[..7], expected[..7]);
+        }
+        let p = KernelPush {
+            extent: [1, 2],
+            origin: [3, 4],
+            row_stride: 5,
+            base_index: 6,
+            material_max: 7,
+            light_base: 8,
+            light_count: 9,
+            cull_epsilon: 10,
+        };
+        assert_eq!(bytemuck::cast::<KernelPush, [u32; 10]>(p), [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
+    }
+
     use super::*;
 
     #[test]

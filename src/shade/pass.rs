@@ -269,8 +269,6 @@ pub struct RecordInfo {
     pub compiled: usize,
 }
 
-const PUSH_BYTES: u32 = 40;
-
 /// Views one frame slot may hold ([`FrameInputs::view`]): a bound that catches a runaway index before
 /// it allocates buffers without end.
 pub const MAX_VIEWS: usize = 256;
@@ -407,7 +405,7 @@ impl Kernels {
             &format!("{name} layout"),
             &[set_layout.raw()],
             vk::ShaderStageFlags::COMPUTE,
-            PUSH_BYTES,
+            layout::KERNEL_PUSH_BYTES,
         )?;
         let module = ShaderModule::new(device, &name, spirv)?;
         let cache = PipelineCache::new(device, desc.pipeline_cache_on_disk)?;
@@ -699,7 +697,7 @@ impl LightingPass {
             let budget = LightBudget { points: if culled { 0 } else { b.points }, ..b };
             let plan = if culled {
                 // Points go through the per-tile list; the budget fixes the unrolled types.
-                let mut p = budget.plan(0, c.directional, c.spot).map_err(Error::Usage)?;
+                let mut p = budget.plan(0, c.directional, c.spot)?;
                 let culled_plan = ChunkPlan::culled(c.point, 0, 0);
                 while p.chunks.len() < culled_plan.chunks.len() {
                     let n = c.directional;
@@ -711,7 +709,7 @@ impl LightingPass {
                 }
                 p
             } else {
-                budget.plan(c.point, c.directional, c.spot).map_err(Error::Usage)?
+                budget.plan(c.point, c.directional, c.spot)?
             };
             let mut specs = KernelSpec::for_plan(
                 &plan,
@@ -772,7 +770,24 @@ impl LightingPass {
     /// Expects the G-buffer images in the layout [`GBufferInput::Images`] names and the output image in
     /// `GENERAL`; leaves them so. On return the output is written by `COMPUTE_SHADER` with `SHADER_WRITE` access:
     /// the caller's next barrier must make that visible. Never submits or waits.
-    pub fn record(&mut self, cmd: vk::CommandBuffer, inputs: &FrameInputs<'_>) -> Result<RecordInfo> {
+    ///
+    /// What can be checked is: the frame and view indices, the extent against the bound images and
+    /// buffer ranges, the layouts and formats the pass was built for. A failed check records nothing.
+    ///
+    /// # Safety
+    ///
+    /// `cmd` and every handle in `inputs` are raw Vulkan handles that vkphong cannot check, so:
+    /// - `cmd` is a command buffer of this pass's device, in the recording state, allocated from a pool
+    ///   of the queue family the device was created or wrapped with;
+    /// - every image view and buffer in `inputs` is a live object of that device, created with the
+    ///   usage its binding needs (sampled or storage images, uniform-texel or storage buffers), and in
+    ///   the layout this documentation names when the commands execute;
+    /// - those objects, and this pass with its pipelines (do not drop it or call
+    ///   [`LightingPass::release_baked_pipelines`] in the meantime), stay alive until the GPU has
+    ///   finished executing `cmd`;
+    /// - the GPU has finished the last work recorded with the same (`frame`, `view`) before this call
+    ///   (see [`FrameInputs::frame`]).
+    pub unsafe fn record(&mut self, cmd: vk::CommandBuffer, inputs: &FrameInputs<'_>) -> Result<RecordInfo> {
         let p = self.desc.precision;
         let slot_count = self.frames.len();
         if inputs.frame >= slot_count {
@@ -886,6 +901,7 @@ impl LightingPass {
         // SAFETY: the pool was reset and holds room for one set of this layout.
         let set = unsafe { device.raw().allocate_descriptor_sets(&alloc) }
             .vk_context("vkAllocateDescriptorSets")?[0];
+        device.set_name(set, &format!("vkphong lighting set {}", slot_label(inputs.frame, inputs.view)));
         let ubo = |b: &Buffer, range: u64| [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range }];
         let frame_info = ubo(&slot.frame, layout::frame_block_bytes(p) as u64);
         let point_info = ubo(&slot.points, layout::point_block_bytes(p) as u64);
@@ -1002,14 +1018,14 @@ impl LightingPass {
             };
             for (si, s) in slices.iter().enumerate() {
                 let push = s.push(scene.materials.len() as u32 - 1, plan.chunks[ci].points.clone(), epsilon);
-                // SAFETY: 40 bytes within the layout's push-constant range.
+                // SAFETY: KERNEL_PUSH_BYTES, the layout's whole push-constant range.
                 unsafe {
                     raw.cmd_push_constants(
                         cmd,
                         self.kernels.layout.raw(),
                         vk::ShaderStageFlags::COMPUTE,
                         0,
-                        bytemuck::cast_slice(&push),
+                        bytemuck::bytes_of(&push),
                     )
                 };
                 if let Some(pre) = tail_prepass {
@@ -1179,19 +1195,22 @@ impl Slice {
         x as u64 * y as u64
     }
 
-    fn push(&self, material_max: u32, lights: std::ops::Range<usize>, epsilon_bits: u32) -> [u32; 10] {
-        [
-            self.extent[0],
-            self.extent[1],
-            self.origin[0],
-            self.origin[1],
-            self.row_stride,
-            self.base_index,
+    fn push(
+        &self,
+        material_max: u32,
+        lights: std::ops::Range<usize>,
+        epsilon_bits: u32,
+    ) -> layout::KernelPush {
+        layout::KernelPush {
+            extent: self.extent,
+            origin: self.origin,
+            row_stride: self.row_stride,
+            base_index: self.base_index,
             material_max,
-            lights.start as u32,
-            lights.len() as u32,
-            epsilon_bits,
-        ]
+            light_base: lights.start as u32,
+            light_count: lights.len() as u32,
+            cull_epsilon: epsilon_bits,
+        }
     }
 }
 

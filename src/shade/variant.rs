@@ -223,7 +223,7 @@ pub struct LightBudget {
 
 impl LightBudget {
     /// Plans chunks of exactly this budget (the last ones partly empty), or explains why it cannot.
-    pub fn plan(&self, points: usize, dirs: usize, spots: usize) -> Result<ChunkPlan, String> {
+    pub fn plan(&self, points: usize, dirs: usize, spots: usize) -> crate::Result<ChunkPlan> {
         let caps = [
             (self.points as usize, points, MAX_POINT_PER_CHUNK, "point"),
             (self.dirs as usize, dirs, MAX_DIR_PER_CHUNK, "directional"),
@@ -232,12 +232,14 @@ impl LightBudget {
         let mut n = 1;
         for (cap, count, max, name) in caps {
             if cap > max {
-                return Err(format!(
+                return Err(crate::Error::Usage(format!(
                     "a budget of {cap} {name} lights per dispatch is above the maximum of {max}"
-                ));
+                )));
             }
             if count > 0 && cap == 0 {
-                return Err(format!("the light budget has no room for the scene's {count} {name} lights"));
+                return Err(crate::Error::Usage(format!(
+                    "the light budget has no room for the scene's {count} {name} lights"
+                )));
             }
             if cap > 0 {
                 n = n.max(count.div_ceil(cap));

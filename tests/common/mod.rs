@@ -131,7 +131,7 @@ pub fn shade_and_check(
     tolerance: f64,
 ) -> (Vec<[f32; 4]>, ErrorStats) {
     let out = engine.shade(g, scene, opts).unwrap_or_else(|e| panic!("{name}: shade failed: {e}"));
-    let reference = vkphong::reference::shade(g, scene);
+    let reference = vkphong::reference::shade(g, scene).expect("reference");
     let stats = check_image(name, g.width, g.height, &out.pixels, &reference, tolerance);
     assert_no_validation_messages(engine.device());
     (out.pixels, stats)

@@ -94,7 +94,7 @@ enum GbufEncodingArg {
 #[derive(Args, Clone)]
 pub(crate) struct DeviceArgs {
     /// Device index or name substring (see `vkphong devices`); overrides VKPHONG_DEVICE.
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_negative_numbers = true)]
     pub(crate) device: Option<String>,
 }
 
@@ -306,8 +306,11 @@ pub(crate) fn out_format(path: &Path) -> Result<OutFormat> {
 }
 
 /// The f64 reference rounded to the output format, saturating at f32's largest value like the GPU.
-fn reference_pixels(g: &GBuffer, scene: &Scene) -> Vec<[f32; 4]> {
-    vkphong::reference::shade(g, scene).into_iter().map(|p| p.map(|v| metrics::saturate(v) as f32)).collect()
+fn reference_pixels(g: &GBuffer, scene: &Scene) -> Result<Vec<[f32; 4]>> {
+    Ok(vkphong::reference::shade(g, scene)?
+        .into_iter()
+        .map(|p| p.map(|v| metrics::saturate(v) as f32))
+        .collect())
 }
 
 fn cmd_shade(a: &ShadeArgs) -> Result<()> {
@@ -334,7 +337,7 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
     let opts = a.kernel.options();
     let t = std::time::Instant::now();
     let (pixels, how) = match a.backend {
-        Backend::Cpu => (reference_pixels(&g, &scene), "the f64 CPU reference".to_string()),
+        Backend::Cpu => (reference_pixels(&g, &scene)?, "the f64 CPU reference".to_string()),
         Backend::Gpu => {
             let mut engine = Engine::new(&device_options(&a.device))?;
             if a.explain {
@@ -412,7 +415,7 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
     let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
     let mut engine = Engine::new(&device_options(&a.device))?;
     let out = engine.shade(&g, &scene, &a.kernel.options())?;
-    let reference = vkphong::reference::shade(&g, &scene);
+    let reference = vkphong::reference::shade(&g, &scene)?;
     let stats = metrics::compare(&out.pixels, &reference);
     let pass = stats.passes(a.tolerance);
     if a.json {

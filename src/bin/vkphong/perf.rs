@@ -336,7 +336,7 @@ fn sweep_shininess(a: &BenchArgs, size: [u32; 2]) -> Result<()> {
             m.ks = glam::DVec3::ONE;
             m.shininess = alpha;
         }
-        let reference = vkphong::reference::shade(&g, &scene);
+        let reference = vkphong::reference::shade(&g, &scene)?;
         let fast = vkphong::ShadeOptions { accuracy: SpecularAccuracy::Fast, ..Default::default() };
         let accurate = vkphong::ShadeOptions::default();
         let r = interleaved(&mut engine, &g, &[(&scene, fast), (&scene, accurate)], a.repeat)?;
@@ -437,7 +437,7 @@ fn sweep_denormals(a: &BenchArgs, size: [u32; 2]) -> Result<()> {
     }
     let opts = vkphong::ShadeOptions::default();
     let r = interleaved(&mut engine, &g, &[(&near, opts), (&far, opts)], a.repeat)?;
-    let reference = vkphong::reference::shade(&g, &far);
+    let reference = vkphong::reference::shade(&g, &far)?;
     let stats = vkphong::metrics::compare(&r[1].1.pixels, &reference);
     if a.json {
         println!(
