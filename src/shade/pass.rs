@@ -13,8 +13,8 @@ use super::layout::{self, BufferEncoding};
 use super::variant::{ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision, SceneTerms, SpecularAccuracy};
 use crate::error::{Error, Result, VkContext};
 use crate::gpu::{
-    memory_barrier, Buffer, ComputePipeline, DescriptorPool, DescriptorSetLayout, Device, EnabledFeatures,
-    Location, PipelineCache, PipelineLayout, Sampler, ShaderModule, TexelView,
+    memory_barrier, Buffer, ComputePipeline, DescriptorPool, DescriptorSetLayout, Device, DeviceLimits,
+    EnabledFeatures, Location, PipelineCache, PipelineLayout, Sampler, ShaderModule, TexelView,
 };
 use crate::model::Scene;
 
@@ -805,7 +805,7 @@ impl LightingPass {
         if inputs.extent[0] == 0 || inputs.extent[1] == 0 {
             return Ok(RecordInfo::default());
         }
-        self.check_bindings(inputs)?;
+        check_bindings(&self.desc, &self.device.info().limits, inputs)?;
         let scene = inputs.scene.resolved();
         if scene.materials.is_empty() {
             return Err(Error::input("<scene>", "materials", "the material table is empty"));
@@ -1052,99 +1052,100 @@ impl LightingPass {
         }
         Ok(info)
     }
+}
 
-    fn check_bindings(&self, inputs: &FrameInputs<'_>) -> Result<()> {
-        let ok_in = matches!(
-            (self.desc.input, &inputs.gbuffer),
-            (InputKind::Buffers(_), GBufferInput::Buffers { .. })
-                | (InputKind::Images, GBufferInput::Images { .. })
-        );
-        let ok_out = matches!(
-            (self.desc.output, &inputs.output),
-            (OutputKind::Buffer, OutputTarget::Buffer(_)) | (OutputKind::Image, OutputTarget::Image(_))
-        );
-        if !ok_in || !ok_out {
+/// What `record` can check of a frame's bindings before it records anything: the kinds against the
+/// pass's, the encoding's buffers, 32-bit indexing, the G-buffer images' layout, the row stride and the
+/// output range against the device's limits. Pure, so it is tested without a device.
+fn check_bindings(desc: &LightingPassDesc, limits: &DeviceLimits, inputs: &FrameInputs<'_>) -> Result<()> {
+    let ok_in = matches!(
+        (desc.input, &inputs.gbuffer),
+        (InputKind::Buffers(_), GBufferInput::Buffers { .. })
+            | (InputKind::Images, GBufferInput::Images { .. })
+    );
+    let ok_out = matches!(
+        (desc.output, &inputs.output),
+        (OutputKind::Buffer, OutputTarget::Buffer(_)) | (OutputKind::Image, OutputTarget::Image(_))
+    );
+    if !ok_in || !ok_out {
+        return Err(Error::Usage(format!(
+            "the frame's G-buffer/output kinds do not match the pass ({:?} -> {:?})",
+            desc.input, desc.output
+        )));
+    }
+    if let (InputKind::Buffers(e), GBufferInput::Buffers { normal, .. }) = (desc.input, &inputs.gbuffer) {
+        if (e == BufferEncoding::DepthOct) != normal.is_none() {
             return Err(Error::Usage(format!(
-                "the frame's G-buffer/output kinds do not match the pass ({:?} -> {:?})",
-                self.desc.input, self.desc.output
+                "the {} encoding {} a normal buffer",
+                e.name(),
+                if e == BufferEncoding::DepthOct { "takes no" } else { "needs" }
             )));
         }
-        if let (InputKind::Buffers(e), GBufferInput::Buffers { normal, .. }) =
-            (self.desc.input, &inputs.gbuffer)
-        {
-            if (e == BufferEncoding::DepthOct) != normal.is_none() {
-                return Err(Error::Usage(format!(
-                    "the {} encoding {} a normal buffer",
-                    e.name(),
-                    if e == BufferEncoding::DepthOct { "takes no" } else { "needs" }
-                )));
-            }
-            if e == BufferEncoding::DepthOct && inputs.inv_view_proj.is_none() {
-                return Err(Error::Usage("the depth encoding needs inv_view_proj".into()));
-            }
+        if e == BufferEncoding::DepthOct && inputs.inv_view_proj.is_none() {
+            return Err(Error::Usage("the depth encoding needs inv_view_proj".into()));
         }
-        // The kernels index with 32-bit integers: the region's last element and pixel must fit.
-        let last_element = inputs.base_index as u64
-            + (inputs.extent[1] as u64 - 1) * inputs.row_stride as u64
-            + inputs.extent[0] as u64;
-        let far_corner = (inputs.origin[0] as u64 + inputs.extent[0] as u64)
-            .max(inputs.origin[1] as u64 + inputs.extent[1] as u64);
-        if last_element > u32::MAX as u64 || far_corner > u32::MAX as u64 {
+    }
+    // The kernels index with 32-bit integers: the region's last element and pixel must fit.
+    let last_element = inputs.base_index as u64
+        + (inputs.extent[1] as u64 - 1) * inputs.row_stride as u64
+        + inputs.extent[0] as u64;
+    let far_corner = (inputs.origin[0] as u64 + inputs.extent[0] as u64)
+        .max(inputs.origin[1] as u64 + inputs.extent[1] as u64);
+    if last_element > u32::MAX as u64 || far_corner > u32::MAX as u64 {
+        return Err(Error::Limit {
+            what: "the region's last buffer element or pixel coordinate".into(),
+            value: last_element.max(far_corner),
+            limit: u32::MAX as u64,
+            hint: " (the kernels index with 32-bit integers); shade it in bands".into(),
+        });
+    }
+    if let GBufferInput::Images { layout, .. } = inputs.gbuffer {
+        let readable = [
+            vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL,
+            vk::ImageLayout::GENERAL,
+            vk::ImageLayout::READ_ONLY_OPTIMAL,
+        ];
+        if !readable.contains(&layout) {
+            return Err(Error::Usage(format!(
+                "the G-buffer images' layout {layout:?} cannot be sampled: use SHADER_READ_ONLY_OPTIMAL, \
+                     GENERAL or READ_ONLY_OPTIMAL"
+            )));
+        }
+    }
+    let buffers_in = matches!(inputs.gbuffer, GBufferInput::Buffers { .. });
+    let buffer_out = matches!(inputs.output, OutputTarget::Buffer(_));
+    if (buffers_in || buffer_out) && inputs.row_stride < inputs.extent[0] {
+        return Err(Error::Usage(format!(
+            "row_stride {} is less than the region's width {}: rows would overlap",
+            inputs.row_stride, inputs.extent[0]
+        )));
+    }
+    if let OutputTarget::Buffer(out) = inputs.output {
+        if out.offset % limits.storage_align.max(1) != 0 {
+            return Err(Error::Usage(format!(
+                "the output buffer's offset {} is not a multiple of minStorageBufferOffsetAlignment ({})",
+                out.offset, limits.storage_align
+            )));
+        }
+        if out.range == vk::WHOLE_SIZE {
+            return Err(Error::Usage(
+                "the output BufferRange needs its size in bytes (vk::WHOLE_SIZE is not accepted: the pass \
+                     checks the region against it)"
+                    .into(),
+            ));
+        }
+        if out.range > limits.max_storage_range {
             return Err(Error::Limit {
-                what: "the region's last buffer element or pixel coordinate".into(),
-                value: last_element.max(far_corner),
-                limit: u32::MAX as u64,
-                hint: " (the kernels index with 32-bit integers); shade it in bands".into(),
+                what: "the output buffer's range, in bytes,".into(),
+                value: out.range,
+                limit: limits.max_storage_range,
+                hint: " (maxStorageBufferRange); shade the image in bands".into(),
             });
         }
-        if let GBufferInput::Images { layout, .. } = inputs.gbuffer {
-            let readable = [
-                vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL,
-                vk::ImageLayout::GENERAL,
-                vk::ImageLayout::READ_ONLY_OPTIMAL,
-            ];
-            if !readable.contains(&layout) {
-                return Err(Error::Usage(format!(
-                    "the G-buffer images' layout {layout:?} cannot be sampled: use SHADER_READ_ONLY_OPTIMAL, \
-                     GENERAL or READ_ONLY_OPTIMAL"
-                )));
-            }
-        }
-        let buffers_in = matches!(inputs.gbuffer, GBufferInput::Buffers { .. });
-        let buffer_out = matches!(inputs.output, OutputTarget::Buffer(_));
-        if (buffers_in || buffer_out) && inputs.row_stride < inputs.extent[0] {
+        // The last pixel the region writes must lie inside the range.
+        let element = output_element_bytes(desc.precision);
+        if last_element * element > out.range {
             return Err(Error::Usage(format!(
-                "row_stride {} is less than the region's width {}: rows would overlap",
-                inputs.row_stride, inputs.extent[0]
-            )));
-        }
-        if let OutputTarget::Buffer(out) = inputs.output {
-            let limits = &self.device.info().limits;
-            if out.offset % limits.storage_align.max(1) != 0 {
-                return Err(Error::Usage(format!(
-                    "the output buffer's offset {} is not a multiple of minStorageBufferOffsetAlignment ({})",
-                    out.offset, limits.storage_align
-                )));
-            }
-            if out.range == vk::WHOLE_SIZE {
-                return Err(Error::Usage(
-                    "the output BufferRange needs its size in bytes (vk::WHOLE_SIZE is not accepted: the pass \
-                     checks the region against it)"
-                        .into(),
-                ));
-            }
-            if out.range > limits.max_storage_range {
-                return Err(Error::Limit {
-                    what: "the output buffer's range, in bytes,".into(),
-                    value: out.range,
-                    limit: limits.max_storage_range,
-                    hint: " (maxStorageBufferRange); shade the image in bands".into(),
-                });
-            }
-            // The last pixel the region writes must lie inside the range.
-            let element = output_element_bytes(self.desc.precision);
-            if last_element * element > out.range {
-                return Err(Error::Usage(format!(
                     "the region needs {} bytes of output buffer ({} bytes per pixel up to element {}), the range \
                      has {}",
                     last_element * element,
@@ -1152,10 +1153,9 @@ impl LightingPass {
                     last_element,
                     out.range
                 )));
-            }
         }
-        Ok(())
     }
+    Ok(())
 }
 
 /// Bytes of one output pixel in a buffer: `vec4`, or `dvec4` for [`Precision::F64`] (the f64 variant
@@ -1245,6 +1245,71 @@ pub(crate) fn dispatch_slices(inputs: &FrameInputs<'_>, max_groups: [u32; 3], ti
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn limits() -> DeviceLimits {
+        DeviceLimits {
+            max_workgroups: [65535; 3],
+            max_storage_range: 1 << 27,
+            max_uniform_range: 1 << 16,
+            uniform_align: 256,
+            storage_align: 64,
+            max_image_dimension: 16384,
+            max_texel_elements: 1 << 27,
+            max_workgroup_invocations: 1024,
+            timestamp_period: 1.0,
+            timestamps: true,
+            device_heap: 1 << 30,
+            unified_memory: true,
+            subgroup_arithmetic: true,
+        }
+    }
+
+    #[test]
+    fn bindings_are_checked_before_anything_is_recorded() {
+        let scene = Scene::default();
+        let v = vk::BufferView::null();
+        let out = |range: u64| BufferRange { buffer: vk::Buffer::null(), offset: 0, range };
+        let desc = LightingPassDesc::default(); // f32 buffers in, buffer out
+        let ok = FrameInputs::buffers(0, &scene, [16, 8], v, Some(v), out(16 * 8 * 16));
+        check_bindings(&desc, &limits(), &ok).expect("a consistent frame");
+        let err =
+            |inputs: &FrameInputs<'_>| check_bindings(&desc, &limits(), inputs).unwrap_err().to_string();
+        // One byte short of the last pixel.
+        let e = err(&FrameInputs { output: OutputTarget::Buffer(out(16 * 8 * 16 - 1)), ..ok });
+        assert!(e.contains("needs 2048 bytes"), "{e}");
+        let e = err(&FrameInputs { output: OutputTarget::Buffer(out(vk::WHOLE_SIZE)), ..ok });
+        assert!(e.contains("WHOLE_SIZE"), "{e}");
+        let e = err(&FrameInputs { output: OutputTarget::Buffer(out(1 << 28)), ..ok });
+        assert!(e.contains("maxStorageBufferRange"), "{e}");
+        let misaligned = BufferRange { offset: 16, ..out(1 << 20) };
+        let e = err(&FrameInputs { output: OutputTarget::Buffer(misaligned), ..ok });
+        assert!(e.contains("minStorageBufferOffsetAlignment"), "{e}");
+        let e = err(&FrameInputs { row_stride: 15, ..ok });
+        assert!(e.contains("row_stride 15"), "{e}");
+        let e = err(&FrameInputs { base_index: u32::MAX - 10, ..ok });
+        assert!(e.contains("32-bit"), "{e}");
+        let e = err(&FrameInputs { gbuffer: GBufferInput::Buffers { position: v, normal: None }, ..ok });
+        assert!(e.contains("needs a normal buffer"), "{e}");
+        let images =
+            GBufferInput::images(vk::ImageView::null(), vk::ImageView::null(), vk::ImageView::null());
+        let e = err(&FrameInputs { gbuffer: images, ..ok });
+        assert!(e.contains("do not match the pass"), "{e}");
+        // An image pass: the G-buffer images' layout must be one the kernel can sample.
+        let desc = LightingPassDesc { input: InputKind::Images, output: OutputKind::Image, ..desc };
+        let frame = FrameInputs::images(0, &scene, [16, 8], images, vk::ImageView::null());
+        check_bindings(&desc, &limits(), &frame).expect("images");
+        let GBufferInput::Images { position, normal, material, .. } = images else { unreachable!() };
+        let moved = GBufferInput::Images {
+            position,
+            normal,
+            material,
+            layout: vk::ImageLayout::TRANSFER_DST_OPTIMAL,
+        };
+        let e = check_bindings(&desc, &limits(), &FrameInputs { gbuffer: moved, ..frame })
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cannot be sampled"), "{e}");
+    }
 
     #[test]
     fn slices_respect_the_workgroup_limit() {
