@@ -381,7 +381,7 @@ impl SimpleKernels {
         };
         // SAFETY: `cmd` is recording; pipeline, layout and set belong together.
         unsafe { d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, k.pipeline.raw()) };
-        // SAFETY: as above.
+        // SAFETY: `cmd` is recording; the set was allocated with this pipeline layout's set layout.
         unsafe {
             d.cmd_bind_descriptor_sets(cmd, vk::PipelineBindPoint::COMPUTE, k.layout.raw(), 0, &[set], &[])
         };

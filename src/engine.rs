@@ -519,7 +519,8 @@ impl Engine {
                 unsafe { raw.cmd_copy_buffer(cmd, st.raw(), bufs.position.raw(), &c0) };
                 if sn > 0 {
                     let c1 = [vk::BufferCopy { src_offset: n * sp, dst_offset: 0, size: n * sn }];
-                    // SAFETY: as above.
+                    // SAFETY: `cmd` is recording; the staging buffer holds the normals after the positions
+                    // and the normal buffer is large enough for the band.
                     unsafe { raw.cmd_copy_buffer(cmd, st.raw(), bufs.normal.raw(), &c1) };
                 }
                 wait = Some((vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_WRITE));

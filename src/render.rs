@@ -1008,7 +1008,7 @@ fn draw(
     }];
     // SAFETY: dynamic viewport and scissor state of the pipeline.
     unsafe { raw.cmd_set_viewport(cmd, 0, &viewport) };
-    // SAFETY: as above.
+    // SAFETY: dynamic scissor state of the pipeline; the rectangle lies within the framebuffer.
     unsafe { raw.cmd_set_scissor(cmd, 0, &[vk::Rect2D { offset: vk::Offset2D { x: 0, y: 0 }, extent }]) };
     // SAFETY: 80 bytes within the layout's vertex + fragment push range.
     unsafe {
@@ -1028,7 +1028,8 @@ fn draw(
     }
     // SAFETY: the index buffer holds `count` u32 indices.
     unsafe { raw.cmd_bind_index_buffer(cmd, mesh.index.raw(), 0, vk::IndexType::UINT32) };
-    // SAFETY: as above.
+    // SAFETY: inside the render pass with the pipeline, vertex and index buffers bound; `count`
+    // indices, each below the vertex count.
     unsafe { raw.cmd_draw_indexed(cmd, mesh.count, 1, 0, 0, 0) };
     // SAFETY: inside the render pass begun above.
     unsafe { raw.cmd_end_render_pass(cmd) };

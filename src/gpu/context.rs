@@ -350,7 +350,7 @@ fn describe(
         shader_float64,
         shared_float32_atomic_add: has_atomic_float && fa.shader_shared_float32_atomic_add == vk::TRUE,
     };
-    // SAFETY: as above.
+    // SAFETY: `pd` was enumerated from this live instance.
     let mem = unsafe { instance.get_physical_device_memory_properties(pd) };
     let mut device_heap = 0;
     let mut unified = false;
@@ -444,7 +444,7 @@ fn create_instance(
                     .into(),
         });
     }
-    // SAFETY: as above.
+    // SAFETY: the entry's loader is loaded; no layer name is passed.
     let exts = unsafe { entry.enumerate_instance_extension_properties(None) }.unwrap_or_default();
     let has_ext = |name: &CStr| exts.iter().any(|e| e.extension_name_as_c_str() == Ok(name));
     let debug_utils = has_ext(ash::ext::debug_utils::NAME);
@@ -682,7 +682,7 @@ impl Device {
         if props.api_version < vk::API_VERSION_1_2 {
             return Err(Error::MissingFeature { device: name, feature: "Vulkan 1.2".into() });
         }
-        // SAFETY: as above.
+        // SAFETY: `physical` is a physical device of the host's live instance (from_host's contract).
         let families = unsafe { instance.get_physical_device_queue_family_properties(physical) };
         let family = families
             .get(queue_family as usize)

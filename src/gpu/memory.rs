@@ -271,7 +271,7 @@ impl Drop for Image {
             // SAFETY: the GPU no longer uses the view (the owner waited for its work).
             unsafe { self.device.raw().destroy_image_view(self.view, None) };
         }
-        // SAFETY: as above, for the image.
+        // SAFETY: the GPU no longer uses the image, and its only view was destroyed above.
         unsafe { self.device.raw().destroy_image(self.raw, None) };
         if let Some(allocation) = self.allocation.take() {
             if let Ok(mut a) = self.device.allocator().lock() {
