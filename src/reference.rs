@@ -10,7 +10,7 @@
 
 use glam::DVec3;
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::gbuffer::{is_background, GBuffer};
 use crate::model::{Light, Material, Scene, SpecularModel};
 
@@ -155,10 +155,7 @@ pub fn magnitude_point(scene: &Scene, p: DVec3, material: &Material) -> DVec3 {
 /// to index.
 fn check_inputs(gbuffer: &GBuffer, scene: &Scene) -> Result<()> {
     gbuffer.check_layout("<gbuffer>")?;
-    if scene.materials.is_empty() {
-        return Err(Error::input("<scene>", "materials", "the material table is empty"));
-    }
-    Ok(())
+    scene.require_materials("<scene>")
 }
 
 /// [`magnitude_point`] for every texel of a G-buffer, 0 for background. Returns row-major RGBA with

@@ -797,9 +797,9 @@ impl Device {
     }
 
     /// Gives a Vulkan object a debug name, so validation messages name it. No-op without debug utils.
-    pub fn set_name<H: vk::Handle>(&self, handle: H, name: &str) {
+    pub fn set_name<H: vk::Handle>(&self, handle: H, name: impl std::fmt::Display) {
         let Some(du) = &self.debug_utils else { return };
-        let Ok(cname) = CString::new(name) else { return };
+        let Ok(cname) = CString::new(name.to_string()) else { return };
         let info = vk::DebugUtilsObjectNameInfoEXT::default().object_handle(handle).object_name(&cname);
         // SAFETY: `handle` is a live object of this device; naming has no other effect.
         let _ = unsafe { du.set_debug_utils_object_name(&info) };
@@ -813,7 +813,7 @@ impl Device {
         // SAFETY: a plain fence create.
         let fence = unsafe { self.raw.create_fence(&vk::FenceCreateInfo::default(), None) }
             .vk_context("vkCreateFence")?;
-        self.set_name(fence, &format!("vkphong fence ({what})"));
+        self.set_name(fence, format_args!("vkphong fence ({what})"));
         let cmds = [cmd];
         let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
         let result = (|| {

@@ -20,19 +20,21 @@ fn bad(path: &Path, field: &str, msg: impl Into<String>) -> VkError {
     VkError::input(path.display().to_string(), field, msg)
 }
 
+fn truncated(path: &Path, why: &dyn std::fmt::Display) -> VkError {
+    bad(
+        path,
+        "file",
+        format!("truncated or corrupt OpenEXR file: a chunk or table points past its end ({why})"),
+    )
+}
+
 fn exr_error(path: &Path, e: ::exr::error::Error) -> VkError {
     match e {
         ::exr::error::Error::Io(io) if io.kind() == std::io::ErrorKind::NotFound => VkError::io(path, io),
-        ::exr::error::Error::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
-            bad(path, "file", "truncated OpenEXR file")
-        }
-        // The decoder reports a file cut short (or an offset table that is wrong) as a chunk or table
-        // that points past its end.
-        ::exr::error::Error::Invalid(m) if m.contains("missing bytes") => bad(
-            path,
-            "file",
-            format!("truncated or corrupt OpenEXR file: a chunk or table points past its end ({m})"),
-        ),
+        // A file cut short: read past its end, or (as the decoder reports it, also for an offset table
+        // that is wrong) a chunk or table that points past its end.
+        ::exr::error::Error::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => truncated(path, &io),
+        ::exr::error::Error::Invalid(m) if m.contains("missing bytes") => truncated(path, &m),
         ::exr::error::Error::NotSupported(m) => {
             bad(path, "file", format!("an OpenEXR feature vkphong does not read: {m}"))
         }
@@ -49,36 +51,36 @@ fn samples_f32(s: &FlatSamples) -> Vec<f32> {
     }
 }
 
-/// Finds the three channel names for a vector pass: `P.X` style or Blender's `<layer>.<Pass>.X`.
-/// The three channels of a vector pass and the Blender layer they come from ("" for plain names).
-/// Every complete set is collected: a file with more than one (two view layers, or plain and Blender
-/// names together) is ambiguous, and the error lists them rather than picking one.
+/// Every set of channel names a vector pass may have in this file, each with the Blender layer it
+/// belongs to ("" for plain names): the plain `P.X/Y/Z`, then `<layer>.Position.X/Y/Z` for every layer
+/// that has one of them, then the bare `Position.X/Y/Z` a single-layer Blender file may use.
+fn vector_sets(names: &[String], short: &str, blender: &str) -> Vec<(String, [String; 3])> {
+    let axes = |prefix: &str| ["X", "Y", "Z"].map(|a| format!("{prefix}.{a}"));
+    let mut layers: Vec<&str> = names
+        .iter()
+        .filter_map(|n| ["X", "Y", "Z"].iter().find_map(|a| n.strip_suffix(&format!(".{blender}.{a}"))))
+        .collect();
+    layers.sort_unstable();
+    layers.dedup();
+    let mut sets = vec![(String::new(), axes(short))];
+    sets.extend(layers.into_iter().map(|l| (l.to_string(), axes(&format!("{l}.{blender}")))));
+    sets.push((String::new(), axes(blender)));
+    sets
+}
+
+/// The three channels of a vector pass (`P.X` style or Blender's `<layer>.<Pass>.X`) and the Blender
+/// layer they come from ("" for plain names). Every complete set is collected: a file with more than
+/// one (two view layers, or plain and Blender names together) is ambiguous, and the error lists them
+/// rather than picking one.
 fn find_vector(
     names: &[String],
     short: &str,
     blender: &str,
 ) -> std::result::Result<Option<(String, [String; 3])>, String> {
-    let complete = |set: &[String; 3]| set.iter().all(|n| names.contains(n));
-    let mut found: Vec<(String, [String; 3])> = Vec::new();
-    let direct = ["X", "Y", "Z"].map(|a| format!("{short}.{a}"));
-    if complete(&direct) {
-        found.push((String::new(), direct));
-    }
-    let suffix = format!(".{blender}.X");
-    let mut prefixes: Vec<&str> = names.iter().filter_map(|n| n.strip_suffix(&suffix)).collect();
-    prefixes.sort_unstable();
-    prefixes.dedup();
-    for p in prefixes {
-        let full = ["X", "Y", "Z"].map(|a| format!("{p}.{blender}.{a}"));
-        if complete(&full) {
-            found.push((p.to_string(), full));
-        }
-    }
-    // A single-layer Blender file may drop the layer prefix.
-    let bare = ["X", "Y", "Z"].map(|a| format!("{blender}.{a}"));
-    if complete(&bare) {
-        found.push((String::new(), bare));
-    }
+    let mut found: Vec<(String, [String; 3])> = vector_sets(names, short, blender)
+        .into_iter()
+        .filter(|(_, set)| set.iter().all(|n| names.contains(n)))
+        .collect();
     if found.len() > 1 {
         let sets: Vec<String> =
             found.iter().map(|(_, s)| s[0].trim_end_matches(".X").to_string() + ".X/Y/Z").collect();
@@ -94,16 +96,7 @@ fn find_vector(
 /// Why no complete vector pass was found: the channels a partial set lacks (`missing channel N.Z (the
 /// file has N.X, N.Y)`), or every name the pass may have when there is none of it at all.
 fn missing_vector(names: &[String], short: &str, blender: &str) -> String {
-    let mut sets: Vec<[String; 3]> = vec![["X", "Y", "Z"].map(|a| format!("{short}.{a}"))];
-    let mut prefixes: Vec<&str> = names
-        .iter()
-        .filter_map(|n| ["X", "Y", "Z"].iter().find_map(|a| n.strip_suffix(&format!("{blender}.{a}"))))
-        .filter(|p| p.is_empty() || p.ends_with('.'))
-        .collect();
-    prefixes.sort_unstable();
-    prefixes.dedup();
-    sets.extend(prefixes.into_iter().map(|p| ["X", "Y", "Z"].map(|a| format!("{p}{blender}.{a}"))));
-    for set in &sets {
+    for (_, set) in vector_sets(names, short, blender) {
         let (have, lack): (Vec<&String>, Vec<&String>) = set.iter().partition(|n| names.contains(n));
         if !have.is_empty() {
             let list = |v: &[&String]| v.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ");
@@ -134,8 +127,7 @@ fn max_compression_ratio(compression: Compression) -> u64 {
 /// hold under the best ratio of its compression. The decoder allocates, and for f16 channels fills, every
 /// channel of the image before it reads a block, so without this check a file of a few hundred bytes
 /// that declares an 8192 x 8192 image with many channels makes it write gigabytes.
-fn check_declared_bytes(path: &Path, headers: &[::exr::meta::header::Header]) -> Result<()> {
-    let file_bytes = std::fs::metadata(path).map_err(|e| VkError::io(path, e))?.len();
+fn check_declared_bytes(path: &Path, file_bytes: u64, headers: &[::exr::meta::header::Header]) -> Result<()> {
     let (mut declared, mut limit) = (0u64, 0u64);
     for h in headers {
         let (w, hh) = (h.layer_size.0 as u64, h.layer_size.1 as u64);
@@ -200,7 +192,7 @@ fn check_tile_levels(path: &Path, headers: &[::exr::meta::header::Header]) -> Re
 /// Reads a G-buffer EXR. Sizes are checked from the header before any pixel is read.
 pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
     let file = path.display().to_string();
-    crate::io::input_metadata(path)?;
+    let file_bytes = crate::io::input_metadata(path)?.len();
     let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
     let mut total_channels = 0;
     for h in &meta.headers {
@@ -226,7 +218,7 @@ pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
             hint: String::new(),
         });
     }
-    check_declared_bytes(path, &meta.headers)?;
+    check_declared_bytes(path, file_bytes, &meta.headers)?;
     check_tile_levels(path, &meta.headers)?;
     let image = read()
         .no_deep_data()

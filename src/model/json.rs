@@ -48,28 +48,29 @@ fn parse_json(text: &str, file: &str) -> Result<Value> {
         let position = format!(" at line {} column {}", e.line(), e.column());
         let message = full.strip_suffix(&position).unwrap_or(&full);
         // At the end of the input serde_json points at the last byte rather than past it: scan it all.
-        let path =
-            if e.is_eof() { path_at(text, usize::MAX, 0) } else { path_at(text, e.line(), e.column()) };
+        // Otherwise the scan stops before the offending byte (`column` is 1-based, in bytes).
+        let end = if e.is_eof() {
+            text.len()
+        } else {
+            let line_start: usize =
+                text.split_inclusive('\n').take(e.line().saturating_sub(1)).map(str::len).sum();
+            (line_start + e.column().saturating_sub(1)).min(text.len())
+        };
+        let path = path_at(text, end);
         Error::input(file, path, format!("{kind} at line {} column {}: {message}", e.line(), e.column()))
     })
 }
 
-/// The path (`materials[0].kd[1]`) of the value being read at 1-based `line` and byte `column` of the
-/// JSON text, for errors the parser reports only by position (a syntax error, a number out of range).
-/// "file" at the top level. A scan of the text up to that point: strings are skipped with their
-/// escapes, and each open object or array is one step of the path.
-fn path_at(text: &str, line: usize, column: usize) -> String {
+/// The path (`materials[0].kd[1]`) of the value being read where the JSON text's first `end` bytes
+/// stop, for errors the parser reports only by position (a syntax error, a number out of range).
+/// "file" at the top level. A scan of those bytes: strings are skipped with their escapes, and each
+/// open object or array is one step of the path.
+fn path_at(text: &str, end: usize) -> String {
     enum Frame {
         Object { key: Option<String>, value: bool },
         Array(usize),
     }
-    let start = text.split_inclusive('\n').take(line.saturating_sub(1)).map(str::len).sum::<usize>();
-    let end = if line == usize::MAX {
-        text.len() // the whole text (an error at its end)
-    } else {
-        (start + column.saturating_sub(1)).min(text.len()) // before the offending byte
-    };
-    let bytes = &text.as_bytes()[..end];
+    let bytes = &text.as_bytes()[..end.min(text.len())];
     let mut stack: Vec<Frame> = Vec::new();
     let mut i = 0;
     while i < bytes.len() {
@@ -790,7 +791,7 @@ mod tests {
             e.starts_with("bad.json: file: malformed JSON at line 1 column 20: trailing characters"),
             "{e}"
         );
-        assert_eq!(path_at("{\"a\\\"]\": {\"b\": [1, {\"c\": 2", 1, 101), "a\\\"].b[1].c");
+        assert_eq!(path_at("{\"a\\\"]\": {\"b\": [1, {\"c\": 2", 100), "a\\\"].b[1].c");
         let e = err("{\"eye\": [0,0,0], \"materials\": 3}");
         assert!(e.contains("materials: expected an array"), "{e}");
     }

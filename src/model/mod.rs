@@ -287,13 +287,20 @@ impl Scene {
         out
     }
 
+    /// Refuses an empty material table: every covered pixel indexes it. The least check of
+    /// [`Scene::validate`], for the code that shades a scene without validating it all.
+    pub fn require_materials(&self, file: &str) -> Result<()> {
+        if self.materials.is_empty() {
+            return Err(Error::input(file, "materials", "the material table is empty"));
+        }
+        Ok(())
+    }
+
     /// Checks every value against the model's rules; `file` names the source in the error.
     pub fn validate(&self, file: &str) -> Result<()> {
         check_coord(file, "eye", self.eye)?;
         check_color(file, "ambient", self.ambient)?;
-        if self.materials.is_empty() {
-            return Err(Error::input(file, "materials", "the material table is empty"));
-        }
+        self.require_materials(file)?;
         if self.materials.len() > MAX_MATERIALS {
             return Err(Error::Limit {
                 what: format!("{file}: the material count"),

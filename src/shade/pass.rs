@@ -807,9 +807,7 @@ impl LightingPass {
         }
         check_bindings(&self.desc, &self.device.info().limits, inputs)?;
         let scene = inputs.scene.resolved();
-        if scene.materials.is_empty() {
-            return Err(Error::input("<scene>", "materials", "the material table is empty"));
-        }
+        scene.require_materials("<scene>")?;
         if scene.materials.len() > layout::max_materials(p) {
             return Err(Error::Limit {
                 what: format!("the material count for {} shading", p.name()),
@@ -901,7 +899,7 @@ impl LightingPass {
         // SAFETY: the pool was reset and holds room for one set of this layout.
         let set = unsafe { device.raw().allocate_descriptor_sets(&alloc) }
             .vk_context("vkAllocateDescriptorSets")?[0];
-        device.set_name(set, &format!("vkphong lighting set {}", slot_label(inputs.frame, inputs.view)));
+        device.set_name(set, format_args!("vkphong lighting set {f}"));
         let ubo = |b: &Buffer, range: u64| [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range }];
         let frame_info = ubo(&slot.frame, layout::frame_block_bytes(p) as u64);
         let point_info = ubo(&slot.points, layout::point_block_bytes(p) as u64);
