@@ -43,6 +43,12 @@ layout(constant_id = 10) const bool COMPENSATED = false; // Kahan-compensated li
 layout(constant_id = 11) const bool RANGE = false;       // some light has a range cutoff (position.w = range^2)
 layout(constant_id = 12) const bool SAME_COLORS = false; // every point/spot light has specular == diffuse
 layout(constant_id = 13) const bool SAME_ATTENUATION = false; // every point/spot light has the same a, b, c
+// Baked materials (f32 and f16): the table, of at most 8 entries, arrives as specialisation constants
+// (baked_materials.glsl) and each pixel picks its entry with selects instead of fetching three texels.
+layout(constant_id = 14) const int BAKED_MATERIALS = 0;  // entries baked (0: read the table per pixel)
+// With baked materials whose shininess values are all integers below 2^14: x^alpha by repeated
+// squaring (mathx.glsl, integer_power_1m) instead of exp2(alpha log2 x).
+layout(constant_id = 15) const bool INTEGER_POWER = false;
 
 #define MAX_POINT 64
 #define MAX_DIR 16
@@ -95,6 +101,9 @@ layout(set = 0, binding = 9) uniform samplerBuffer material_table;
 #endif
 
 #include "gbuffer.glsl"
+#if !defined(PRECISION_F64)
+#include "baked_materials.glsl"
+#endif
 #include "mathx.glsl"
 #include "phong.glsl"
 #if defined(BAKED)
@@ -367,11 +376,24 @@ void main() {
     real n_dot_v = dot(s.N, s.V);
     s.t_min = dot(s.V, s.V) > real(0.0) ? real(0.0) : real(1.0);
     s.Rv = real(2.0) * n_dot_v * s.N - s.V;
+    s.material = m;
     Material mat;
 #if defined(PRECISION_F64)
     mat = materials[m];
 #else
-    if (SINGLE_MATERIAL) {
+    if (BAKED_MATERIALS > 0) {
+        // Constants, picked per pixel by selects (m < BAKED_MATERIALS: material_max clamps it).
+        mat = BAKED_MATERIAL_0;
+#define PICK_MATERIAL(k, M, E) \
+        if ((k) > 0 && (k) < BAKED_MATERIALS) { \
+            Material c = M; \
+            bool here = m == uint(k); \
+            mat.ambient = here ? c.ambient : mat.ambient; \
+            mat.kd = here ? c.kd : mat.kd; \
+            mat.ks = here ? c.ks : mat.ks; \
+        }
+        BAKED_MATERIAL_SLOTS(PICK_MATERIAL)
+    } else if (SINGLE_MATERIAL) {
         mat = materials[0]; // constant offsets: scalar loads
     } else {
         int b = 3 * int(m);

@@ -64,6 +64,10 @@ pub struct BenchRow {
     pub ratio_to_copy: Option<f64>,
     /// Whether this row's lights were baked into the pipeline (`ShadeOptions::light_data`).
     pub baked_lights: bool,
+    /// Whether the material table was baked into the pipeline (`ShadeOptions::material_data`).
+    pub baked_materials: bool,
+    /// Whether x^alpha was computed by repeated squaring (baked integer shininess values).
+    pub integer_power: bool,
 }
 
 /// A whole benchmark run.
@@ -127,10 +131,11 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
         let mut k = Vec::new();
         let (mut up, mut rb, mut tot) = (Vec::new(), Vec::new(), Vec::new());
         let (mut base, mut copy) = (Vec::new(), Vec::new());
-        let mut baked_lights = false;
+        let (mut baked_lights, mut baked_materials) = (false, None);
         for _ in 0..repeat {
             let out = engine.shade(&g, &scene, &cfg.options)?;
             baked_lights = out.baked_lights;
+            baked_materials = out.baked_materials;
             k.push(out.timings.kernel_ms);
             up.push(out.timings.upload_ms);
             rb.push(out.timings.readback_ms);
@@ -168,6 +173,8 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
             ratio_to_copy: cfg.roofline.then(|| ratio(&copy)),
             kernel_samples_ms: k,
             baked_lights,
+            baked_materials: baked_materials.is_some(),
+            integer_power: baked_materials == Some(true),
         };
         progress(&format!(
             "{n} point + {} directional lights: kernel {:.2} ms median, {:.1} M light-evals/s",
@@ -181,7 +188,7 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
         driver: device.info().driver.clone(),
         size: cfg.size,
         variant: format!(
-            "{} {} {}{}{}",
+            "{} {} {}{}{}{}",
             o.precision.name(),
             o.accuracy.name(),
             o.encoding.name(),
@@ -189,6 +196,10 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
             match o.light_data {
                 crate::shade::LightData::Uniform => String::new(),
                 l => format!(" lights {}", l.name()),
+            },
+            match o.material_data {
+                crate::shade::MaterialData::Table => String::new(),
+                m => format!(" materials {}", m.name()),
             }
         ),
         repeat,

@@ -14,8 +14,8 @@ use crate::gpu::{memory_barrier, Buffer, Commands, Device, DeviceOptions, Locati
 use crate::model::Scene;
 use crate::shade::layout::{self, BufferEncoding};
 use crate::shade::{
-    BufferRange, FrameInputs, GBufferInput, InputKind, LightData, LightingPass, LightingPassDesc, OutputKind,
-    OutputTarget, Precision, SpecularAccuracy,
+    BufferRange, FrameInputs, GBufferInput, InputKind, LightData, LightingPass, LightingPassDesc,
+    MaterialData, OutputKind, OutputTarget, Precision, SpecularAccuracy,
 };
 
 /// Options of one [`Engine::shade`] call.
@@ -51,6 +51,9 @@ pub struct ShadeOptions {
     /// Where the kernel reads its lights from (see [`LightingPassDesc::bake_lights`]). The default
     /// reads uniform buffers; the CLI uses [`LightData::Auto`].
     pub light_data: LightData,
+    /// Where the kernel reads the material table from (see [`LightingPassDesc::bake_materials`]). The
+    /// default reads the table per pixel; the CLI uses [`MaterialData::Auto`].
+    pub material_data: MaterialData,
 }
 
 impl Default for ShadeOptions {
@@ -68,6 +71,7 @@ impl Default for ShadeOptions {
             compensated: false,
             light_budget: None,
             light_data: LightData::Uniform,
+            material_data: MaterialData::Table,
         }
     }
 }
@@ -114,6 +118,10 @@ pub struct Shaded {
     pub culling: Option<(f64, bool)>,
     /// Whether the lights were baked into the pipeline ([`ShadeOptions::light_data`]).
     pub baked_lights: bool,
+    /// Whether the material table was baked into the pipeline ([`ShadeOptions::material_data`]), and
+    /// whether x^alpha was then computed by repeated squaring
+    /// ([`crate::shade::integer_exponents`]).
+    pub baked_materials: Option<bool>,
 }
 
 /// The culling kernel's fixed cost (tile bounds, light tests, barriers) in unrolled-light units: on
@@ -296,6 +304,7 @@ impl Engine {
             light_budget: opts.light_budget,
             pipeline_cache_on_disk: true,
             bake_lights: opts.light_data.bakes(scene, opts.precision, culled, shared),
+            bake_materials: opts.material_data.bakes(scene.materials.len(), opts.precision).unwrap_or(false),
         }
     }
 
@@ -411,6 +420,7 @@ impl Engine {
                     .into(),
             ));
         }
+        opts.material_data.bakes(scene.materials.len(), opts.precision).map_err(Error::Usage)?;
         // Decided before culling is (maybe) turned off below, so prepare and shade agree.
         let bake_lights = Self::desc_for(opts, scene).bake_lights;
         let mut opts = *opts;
@@ -616,6 +626,10 @@ impl Engine {
             dispatches,
             culling,
             baked_lights: desc.bake_lights,
+            baked_materials: desc
+                .bake_materials
+                .then(|| crate::shade::BakedMaterials::of(scene, desc.accuracy).map(|m| m.integer_power))
+                .flatten(),
         })
     }
 }

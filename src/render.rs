@@ -25,7 +25,7 @@ use crate::mesh::{Mesh, Vertex};
 use crate::model::{DirectionalLight, Light, PointLight, Scene, Space};
 use crate::shade::{
     BufferEncoding, BufferRange, FrameInputs, GBufferInput, InputKind, LightData, LightingPass,
-    LightingPassDesc, OutputKind, OutputTarget, Precision, SpecularAccuracy,
+    LightingPassDesc, MaterialData, OutputKind, OutputTarget, Precision, SpecularAccuracy,
 };
 
 /// The lecture's three shading modes.
@@ -173,6 +173,9 @@ pub struct RenderOptions {
     pub keep_gbuffer: bool,
     /// Where the lighting kernel reads its lights from (see [`LightingPassDesc::bake_lights`]).
     pub light_data: LightData,
+    /// Where the lighting kernel reads the material table from (see
+    /// [`LightingPassDesc::bake_materials`]).
+    pub material_data: MaterialData,
 }
 
 impl Default for RenderOptions {
@@ -186,6 +189,7 @@ impl Default for RenderOptions {
             accuracy: SpecularAccuracy::Accurate,
             keep_gbuffer: false,
             light_data: LightData::Uniform,
+            material_data: MaterialData::Table,
         }
     }
 }
@@ -228,6 +232,9 @@ pub struct Rendered {
     pub triangles: usize,
     /// Whether the lights were baked into the lighting pipeline ([`RenderOptions::light_data`]).
     pub baked_lights: bool,
+    /// Whether the material table was baked ([`RenderOptions::material_data`]), and whether x^alpha
+    /// was then computed by repeated squaring.
+    pub baked_materials: Option<bool>,
 }
 
 const POS_FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
@@ -743,10 +750,15 @@ impl Renderer {
         }
         let scene = Self::scene_for_view(rs);
         scene.validate("<scene>")?;
+        let bake_materials =
+            opts.material_data.bakes(scene.materials.len(), opts.precision).map_err(Error::Usage)?;
         let gouraud = opts.shading == ShadingMode::Gouraud;
         self.ensure_targets(extent, opts.keep_gbuffer)?;
         let aspect = w as f64 / h as f64;
         let view_proj = rs.view.view_proj(aspect);
+        let baked_materials = bake_materials
+            .then(|| crate::shade::BakedMaterials::of(&scene, opts.accuracy).map(|m| m.integer_power))
+            .flatten();
         let desc = LightingPassDesc {
             precision: opts.precision,
             accuracy: opts.accuracy,
@@ -760,6 +772,7 @@ impl Renderer {
             light_budget: None,
             pipeline_cache_on_disk: true,
             bake_lights: opts.light_data.bakes(&scene, opts.precision, false, false),
+            bake_materials,
         };
         let device = self.device.clone();
         let pass = if gouraud {
@@ -972,6 +985,7 @@ impl Renderer {
             },
             triangles: rs.mesh.triangle_count(),
             baked_lights: desc.bake_lights,
+            baked_materials,
         })
     }
 }

@@ -11,7 +11,7 @@ use crate::gbuffer::GBuffer;
 use crate::gpu::EnabledFeatures;
 use crate::metrics::{self, ErrorStats};
 use crate::model::Scene;
-use crate::shade::{BufferEncoding, LightData, Precision, SpecularAccuracy};
+use crate::shade::{BufferEncoding, LightData, MaterialData, Precision, SpecularAccuracy};
 
 /// One variant of the sweep.
 #[derive(Clone, Debug)]
@@ -38,6 +38,13 @@ pub fn variants(view_proj: Option<DMat4>, features: EnabledFeatures) -> Vec<Vari
     v.push(with("f32 schlick", &|o| o.accuracy = SpecularAccuracy::Schlick));
     v.push(with("f32 general kernel", &|o| o.specialize = false));
     v.push(with("f32 baked lights", &|o| o.light_data = LightData::Baked));
+    // Baked materials only where the table fits (at most 8 entries); `Auto` leaves larger ones as
+    // they are, so the row then measures the plain kernel again.
+    v.push(with("f32 baked materials", &|o| o.material_data = MaterialData::Auto));
+    v.push(with("f32 baked lights+materials", &|o| {
+        o.light_data = LightData::Baked;
+        o.material_data = MaterialData::Auto
+    }));
     if f64 {
         v.push(with("f64", &|o| o.precision = Precision::F64));
     }

@@ -557,6 +557,9 @@ fn bad_options_are_one_line_with_exit_1() {
         (shade(&["--backend", "cpu", "--light-data", "baked"]), vec!["--backend cpu", "--light-data"]),
         (shade(&["--light-data", "sometimes"]), vec!["--light-data", "sometimes"]),
         (shade(&["--light-data", "baked", "--precision", "f64"]), vec!["--light-data baked", "f32"]),
+        (shade(&["--material-data", "baked", "--precision", "f16"]), vec!["--material-data baked", "f32"]),
+        (shade(&["--backend", "cpu", "--material-data", "table"]), vec!["--backend cpu", "--material-data"]),
+        (shade(&["--material-data", "uniform"]), vec!["--material-data", "uniform"]),
         (
             shade(&["--light-data", "baked", "--cull-epsilon", "1/1024"]),
             vec!["--light-data baked", "--cull-epsilon"],
@@ -617,6 +620,50 @@ fn bad_options_are_one_line_with_exit_1() {
     std::fs::write(&file, "x").expect("file");
     let sub = file.join("sub");
     expect_refused(&argv(&[&"tradeoff", &"--size", &"64x36", &"--out", &sub]), &["--out", "afile"], &[]);
+}
+
+#[test]
+fn material_data_is_explained_and_a_table_too_large_to_bake_is_refused() {
+    if !have_gpu("cli_material_data") {
+        return;
+    }
+    let d = tmp("material-data");
+    let (gp, sp) = write_inputs(&d);
+    let out = d.join("out.png");
+    let shade = |scene: &Path, extra: &[&str]| {
+        let mut v = argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &scene, &"-o", &out, &"--explain"]);
+        v.extend(extra.iter().map(std::ffi::OsString::from));
+        run(&v)
+    };
+    // The test scene's two materials (shininess 32 and 96) are baked and their power squared.
+    for extra in [&[][..], &["--material-data", "baked"][..]] {
+        let o = shade(&sp, extra);
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
+        assert!(text.contains("materials: 2 baked into the pipeline"), "{text}");
+        assert!(text.contains("specular power: by repeated squaring") && text.contains("32, 96"), "{text}");
+    }
+    let o = shade(&sp, &["--material-data", "table"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(text.contains("materials: 2 materials fetched per pixel"), "{text}");
+    assert!(text.contains("repeated squaring needs baked materials"), "{text}");
+    // Nine materials: auto reads the table, baked is refused with one line and no output.
+    let nine = d.join("nine.json");
+    let m = r#"{"ka": [0.1,0.1,0.1], "kd": [0.6,0.6,0.6], "ks": [0.3,0.3,0.3], "shininess": 32}"#;
+    let text = SCENE.replacen(
+        r#""materials": ["#,
+        &format!(r#""materials": [{}, "#, std::iter::repeat_n(m, 7).collect::<Vec<_>>().join(", ")),
+        1,
+    );
+    std::fs::write(&nine, text).expect("scene");
+    let o = shade(&nine, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("9 materials fetched per pixel"));
+    std::fs::remove_file(&out).expect("output written");
+    let args =
+        argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &nine, &"-o", &out, &"--material-data", &"baked"]);
+    expect_refused(&args, &["nine.json", "materials", "at most 8", "has 9"], &[&out]);
 }
 
 #[test]

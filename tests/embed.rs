@@ -833,7 +833,7 @@ fn two_frames_in_flight_with_different_lights_match_their_references() {
 }
 
 #[test]
-fn baked_lights_record_into_the_host_command_buffer_and_are_released_on_request() {
+fn baked_lights_and_materials_record_into_the_host_command_buffer_and_are_released_on_request() {
     let _serial = serial();
     let test = "embed_baked";
     let Some(host) = Host::full(test) else { return };
@@ -850,7 +850,13 @@ fn baked_lights_record_into_the_host_command_buffer_and_are_released_on_request(
     let cool = vkphong::synthetic::scene(3, 2, 64.0 / 40.0);
     let scenes = [&warm, &cool];
     let vk = host.vkphong();
-    let desc = LightingPassDesc { frames_in_flight: 2, bake_lights: true, ..Default::default() };
+    // The materials are baked too: each scene's (pipeline, table) pair is one pipeline per chunk.
+    let desc = LightingPassDesc {
+        frames_in_flight: 2,
+        bake_lights: true,
+        bake_materials: true,
+        ..Default::default()
+    };
     let mut pass = LightingPass::new(&vk, desc).expect("pass");
     // prepare compiles exactly the pipelines record then uses (one chunk each).
     for s in scenes {

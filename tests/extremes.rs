@@ -8,7 +8,7 @@ mod common;
 use common::*;
 use glam::DVec3;
 use vkphong::model::{Attenuation, Light, Material, PointLight, Space};
-use vkphong::shade::LightData;
+use vkphong::shade::{LightData, MaterialData};
 use vkphong::{Engine, GBuffer, Precision, Scene, ShadeOptions, SpecularAccuracy, SpecularModel};
 
 /// How a row is judged.
@@ -355,8 +355,15 @@ fn extremes_table() {
     for case in cases() {
         let reference = vkphong::reference::shade(&case.g, &case.scene).expect("reference");
         for &(p, acc, bake_lights) in &variants {
-            let light_data = if bake_lights { LightData::Auto } else { LightData::Uniform };
-            let opts = ShadeOptions { precision: p, accuracy: acc, light_data, ..Default::default() };
+            // The auto row bakes the material table too (where every shininess is a small integer,
+            // x^alpha is then computed by repeated squaring).
+            let (light_data, material_data) = if bake_lights {
+                (LightData::Auto, MaterialData::Auto)
+            } else {
+                (LightData::Uniform, MaterialData::Table)
+            };
+            let opts =
+                ShadeOptions { precision: p, accuracy: acc, light_data, material_data, ..Default::default() };
             let out = run(&mut e, &case, &opts);
             let test: Vec<[f64; 4]> = match &out.pixels_f64 {
                 Some(p64) => p64.clone(),
@@ -377,13 +384,17 @@ fn extremes_table() {
             let chunks = vkphong::shade::ChunkPlan::for_scene(&case.scene).chunks.len();
             let auto_bakes = bake_lights && chunks <= vkphong::shade::AUTO_BAKE_MAX_CHUNKS;
             assert_eq!(out.baked_lights, auto_bakes, "{}: {chunks} chunk(s)", case.name);
+            let squaring = vkphong::shade::integer_exponents(&case.scene.materials).is_some();
+            assert_eq!(out.baked_materials, bake_lights.then_some(squaring), "{}", case.name);
             let variant = format!(
                 "{} {}{}",
                 p.name(),
                 acc.name(),
-                match (bake_lights, out.baked_lights) {
-                    (true, true) => " auto: baked",
-                    (true, false) => " auto: uniform",
+                match (bake_lights, out.baked_lights, out.baked_materials) {
+                    (true, true, Some(true)) => " auto: baked, x^n",
+                    (true, true, _) => " auto: baked",
+                    (true, false, Some(true)) => " auto: uniform, x^n",
+                    (true, false, _) => " auto: uniform",
                     _ => "",
                 }
             );

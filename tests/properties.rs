@@ -9,6 +9,7 @@ use std::sync::Mutex;
 use glam::DVec3;
 use proptest::prelude::*;
 use vkphong::model::{Attenuation, DirectionalLight, Light, Material, PointLight, Space};
+use vkphong::shade::MaterialData;
 use vkphong::{Engine, GBuffer, Precision, Scene, ShadeOptions, SpecularAccuracy, SpecularModel};
 
 static ENGINE: Mutex<Option<Engine>> = Mutex::new(None);
@@ -192,6 +193,29 @@ fn check(e: &mut Engine, case: &Case) -> Result<(), TestCaseError> {
         let judged = without_grazing(case, &reference, grazing_limit(p));
         let worst = vkphong::metrics::error_against_magnitude(&test, &judged, &magnitude);
         prop_assert!(worst <= b, "{} {}: error {worst:e} > bound {b:e}", p.name(), acc.name());
+    }
+    // The material baked into the kernel, with the shininess rounded to an integer: x^alpha by
+    // repeated squaring where that pays, exp2/log2 otherwise; either way within the f32 bound.
+    let mut rounded = case.scene.clone();
+    let alpha = case.max_shininess.round();
+    rounded.materials[0].shininess = alpha;
+    let opts = ShadeOptions { material_data: MaterialData::Baked, ..Default::default() };
+    let out = e.shade(&case.g, &rounded, &opts).expect("shade baked materials");
+    let squaring = vkphong::shade::integer_exponents(&rounded.materials).is_some();
+    prop_assert_eq!(out.baked_materials, Some(squaring));
+    prop_assert!(out.pixels.iter().all(|px| px.iter().all(|v| v.is_finite())), "baked: non-finite");
+    let reference_r = vkphong::reference::shade(&case.g, &rounded).expect("reference");
+    if reference_r.iter().all(|p| p.iter().all(|v| v.abs() < 1e36)) {
+        let magnitude_r = vkphong::reference::magnitude(&case.g, &rounded).expect("reference");
+        let b = bound(Precision::F32, SpecularAccuracy::Accurate, alpha).unwrap_or(0.0);
+        let rounded_case = Case { g: case.g.clone(), scene: rounded.clone(), max_shininess: alpha };
+        let judged = without_grazing(&rounded_case, &reference_r, grazing_limit(Precision::F32));
+        let test: Vec<[f64; 4]> = out.pixels.iter().map(|q| q.map(|v| v as f64)).collect();
+        let worst = vkphong::metrics::error_against_magnitude(&test, &judged, &magnitude_r);
+        prop_assert!(
+            worst <= b,
+            "baked materials, alpha {alpha} (squaring {squaring}): error {worst:e} > bound {b:e}"
+        );
     }
     // Culling at E, dropping the culled lights and estimating them: finite, and within E per point
     // light of the reference plus the f32 bound.

@@ -233,6 +233,53 @@ fn baked_lights_render_what_uniform_lights_render() {
     assert_no_validation_messages(r.device());
 }
 
+#[test]
+fn baked_materials_render_what_the_material_table_renders() {
+    use vkphong::shade::MaterialData;
+    let Some(mut r) = renderer("render_baked_materials") else { return };
+    let rs = vkphong::render::default_scene();
+    for shading in [vkphong::render::ShadingMode::Phong, vkphong::render::ShadingMode::Gouraud] {
+        let opts = RenderOptions {
+            width: 160,
+            height: 90,
+            samples: 1,
+            keep_gbuffer: true,
+            shading,
+            ..Default::default()
+        };
+        let plain = r.render(&rs, &opts).expect("render");
+        assert_eq!(plain.baked_materials, None);
+        let baked = r
+            .render(&rs, &RenderOptions { material_data: MaterialData::Baked, ..opts })
+            .expect("render baked");
+        // The default scene's shininess values are small integers: x^alpha by squaring.
+        assert_eq!(baked.baked_materials, Some(true));
+        // Two evaluations of the power, each within a few ulp: within the f32 bar of each other
+        // (Gouraud has no f64 reference of its own, so this is its check).
+        let d = plain
+            .pixels
+            .iter()
+            .zip(&baked.pixels)
+            .flat_map(|(a, b)| (0..4).map(move |c| (a[c] - b[c]).abs() / a[c].abs().max(1.0)))
+            .fold(0.0f32, f32::max);
+        println!("{shading:?}: baked materials and the table differ by {d:e} relative to max(|table|, 1)");
+        assert!(d <= 2f32.powi(-16), "{shading:?}: baked materials and the table differ by {d}");
+        if shading == vkphong::render::ShadingMode::Phong {
+            let g = baked.gbuffer.expect("gbuffer");
+            let reference = vkphong::reference::shade(&g, &baked.scene).expect("reference");
+            check_image(
+                "render_baked_materials",
+                g.width,
+                g.height,
+                &baked.pixels,
+                &reference,
+                1.0 / 65536.0,
+            );
+        }
+    }
+    assert_no_validation_messages(r.device());
+}
+
 fn bin() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_vkphong"));
     c.env("VKPHONG_VALIDATION", "1");

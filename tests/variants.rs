@@ -115,7 +115,8 @@ fn specialised_and_general_kernels_agree() {
     }
     let terms = vkphong::shade::SceneTerms::of(&scene);
     assert!(!terms.specular);
-    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate, false);
+    let text =
+        vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate, false, false);
     println!("{text}");
     assert!(text.contains("specular: phong removed"), "{text}");
     assert!(text.contains("attenuation: removed"), "{text}");
@@ -134,7 +135,8 @@ fn one_colour_per_light_is_read_only_where_the_colours_agree() {
     // is bit-identical to the general kernel's evaluation of the same scene up to f32 rounding.
     let terms = vkphong::shade::SceneTerms::of(&scene);
     assert!(terms.same_colors);
-    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate, false);
+    let text =
+        vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate, false, false);
     assert!(text.contains("light colours: one per light"), "{text}");
     let (a, _) = shade_and_check(&mut e, "same colours", &g, &scene, &ShadeOptions::default(), 1.0 / 65536.0);
     let general = ShadeOptions { specialize: false, ..Default::default() };
@@ -180,7 +182,8 @@ fn attenuation_is_read_once_only_where_every_light_has_the_same() {
     }
     let terms = vkphong::shade::SceneTerms::of(&scene);
     assert!(terms.same_attenuation && !terms.constant_attenuation, "{terms:?}");
-    let text = vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate, false);
+    let text =
+        vkphong::shade::explain(&scene, terms, Precision::F32, SpecularAccuracy::Accurate, false, false);
     assert!(text.contains("attenuation coefficients: read once per chunk"), "{text}");
     let tol = 1.0 / 65536.0;
     let (a, _) = shade_and_check(&mut e, "same attenuation", &g, &scene, &ShadeOptions::default(), tol);
@@ -534,6 +537,125 @@ fn every_baked_light_slot_reaches_the_image() {
         assert!(k.baked_lights && !u.baked_lights);
         let d = max_abs_difference(&u.pixels, &k.pixels, 4);
         assert!(d < 1e-6, "{name}: baked and uniform differ by {d}");
+    }
+    assert_no_validation_messages(e.device());
+}
+
+/// The synthetic terrain with the material index set to (column * 8 / width) and `shininess[k]` for
+/// material k: every slot of a baked table of up to 8 reaches some pixels.
+fn striped(shininess: &[f64]) -> (vkphong::GBuffer, vkphong::Scene) {
+    let (mut g, mut scene) = synthetic(96, 54, 6);
+    let n = shininess.len();
+    for (i, m) in g.material.iter_mut().enumerate() {
+        *m = ((i % 96) * n / 96) as u32;
+    }
+    scene.materials = shininess
+        .iter()
+        .enumerate()
+        .map(|(k, &s)| vkphong::model::Material {
+            name: None,
+            ka: DVec3::new(0.1, 0.05 * k as f64, 0.02),
+            kd: DVec3::new(0.9 - 0.1 * k as f64, 0.2 + 0.05 * k as f64, 0.5),
+            ks: DVec3::new(0.3, 0.4, 0.1 + 0.1 * k as f64),
+            shininess: s,
+        })
+        .collect();
+    (g, scene)
+}
+
+#[test]
+fn baked_materials_match_the_reference_and_follow_every_change_of_the_table() {
+    use vkphong::shade::MaterialData;
+    let Some(mut e) = engine("baked_materials") else { return };
+    let tol = 1.0 / 65536.0;
+    let baked = ShadeOptions { material_data: MaterialData::Baked, ..Default::default() };
+    // The f32 bound (docs/numerics.md): 2^-16 plus alpha 2^-22, since a direction's rounding moves
+    // x^alpha by about alpha times as much, whichever way the power is computed.
+    let bound = |shininess: &[f64]| tol + shininess.iter().fold(1.0f64, |a, &s| a.max(s)) * 2f64.powi(-22);
+    // (shininess per material, whether x^alpha is computed by squaring, whether to run the other
+    // kernels too: each pipeline compiles, so only where the power's path is new)
+    let tables: [(&[f64], bool, bool); 7] = [
+        (&[8.0, 32.0, 64.0, 128.0], true, true),
+        (&[0.0, 1.0, 10000.0], true, true),
+        (&[0.0, 1.0, 2.0, 3.0, 5.0, 100.0, 1000.0, 10000.0], false, false), // 13 products: exp2/log2
+        (&[16.0], true, false),
+        (&[8.5, 32.0], false, true), // a fraction: exp2/log2, with the table baked
+        (&[127.0, 119.0, 111.0, 95.0], false, false), // squaring would cost more
+        (&[20000.0, 2.0, 0.5], false, false),
+    ];
+    for (shininess, squaring, others) in tables {
+        let (g, scene) = striped(shininess);
+        let name = format!("baked {shininess:?}");
+        let tol = bound(shininess);
+        let (a, _) = shade_and_check(&mut e, &name, &g, &scene, &baked, tol);
+        let out = e.shade(&g, &scene, &baked).expect("shade");
+        assert_eq!(out.baked_materials, Some(squaring), "{name}");
+        // The table read per pixel: the same values, so the same image up to the power's rounding
+        // (exactly the same arithmetic where the power is exp2/log2 in both).
+        let (t, _) = shade_and_check(&mut e, "table", &g, &scene, &ShadeOptions::default(), tol);
+        // (relative to max(|table|, 1), the measure of the f32 bar)
+        let d = a
+            .iter()
+            .zip(&t)
+            .flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs() / y[c].abs().max(1.0)))
+            .fold(0.0f32, f32::max);
+        println!("{name}: baked and table kernels differ by {d:e}");
+        assert!(
+            d < if squaring { 2f32.powi(-16) } else { 1e-6 },
+            "{name}: baked and table kernels differ by {d}"
+        );
+        if !others {
+            continue;
+        }
+        // Blinn-Phong, baked lights, the fast power and a culled kernel with baked materials too.
+        let mut blinn = scene.clone();
+        blinn.specular = vkphong::SpecularModel::BlinnPhong;
+        shade_and_check(&mut e, &format!("{name}, Blinn-Phong"), &g, &blinn, &baked, tol);
+        let both = ShadeOptions { light_data: LightData::Baked, ..baked };
+        shade_and_check(&mut e, &format!("{name}, baked lights"), &g, &scene, &both, tol);
+        let fast = ShadeOptions { accuracy: SpecularAccuracy::Fast, ..baked };
+        let fast_tol = 2f64.powi(-16) + 128.0 * 2f64.powi(-17);
+        if shininess.iter().all(|&s| s <= 128.0) {
+            let out = e.shade(&g, &scene, &fast).expect("fast");
+            assert_eq!(out.baked_materials, Some(false), "the fast power never squares");
+            shade_and_check(&mut e, &format!("{name}, fast"), &g, &scene, &fast, fast_tol);
+        }
+        let culled = ShadeOptions { cull_epsilon: 1e-30, cull_always: true, ..baked };
+        let out = e.shade(&g, &scene, &culled).expect("culled");
+        assert_eq!(out.culling.map(|c| c.1), Some(true), "{name}: the culling kernel ran");
+        shade_and_check(&mut e, &format!("{name}, culled"), &g, &scene, &culled, tol);
+    }
+    // Every material of a full table reaches its own pixels: changing material 7 changes only the
+    // last eighth of the columns, and the new image is still right.
+    let (g, scene) = striped(&[8.0, 16.0, 24.0, 32.0, 40.0, 48.0, 56.0, 64.0]);
+    let (a, _) = shade_and_check(&mut e, "eight", &g, &scene, &baked, tol);
+    for k in 0..8 {
+        let mut changed = scene.clone();
+        changed.materials[k].ka = DVec3::splat(0.5);
+        changed.materials[k].kd = DVec3::new(0.0, 1.0, 0.0);
+        changed.materials[k].shininess = 4.0;
+        let (b, _) = shade_and_check(&mut e, &format!("material {k} changed"), &g, &changed, &baked, tol);
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            let mine = g.material[i] as usize == k && x[3] != 0.0;
+            let d = (0..3).map(|c| (x[c] - y[c]).abs()).fold(0.0, f32::max);
+            assert_eq!(d > 1e-3, mine, "material {k}, pixel {i}: difference {d}");
+        }
+    }
+    // Nine materials: Baked refuses, Auto and LightingPassDesc::bake_materials read the table.
+    let (g, nine) = striped(&[8.0; 9]);
+    let err = e.shade(&g, &nine, &baked).expect_err("nine materials baked");
+    assert!(err.to_string().contains("at most 8"), "{err}");
+    let auto = ShadeOptions { material_data: MaterialData::Auto, ..Default::default() };
+    let out = e.shade(&g, &nine, &auto).expect("auto");
+    assert_eq!(out.baked_materials, None);
+    shade_and_check(&mut e, "nine, auto", &g, &nine, &auto, tol);
+    // f16 and f64: Baked refuses, Auto does not bake.
+    for p in [Precision::F16, Precision::F64] {
+        let (g, scene) = striped(&[8.0, 32.0]);
+        let err = e.shade(&g, &scene, &ShadeOptions { precision: p, ..baked }).expect_err("not f32");
+        assert!(err.to_string().contains("f32"), "{err}");
+        let out = e.shade(&g, &scene, &ShadeOptions { precision: p, ..auto }).expect("auto");
+        assert_eq!(out.baked_materials, None, "{}", p.name());
     }
     assert_no_validation_messages(e.device());
 }

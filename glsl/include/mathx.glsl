@@ -53,6 +53,49 @@ float pow_1m_f32(float t, float alpha, float zero_pow) {
     return t < 1.0 ? p : zero_pow;
 }
 
+#if !defined(PRECISION_F64)
+// ------------------------------------------------------------------------------ integer exponents
+// (1 - t)^e for an integer e in [0, 2^14) by repeated squaring, with x = 1 - t carried as its
+// complement: c_0 = min(t, 1) and c_{j+1} = c_j (2 - c_j) = 1 - (1 - c_j)^2, so c_j = 1 - x^(2^j).
+// Two powers combine as a + b - a b = 1 - (1 - a)(1 - b). 1 - x is never rounded on the way, so
+// near the highlight (t tiny) the squarings only double t, exactly. Each step's rounding is relative to
+// c, and 1 - c shrinks it, so the result's error is absolute: a few ulp of 1 per squaring and product
+// (docs/numerics.md), where exp2(e log2 x) errs relative to the result. e = 0 gives 1, also for x = 0.
+// The exponents are specialisation constants: every test of a bit folds away, and NIR drops the
+// squarings no exponent needs.
+
+// The complement 1 - x^e of the product of x^(2^j) over e's set bits j.
+greal complement_power(int e, greal c[14]) {
+    greal acc = greal(0.0);
+    bool any = false;
+#define POW_BIT(j) \
+    if ((e & (1 << (j))) != 0) { \
+        acc = any ? acc + c[j] - acc * c[j] : c[j]; \
+        any = true; \
+    }
+    POW_BIT(0) POW_BIT(1) POW_BIT(2) POW_BIT(3) POW_BIT(4) POW_BIT(5) POW_BIT(6)
+    POW_BIT(7) POW_BIT(8) POW_BIT(9) POW_BIT(10) POW_BIT(11) POW_BIT(12) POW_BIT(13)
+    return acc;
+}
+
+// (1 - t)^e_m for the baked exponent e_m of material m (t >= 0; t >= 1 gives 0, or 1 for e_m = 0).
+greal integer_power_1m(greal t, uint m) {
+    greal c[14];
+    c[0] = min(t, greal(1.0));
+#define POW_SQUARE(j) c[j] = c[(j) - 1] * (greal(2.0) - c[(j) - 1]);
+    POW_SQUARE(1) POW_SQUARE(2) POW_SQUARE(3) POW_SQUARE(4) POW_SQUARE(5) POW_SQUARE(6) POW_SQUARE(7)
+    POW_SQUARE(8) POW_SQUARE(9) POW_SQUARE(10) POW_SQUARE(11) POW_SQUARE(12) POW_SQUARE(13)
+    greal q = greal(0.0);
+#define POW_PICK(k, M, E) \
+    if ((k) < BAKED_MATERIALS) { \
+        greal r = complement_power(E, c); \
+        q = ((k) == 0 || m == uint(k)) ? r : q; \
+    }
+    BAKED_MATERIAL_SLOTS(POW_PICK)
+    return greal(1.0) - q;
+}
+#endif
+
 // ---------------------------------------------------------------------------------------------- f64
 #if defined(PRECISION_F64)
 

@@ -18,6 +18,7 @@ struct Surface {
     greal alpha;    // shininess (f32 in the f16 variant: 1e6 is beyond f16)
     greal zero_pow; // alpha == 0 ? 1 : 0, i.e. 0^alpha
     real t_min;     // 1 when V = 0 (eye at P): then R.V = 0, though |L - Rv|^2 / 2 would say 1/2
+    uint material;  // index into the material table (picks the baked exponent with INTEGER_POWER)
 };
 
 // Per-pixel sums of the light terms before the material colours multiply them. With COMPENSATED the
@@ -113,7 +114,15 @@ greal specular_factor(Surface s, rvec3 L, real n_dot_l) {
         p = x > greal(0.0) ? x / (s.alpha * greal(t) + x) : s.zero_pow;
     } else {
         // accurate: x^alpha = exp2(alpha * log2(1 - t)) with t = |L - Rv|^2 / 2 (or |N - H|^2 / 2).
+#if !defined(PRECISION_F64)
+        if (INTEGER_POWER) {
+            p = integer_power_1m(greal(t), s.material);
+        } else {
+            p = pow_1m(greal(t), s.alpha, s.zero_pow);
+        }
+#else
         p = pow_1m(greal(t), s.alpha, s.zero_pow);
+#endif
     }
     return n_dot_l > real(0.0) ? p : greal(0.0);
 }

@@ -210,7 +210,7 @@ pub const BAKE_BASE: u32 = 100;
 pub const BAKE_DIR_BASE: u32 = BAKE_BASE + (MAX_POINT_PER_CHUNK * POINT_VEC4S * 4) as u32;
 /// Id of the first spot light's first word.
 pub const BAKE_SPOT_BASE: u32 = BAKE_DIR_BASE + (MAX_DIR_PER_CHUNK * DIR_VEC4S * 4) as u32;
-/// One past the last id (glslang accepts ids up to 2046).
+/// One past the last id.
 pub const BAKE_END: u32 = BAKE_SPOT_BASE + (MAX_SPOT_PER_CHUNK * SPOT_VEC4S * 4) as u32;
 
 /// The specialisation constants of chunk `ci` of the baked-lights kernel (f32 only): (id, bits) for
@@ -232,6 +232,36 @@ pub fn baked_constants(packed: &PackedLights, plan: &ChunkPlan, ci: usize) -> Ve
     take(&packed.dirs, ci as u64 * packed.dir_stride, chunk.dirs.len() * DIR_VEC4S * 4, BAKE_DIR_BASE);
     take(&packed.spots, ci as u64 * packed.spot_stride, chunk.spots.len() * SPOT_VEC4S * 4, BAKE_SPOT_BASE);
     out
+}
+
+/// First specialisation-constant id of a baked material table (mirrors build.rs): the 12 words of
+/// material k's std140 block are ids `MATERIAL_BAKE_BASE + 12 k ..`.
+pub const MATERIAL_BAKE_BASE: u32 = 3000;
+/// The most materials a kernel bakes (`BAKED_MATERIALS` <= this).
+pub const MATERIAL_BAKE_MAX: usize = 8;
+/// Id of material k's integer exponent: `EXPONENT_BAKE_BASE + k`.
+pub const EXPONENT_BAKE_BASE: u32 = MATERIAL_BAKE_BASE + (MATERIAL_BAKE_MAX * MATERIAL_VEC4S * 4) as u32;
+
+/// The specialisation constants of a baked material table (f32 and f16 kernels): (id, bits) for every
+/// word of [`pack_materials`]' blocks, so the baked and the uniform kernels see identical values, and
+/// with `exponents` the integer exponent of each material. `None` when the table has more than
+/// [`MATERIAL_BAKE_MAX`] entries (or none).
+pub fn baked_material_constants(scene: &Scene, exponents: Option<&[u32]>) -> Option<Vec<(u32, u32)>> {
+    let n = scene.materials.len();
+    if n == 0 || n > MATERIAL_BAKE_MAX {
+        return None;
+    }
+    let bytes = pack_materials(scene, Precision::F32);
+    let words = n * MATERIAL_VEC4S * 4;
+    let mut out: Vec<(u32, u32)> = bytes[..4 * words]
+        .chunks_exact(4)
+        .enumerate()
+        .map(|(i, w)| (MATERIAL_BAKE_BASE + i as u32, u32::from_le_bytes([w[0], w[1], w[2], w[3]])))
+        .collect();
+    if let Some(e) = exponents {
+        out.extend(e.iter().take(n).enumerate().map(|(k, &e)| (EXPONENT_BAKE_BASE + k as u32, e)));
+    }
+    Some(out)
 }
 
 /// Packs every point light for the culling kernel (std430, same struct as the uniform blocks) with
@@ -675,10 +705,9 @@ mod tests {
     #[test]
     fn baked_constants_are_the_chunks_uniform_words() {
         use crate::model::{Attenuation, DirectionalLight, PointLight, Space};
-        // The ids stay below glslang's limit for constant_id (2047), and build.rs generated as many.
+        // build.rs generated as many ids.
         assert_eq!(BAKE_END, 100 + 64 * 20 + 16 * 12 + 16 * 28);
         assert_eq!(BAKE_END, crate::shaders::BAKE_END);
-        const { assert!(BAKE_END <= 2047) };
         let point = |x: f64| {
             Light::Point(PointLight {
                 position: DVec3::new(x, 0.1, 2.0),
@@ -717,6 +746,42 @@ mod tests {
             assert_eq!(get(BAKE_DIR_BASE + 2), (!chunk.dirs.is_empty()).then_some(1.0));
             assert!(c.iter().all(|(id, _)| *id >= BAKE_BASE && *id < BAKE_END));
         }
+    }
+
+    #[test]
+    fn baked_material_constants_are_the_tables_uniform_words() {
+        use crate::model::Material;
+        assert_eq!(MATERIAL_BAKE_BASE, crate::shaders::MATERIAL_BAKE_BASE);
+        assert_eq!(MATERIAL_BAKE_MAX, crate::shaders::MATERIAL_BAKE_MAX);
+        assert_eq!(EXPONENT_BAKE_BASE, crate::shaders::EXPONENT_BAKE_BASE);
+        const { assert!(BAKE_END <= MATERIAL_BAKE_BASE) };
+        let material = |k: f64| Material {
+            name: None,
+            ka: DVec3::splat(0.5),
+            kd: DVec3::new(k, 0.25, 0.125),
+            ks: DVec3::splat(0.75),
+            shininess: k * 8.0,
+        };
+        let mut scene = Scene {
+            ambient: DVec3::splat(0.5),
+            materials: (0..3).map(|k| material(k as f64)).collect(),
+            ..Default::default()
+        };
+        let c = baked_material_constants(&scene, Some(&[0, 8, 16])).expect("three materials bake");
+        assert_eq!(c.len(), 3 * 12 + 3);
+        let get = |id: u32| c.iter().find(|(i, _)| *i == id).map(|(_, b)| *b);
+        let f = |id: u32| get(id).map(f32::from_bits);
+        assert_eq!(f(MATERIAL_BAKE_BASE), Some(0.25)); // ka * ia
+        assert_eq!(f(MATERIAL_BAKE_BASE + 12 + 4), Some(1.0)); // material 1: kd.r
+        assert_eq!(f(MATERIAL_BAKE_BASE + 12 + 7), Some(8.0)); // its shininess
+        assert_eq!(f(MATERIAL_BAKE_BASE + 11), Some(1.0)); // material 0: 0^0 = 1
+        assert_eq!(f(MATERIAL_BAKE_BASE + 24 + 11), Some(0.0));
+        assert_eq!(get(EXPONENT_BAKE_BASE + 2), Some(16));
+        assert!(baked_material_constants(&scene, None).is_some_and(|c| c.len() == 36));
+        scene.materials = (0..9).map(|k| material(k as f64)).collect();
+        assert_eq!(baked_material_constants(&scene, None), None);
+        scene.materials.clear();
+        assert_eq!(baked_material_constants(&scene, None), None);
     }
 
     #[test]

@@ -10,7 +10,9 @@ use ash::vk;
 use glam::DMat4;
 
 use super::layout::{self, BufferEncoding};
-use super::variant::{ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision, SceneTerms, SpecularAccuracy};
+use super::variant::{
+    BakedMaterials, ChunkPlan, Epsilon, KernelSpec, LightBudget, Precision, SceneTerms, SpecularAccuracy,
+};
 use crate::error::{Error, Result, VkContext};
 use crate::gpu::{
     memory_barrier, Buffer, ComputePipeline, DescriptorPool, DescriptorSetLayout, Device, DeviceLimits,
@@ -85,6 +87,15 @@ pub struct LightingPassDesc {
     /// serves every light set): for light rigs that stay put over many frames, not for lights that move
     /// every frame. [`LightingPass::release_baked_pipelines`] drops the ones no longer needed.
     pub bake_lights: bool,
+    /// Bake material tables of up to [`layout::MATERIAL_BAKE_MAX`] entries into the pipeline (f32
+    /// only; larger tables are read per pixel as usual): each pixel picks its material with selects
+    /// instead of three texel fetches, and where every shininess is a small integer
+    /// ([`super::variant::integer_exponents`]) with [`SpecularAccuracy::Accurate`], x^alpha is
+    /// computed by repeated squaring instead of exp2/log2. On lavapipe this made one light's kernel
+    /// about 1.3x and 64 lights' about 1.3x faster on the synthetic scene (four materials of
+    /// shininess 8 to 128). Every distinct table (ka * ia included, so the ambient light too)
+    /// compiles and keeps its own pipelines, as baked lights do; for tables that stay put.
+    pub bake_materials: bool,
 }
 
 impl Default for LightingPassDesc {
@@ -102,6 +113,7 @@ impl Default for LightingPassDesc {
             light_budget: None,
             pipeline_cache_on_disk: true,
             bake_lights: false,
+            bake_materials: false,
         }
     }
 }
@@ -445,24 +457,31 @@ impl Kernels {
         if let Some(p) = self.pipelines.get(spec) {
             return Ok(p.raw());
         }
-        // A baked light set is named by a hash of its constants, and kept out of the on-disk pipeline
-        // cache: every light set would otherwise add an entry to the file for good.
-        let baked = spec.baked.as_deref().map(|c| {
+        // A baked light set or material table is named by a hash of its constants, and kept out of
+        // the on-disk pipeline cache: every light set or table would otherwise add an entry to the
+        // file for good.
+        let hash = |c: &[(u32, u32)]| {
             use std::hash::{Hash, Hasher};
             let mut h = std::collections::hash_map::DefaultHasher::new();
             c.hash(&mut h);
-            format!(" baked {:08x}", h.finish() as u32)
+            h.finish() as u32
+        };
+        let baked = spec.baked.as_deref().map(|c| format!(" baked {:08x}", hash(c)));
+        let materials = spec.materials.as_ref().map(|m| {
+            let pow = if m.integer_power { " integer power" } else { "" };
+            format!(" materials {:08x}{pow}", hash(&m.constants))
         });
         let name = format!(
-            "{} p{} d{} s{}{}{}",
+            "{} p{} d{} s{}{}{}{}",
             self.name,
             spec.points,
             spec.dirs,
             spec.spots,
             if spec.accumulate { " acc" } else { "" },
-            baked.as_deref().unwrap_or("")
+            baked.as_deref().unwrap_or(""),
+            materials.as_deref().unwrap_or("")
         );
-        let cache = if baked.is_some() { None } else { Some(&self.cache) };
+        let cache = if baked.is_some() || materials.is_some() { None } else { Some(&self.cache) };
         let p =
             ComputePipeline::new(&self.device, &name, &self.module, self.layout.raw(), &spec.data(), cache)?;
         let raw = p.raw();
@@ -626,6 +645,12 @@ impl LightingPass {
                 ));
             }
         }
+        if desc.bake_materials && desc.precision != Precision::F32 {
+            return Err(Error::Usage(format!(
+                "baked materials are implemented for f32 precision only, not {}",
+                desc.precision.name()
+            )));
+        }
         device.require(match desc.precision {
             Precision::F16 => EnabledFeatures { shader_float16: true, ..EnabledFeatures::default() },
             Precision::F64 => EnabledFeatures { shader_float64: true, ..EnabledFeatures::default() },
@@ -687,6 +712,12 @@ impl LightingPass {
                 s.baked = Some(layout::baked_constants(&packed, &plan, ci).into());
             }
         }
+        if self.desc.bake_materials {
+            let materials = BakedMaterials::of(scene, self.desc.accuracy);
+            for s in &mut specs {
+                s.materials = materials.clone();
+            }
+        }
         Ok((plan, specs, packed))
     }
 
@@ -735,18 +766,20 @@ impl LightingPass {
         Ok((plan, specs))
     }
 
-    /// Pipelines this pass keeps for baked light sets ([`LightingPassDesc::bake_lights`]): one per
-    /// chunk of every distinct light set recorded or prepared so far.
+    /// Pipelines this pass keeps for baked light sets or material tables
+    /// ([`LightingPassDesc::bake_lights`], [`LightingPassDesc::bake_materials`]): one per chunk of
+    /// every distinct light set and table recorded or prepared so far.
     pub fn baked_pipelines(&self) -> usize {
-        self.kernels.pipelines.keys().filter(|k| k.baked.is_some()).count()
+        self.kernels.pipelines.keys().filter(|k| k.baked.is_some() || k.materials.is_some()).count()
     }
 
-    /// Destroys the pipelines of baked light sets, so a pass whose lights change now and then does not
-    /// keep one per light set it has ever seen; the next `record` of a light set compiles it again.
+    /// Destroys the pipelines of baked light sets and material tables, so a pass whose lights or
+    /// materials change now and then does not keep one per set it has ever seen; the next `record` of
+    /// a set compiles it again.
     /// As with dropping the pass, no command buffer recorded with them may still be pending or be
     /// submitted later: call it after the fences of those submissions.
     pub fn release_baked_pipelines(&mut self) {
-        self.kernels.pipelines.retain(|k, _| k.baked.is_none());
+        self.kernels.pipelines.retain(|k, _| k.baked.is_none() && k.materials.is_none());
     }
 
     /// Compiles every pipeline `scene` needs, so that `record` compiles nothing. Returns how many were

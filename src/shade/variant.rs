@@ -4,7 +4,7 @@
 use std::ops::Range;
 
 use crate::gpu::SpecData;
-use crate::model::{Light, Scene, SpecularModel};
+use crate::model::{Light, Material, Scene, SpecularModel};
 
 /// Point lights one dispatch evaluates (the kernel's unrolled `MAX_POINT`).
 pub const MAX_POINT_PER_CHUNK: usize = 64;
@@ -310,6 +310,106 @@ impl LightData {
     }
 }
 
+/// Where the lighting kernel reads the material table from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum MaterialData {
+    /// Per pixel from the table (a texel buffer; a single material from the uniform buffer): one
+    /// pipeline serves every material table.
+    #[default]
+    Table,
+    /// Baked into the pipeline as specialisation constants (f32; tables of at most
+    /// [`MATERIAL_BAKE_MAX`](super::layout::MATERIAL_BAKE_MAX) entries): each pixel picks its material
+    /// with selects instead of fetching three texels, and where every shininess is a small integer
+    /// ([`integer_exponents`]) x^alpha is computed by repeated squaring. Each material table compiles
+    /// its own pipelines.
+    Baked,
+    /// Baked where it can be: f32 and a table of at most `MATERIAL_BAKE_MAX` entries.
+    Auto,
+}
+
+impl MaterialData {
+    /// Whether a table of `materials` entries is baked for a kernel of `precision`. `Err` for
+    /// [`MaterialData::Baked`] where baking is impossible, naming why.
+    pub fn bakes(self, materials: usize, precision: Precision) -> Result<bool, String> {
+        let max = super::layout::MATERIAL_BAKE_MAX;
+        let possible = precision == Precision::F32 && (1..=max).contains(&materials);
+        match self {
+            MaterialData::Table => Ok(false),
+            MaterialData::Auto => Ok(possible),
+            MaterialData::Baked if precision != Precision::F32 => Err(format!(
+                "baked materials are implemented for f32 precision only, not {}",
+                precision.name()
+            )),
+            MaterialData::Baked if !possible => {
+                Err(format!("baked materials hold at most {max} materials; the scene has {materials}"))
+            }
+            MaterialData::Baked => Ok(true),
+        }
+    }
+
+    /// The CLI's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            MaterialData::Table => "table",
+            MaterialData::Baked => "baked",
+            MaterialData::Auto => "auto",
+        }
+    }
+}
+
+/// Shininess values the integer power handles: integers below 2^14 (so 10^4 is one).
+pub const INTEGER_POWER_LIMIT: u32 = 1 << 14;
+
+/// Vector operations of the accurate power exp2(alpha log2(1 - t)) (`pow_1m_f32` in
+/// `glsl/include/mathx.glsl`, counted from the GLSL with its division as four): log2 27, exp2 21,
+/// the clamps and selects 4.
+const ACCURATE_POWER_OPS: u32 = 52;
+
+/// The exponents for computing x^alpha by repeated squaring (`integer_power_1m` in
+/// `glsl/include/mathx.glsl`), when that costs less than the accurate exp2/log2: every material's
+/// shininess is an integer below [`INTEGER_POWER_LIMIT`], and the squarings up to the highest bit
+/// (2 operations each), the products of each exponent's set bits (3 each) and the per-material
+/// selects come to fewer than `ACCURATE_POWER_OPS`. `None` otherwise, and for an empty table.
+pub fn integer_exponents(materials: &[Material]) -> Option<Vec<u32>> {
+    let exponents = materials
+        .iter()
+        .map(|m| {
+            let a = m.shininess;
+            (a.fract() == 0.0 && (0.0..INTEGER_POWER_LIMIT as f64).contains(&a)).then_some(a as u32)
+        })
+        .collect::<Option<Vec<u32>>>()?;
+    let highest = exponents.iter().map(|&e| 31u32.saturating_sub(e.leading_zeros())).max()?;
+    let products: u32 = exponents.iter().map(|e| e.count_ones().saturating_sub(1)).sum();
+    let ops = 2 * highest + 3 * products + exponents.len() as u32 + 1;
+    (ops < ACCURATE_POWER_OPS).then_some(exponents)
+}
+
+/// A material table baked into the kernel ([`MaterialData::Baked`]).
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub struct BakedMaterials {
+    /// Entries (1 to `MATERIAL_BAKE_MAX`).
+    pub count: u32,
+    /// x^alpha by repeated squaring ([`integer_exponents`]; with [`SpecularAccuracy::Accurate`]).
+    pub integer_power: bool,
+    /// (constant id, bits), from [`super::layout::baked_material_constants`].
+    pub constants: std::sync::Arc<[(u32, u32)]>,
+}
+
+impl BakedMaterials {
+    /// Bakes the scene's table for a kernel of `accuracy`, or `None` when it has more than
+    /// `MATERIAL_BAKE_MAX` entries (or none).
+    pub fn of(scene: &Scene, accuracy: SpecularAccuracy) -> Option<Self> {
+        let exponents =
+            if accuracy == SpecularAccuracy::Accurate { integer_exponents(&scene.materials) } else { None };
+        let constants = super::layout::baked_material_constants(scene, exponents.as_deref())?;
+        Some(BakedMaterials {
+            count: scene.materials.len() as u32,
+            integer_power: exponents.is_some(),
+            constants: constants.into(),
+        })
+    }
+}
+
 /// What a scene uses, which decides the specialisation constants.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct SceneTerms {
@@ -408,6 +508,8 @@ pub struct KernelSpec {
     /// The baked-lights kernel: the chunk's light data as (constant id, bits), from
     /// [`super::layout::baked_constants`]. `None` for the kernels that read lights from uniform buffers.
     pub baked: Option<std::sync::Arc<[(u32, u32)]>>,
+    /// The baked material table, or `None` to read the table per pixel.
+    pub materials: Option<BakedMaterials>,
 }
 
 impl KernelSpec {
@@ -428,7 +530,10 @@ impl KernelSpec {
             .set_bool(11, self.terms.range)
             .set_bool(12, self.terms.same_colors)
             .set_bool(13, self.terms.same_attenuation)
+            .set(14, self.materials.as_ref().map_or(0, |m| m.count))
+            .set_bool(15, self.materials.as_ref().is_some_and(|m| m.integer_power))
             .extend(self.baked.as_deref().unwrap_or(&[]))
+            .extend(self.materials.as_ref().map_or(&[][..], |m| &m.constants[..]))
     }
 
     /// The specs of every chunk of `plan`.
@@ -451,6 +556,7 @@ impl KernelSpec {
                 accuracy,
                 compensated,
                 baked: None,
+                materials: None,
             })
             .collect()
     }
@@ -458,13 +564,15 @@ impl KernelSpec {
 
 /// A human-readable account of the kernel a scene gets (`vkphong shade --explain`).
 ///
-/// `baked`: whether the lights are baked into the pipeline ([`LightData`]).
+/// `baked`: whether the lights are baked into the pipeline ([`LightData`]); `baked_materials`:
+/// whether the material table is ([`MaterialData`]).
 pub fn explain(
     scene: &Scene,
     terms: SceneTerms,
     precision: Precision,
     accuracy: SpecularAccuracy,
     baked: bool,
+    baked_materials: bool,
 ) -> String {
     let c = scene.light_counts();
     let plan = ChunkPlan::for_scene(scene);
@@ -538,14 +646,32 @@ pub fn explain(
     if c.spot == 0 {
         line("spot cone: removed (no spot lights)".into());
     }
+    let baked_table = if baked_materials { BakedMaterials::of(scene, accuracy) } else { None };
     line(format!(
         "materials: {}",
-        if terms.single_material {
-            "one material: no per-pixel material fetch".to_string()
-        } else {
-            format!("{} materials fetched per pixel", scene.materials.len())
+        match &baked_table {
+            Some(_) => format!(
+                "{} baked into the pipeline as specialisation constants, picked per pixel by selects \
+                 (--material-data table reads the table instead)",
+                scene.materials.len()
+            ),
+            None if terms.single_material => "one material: no per-pixel material fetch".to_string(),
+            None => format!("{} materials fetched per pixel", scene.materials.len()),
         }
     ));
+    if terms.specular && accuracy == SpecularAccuracy::Accurate {
+        line(match &baked_table {
+            Some(b) if b.integer_power => format!(
+                "specular power: by repeated squaring (every shininess is an integer below {}: {})",
+                INTEGER_POWER_LIMIT,
+                scene.materials.iter().map(|m| format!("{}", m.shininess)).collect::<Vec<_>>().join(", ")
+            ),
+            Some(_) => "specular power: exp2/log2 (the shininess values are not all integers below 16384, \
+                        or squaring them would cost more)"
+                .into(),
+            None => "specular power: exp2/log2 (repeated squaring needs baked materials)".into(),
+        });
+    }
     line(format!(
         "dispatches: {} (at most {} point, {} directional, {} spot lights each, unrolled)",
         plan.chunks.len(),
@@ -559,6 +685,65 @@ pub fn explain(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn materials(shininess: &[f64]) -> Vec<Material> {
+        shininess.iter().map(|&shininess| Material { shininess, ..Material::default() }).collect()
+    }
+
+    #[test]
+    fn integer_exponents_only_where_squaring_is_cheaper() {
+        // The synthetic scene: 7 squarings, no products, 4 selects.
+        assert_eq!(integer_exponents(&materials(&[8.0, 32.0, 64.0, 128.0])), Some(vec![8, 32, 64, 128]));
+        // 0 (x^0 = 1) and the largest integer, 2^14 - 1, alone; 10^4 (five set bits) too.
+        assert_eq!(integer_exponents(&materials(&[0.0])), Some(vec![0]));
+        assert_eq!(integer_exponents(&materials(&[1e4, 1.0])), Some(vec![10000, 1]));
+        // Fractions, 2^14 and beyond, negative zero's sign aside, and NaN are not integer exponents.
+        for bad in [8.5, 16384.0, 1e6, f64::NAN, f64::INFINITY, -1.0] {
+            assert_eq!(integer_exponents(&materials(&[8.0, bad])), None, "{bad}");
+        }
+        assert_eq!(integer_exponents(&[]), None);
+        // Too many set bits: 2^14 - 1 alone costs 2 * 13 + 3 * 13 + 2 ops, more than exp2/log2.
+        assert_eq!(integer_exponents(&materials(&[16383.0])), None);
+        let busy = [127.0, 119.0, 111.0, 95.0];
+        assert_eq!(integer_exponents(&materials(&busy)), None);
+        assert!(integer_exponents(&materials(&busy[..1])).is_some());
+    }
+
+    #[test]
+    fn material_data_bakes_small_f32_tables() {
+        let max = super::super::layout::MATERIAL_BAKE_MAX;
+        assert_eq!(MaterialData::Auto.bakes(4, Precision::F32), Ok(true));
+        assert_eq!(MaterialData::Auto.bakes(max, Precision::F32), Ok(true));
+        assert_eq!(MaterialData::Auto.bakes(max + 1, Precision::F32), Ok(false));
+        assert_eq!(MaterialData::Auto.bakes(4, Precision::F16), Ok(false));
+        assert_eq!(MaterialData::Table.bakes(4, Precision::F32), Ok(false));
+        assert_eq!(MaterialData::Baked.bakes(1, Precision::F32), Ok(true));
+        let e = MaterialData::Baked.bakes(max + 1, Precision::F32).expect_err("too many");
+        assert!(e.contains("at most 8") && e.contains("has 9"), "{e}");
+        let e = MaterialData::Baked.bakes(2, Precision::F64).expect_err("f64");
+        assert!(e.contains("f32") && e.contains("f64"), "{e}");
+        // A baked table carries its exponents only for the accurate power.
+        let scene = Scene { materials: materials(&[8.0, 32.0]), ..Scene::default() };
+        let b = BakedMaterials::of(&scene, SpecularAccuracy::Accurate).expect("bakes");
+        assert!(b.integer_power && b.count == 2 && b.constants.len() == 2 * 12 + 2);
+        let f = BakedMaterials::of(&scene, SpecularAccuracy::Fast).expect("bakes");
+        assert!(!f.integer_power && f.constants.len() == 2 * 12);
+        let spec = KernelSpec {
+            materials: Some(b),
+            ..KernelSpec::for_plan(
+                &ChunkPlan::new(1, 0, 0),
+                SceneTerms::of(&scene),
+                SpecularAccuracy::Accurate,
+                false,
+                false,
+            )[0]
+            .clone()
+        };
+        let data = spec.data();
+        let get = |id: u32| data.entries().iter().find(|(i, _)| *i == id).map(|(_, v)| *v);
+        assert_eq!((get(14), get(15)), (Some(2), Some(1)));
+        assert_eq!(get(super::super::layout::EXPONENT_BAKE_BASE + 1), Some(32));
+    }
 
     #[test]
     fn auto_bakes_only_f32_unculled_scenes_of_few_chunks() {

@@ -14,7 +14,9 @@ use vkphong::gbuffer::GBuffer;
 use vkphong::gpu::{list_devices, DeviceOptions};
 use vkphong::io;
 use vkphong::metrics::{self, ErrorStats};
-use vkphong::shade::{explain, BufferEncoding, LightData, Precision, SceneTerms, SpecularAccuracy};
+use vkphong::shade::{
+    explain, BufferEncoding, LightData, MaterialData, Precision, SceneTerms, SpecularAccuracy,
+};
 use vkphong::Scene;
 
 #[derive(Parser)]
@@ -77,6 +79,23 @@ impl From<LightDataArg> for LightData {
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub(crate) enum MaterialDataArg {
+    Auto,
+    Baked,
+    Table,
+}
+
+impl From<MaterialDataArg> for MaterialData {
+    fn from(a: MaterialDataArg) -> Self {
+        match a {
+            MaterialDataArg::Auto => MaterialData::Auto,
+            MaterialDataArg::Baked => MaterialData::Baked,
+            MaterialDataArg::Table => MaterialData::Table,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
 enum AccuracyArg {
     Fast,
     Accurate,
@@ -129,6 +148,13 @@ pub(crate) struct KernelArgs {
     /// scenes of at most 8 chunks.
     #[arg(long = "light-data", value_enum, default_value = "auto")]
     pub(crate) light_data: LightDataArg,
+    /// Where the kernel reads the material table from: `baked` compiles a table of at most 8
+    /// materials into the pipeline (each pixel picks its entry with selects instead of fetching it, and
+    /// where every shininess is a small integer x^alpha is computed by repeated squaring; on lavapipe
+    /// about 1.3x faster on the synthetic scene, but each table compiles its own pipelines); `table`
+    /// reads the table per pixel; `auto` bakes f32 tables of at most 8 materials.
+    #[arg(long = "material-data", value_enum, default_value = "auto")]
+    pub(crate) material_data: MaterialDataArg,
 }
 
 fn parse_epsilon(s: &str) -> std::result::Result<f64, String> {
@@ -179,8 +205,22 @@ impl KernelArgs {
                  drop --cull-epsilon or use --light-data auto"
             );
         }
+        if self.material_data == MaterialDataArg::Baked && self.precision != PrecisionArg::F32 {
+            bail!("--material-data baked: baked materials are implemented for --precision f32 only");
+        }
         if self.cull_tail && self.cull_epsilon == 0.0 {
             bail!("--cull-tail: estimates what culling drops, so it needs --cull-epsilon E with E > 0");
+        }
+        Ok(())
+    }
+
+    /// Refuses `--material-data baked` for a scene whose table is too large to bake, naming the file.
+    fn check_scene(&self, scene: &Scene, path: &Path) -> Result<()> {
+        let opts = self.options();
+        if self.material_data == MaterialDataArg::Baked {
+            if let Err(why) = opts.material_data.bakes(scene.materials.len(), opts.precision) {
+                bail!("{}: materials: --material-data baked: {why}", path.display());
+            }
         }
         Ok(())
     }
@@ -206,6 +246,7 @@ impl KernelArgs {
             || self.cull_epsilon != 0.0
             || self.cull_tail
             || self.light_data != LightDataArg::Auto
+            || self.material_data != MaterialDataArg::Auto
     }
 
     pub(crate) fn options(&self) -> ShadeOptions {
@@ -230,6 +271,7 @@ impl KernelArgs {
             cull_epsilon: self.cull_epsilon,
             cull_tail: self.cull_tail,
             light_data: self.light_data.into(),
+            material_data: self.material_data.into(),
             ..ShadeOptions::default()
         }
     }
@@ -324,7 +366,8 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
     if a.backend == Backend::Cpu && a.kernel.any_set() {
         bail!(
             "--backend cpu: the f64 reference has no kernel options; drop --precision, --specular-accuracy, \
-             --gbuffer-encoding, --general, --cull-epsilon, --cull-tail and --light-data, or use --backend gpu"
+             --gbuffer-encoding, --general, --cull-epsilon, --cull-tail, --light-data and --material-data, or use \
+             --backend gpu"
         );
     }
     if a.backend == Backend::Cpu && (a.device.device.is_some() || a.explain) {
@@ -334,6 +377,7 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
         bail!("--encoding: applies to .png output only (.exr output is always linear f32)");
     }
     let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
+    a.kernel.check_scene(&scene, &a.scene)?;
     let opts = a.kernel.options();
     let t = std::time::Instant::now();
     let (pixels, how) = match a.backend {
@@ -342,8 +386,18 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
             let mut engine = Engine::new(&device_options(&a.device))?;
             if a.explain {
                 let terms = if opts.specialize { SceneTerms::of(&scene) } else { SceneTerms::general() };
-                let baked = Engine::desc_for(&opts, &scene).bake_lights;
-                print!("{}", explain(&scene, terms, opts.precision, opts.accuracy, baked));
+                let desc = Engine::desc_for(&opts, &scene);
+                print!(
+                    "{}",
+                    explain(
+                        &scene,
+                        terms,
+                        opts.precision,
+                        opts.accuracy,
+                        desc.bake_lights,
+                        desc.bake_materials
+                    )
+                );
             }
             let out = engine.shade(&g, &scene, &opts)?;
             if let Some((kept, used)) = out.culling {
@@ -413,6 +467,7 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
     a.kernel.check()?;
     a.kernel.check_file_input()?;
     let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
+    a.kernel.check_scene(&scene, &a.scene)?;
     let mut engine = Engine::new(&device_options(&a.device))?;
     let out = engine.shade(&g, &scene, &a.kernel.options())?;
     let reference = vkphong::reference::shade(&g, &scene)?;

@@ -39,7 +39,9 @@ pub(crate) struct BenchArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        conflicts_with_all = ["precision", "specular_accuracy", "gbuffer_encoding", "general", "light_data"]
+        conflicts_with_all = [
+            "precision", "specular_accuracy", "gbuffer_encoding", "general", "light_data", "material_data",
+        ]
     )]
     variant: Vec<String>,
     /// `lights`: 1, 2, 4, ..., 1024 spread-out point lights (and one directional light) on the terrain
@@ -49,7 +51,7 @@ pub(crate) struct BenchArgs {
         value_enum,
         conflicts_with_all = [
             "lights", "directional", "variant", "baseline", "roofline",
-            "precision", "specular_accuracy", "gbuffer_encoding", "general", "light_data",
+            "precision", "specular_accuracy", "gbuffer_encoding", "general", "light_data", "material_data",
         ]
     )]
     sweep: Option<Sweep>,
@@ -171,7 +173,7 @@ struct VariantBench {
 
 fn print_bench_table(report: &BenchReport) {
     println!(
-        "{:>7} {:>4} {:>10} {:>9} {:>9} {:>9} {:>7} {:>9} {:>11} {:>9} {:>8} {:>8} {:>8}",
+        "{:>7} {:>4} {:>10} {:>9} {:>9} {:>9} {:>7} {:>9} {:>11} {:>9} {:>8} {:>8} {:>8} {:>10}",
         "points",
         "dirs",
         "kernel ms",
@@ -184,12 +186,13 @@ fn print_bench_table(report: &BenchReport) {
         "base ms",
         "speedup",
         "/copy",
-        "lights"
+        "lights",
+        "materials"
     );
     for r in &report.rows {
         let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
         println!(
-            "{:>7} {:>4} {:>10.2} {:>9.2} {:>9.2} {:>9.2} {:>7.1} {:>9.1} {:>11.1} {:>9} {:>8} {:>8} {:>8}",
+            "{:>7} {:>4} {:>10.2} {:>9.2} {:>9.2} {:>9.2} {:>7.1} {:>9.1} {:>11.1} {:>9} {:>8} {:>8} {:>8} {:>10}",
             r.point_lights,
             r.directional_lights,
             r.kernel_ms,
@@ -203,6 +206,11 @@ fn print_bench_table(report: &BenchReport) {
             opt(r.baseline_speedup, 2),
             opt(r.ratio_to_copy, 2),
             if r.baked_lights { "baked" } else { "uniform" },
+            match (r.baked_materials, r.integer_power) {
+                (true, true) => "baked x^n",
+                (true, false) => "baked",
+                _ => "table",
+            },
         );
     }
 }
@@ -254,6 +262,7 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
         height: h,
         samples: 1,
         light_data: a.kernel.light_data.into(),
+        material_data: a.kernel.material_data.into(),
         ..Default::default()
     };
     let first = renderer.render(&rs, &opts)?; // creates targets, compiles pipelines, warms up
@@ -273,10 +282,12 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
         med(|t| t.total_ms),
     );
     let baked = first.baked_lights;
+    let materials = first.baked_materials;
     if a.json {
         let v = serde_json::json!({
             "device": device.info().name, "size": [w, h], "triangles": first.triangles, "lights": 8,
-            "baked_lights": baked,
+            "baked_lights": baked, "baked_materials": materials.is_some(),
+            "integer_power": materials == Some(true),
             "first_render_setup_ms": first.timings.setup_ms, "first_render_total_ms": first.timings.total_ms,
             "median": {"upload_ms": up, "gbuffer_ms": gb, "shading_ms": sh, "readback_ms": rb, "total_ms": tot},
             "runs": rows,
@@ -286,9 +297,14 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
     }
     println!("device: {} ({})", device.info().name, device.info().driver);
     println!(
-        "render bench: {} triangles, 8 point lights ({}), {w}x{h}, median of {} runs after a warm-up",
+        "render bench: {} triangles, 8 point lights ({}), materials {}, {w}x{h}, median of {} runs after a warm-up",
         first.triangles,
         if baked { "baked" } else { "uniform buffers" },
+        match materials {
+            Some(true) => "baked, x^alpha by squaring",
+            Some(false) => "baked",
+            None => "from the table",
+        },
         rows.len()
     );
     println!(
@@ -395,6 +411,7 @@ fn sweep_specialisation(a: &BenchArgs, size: [u32; 2]) -> Result<()> {
         terms,
         vkphong::Precision::F32,
         vkphong::SpecularAccuracy::Accurate,
+        false,
         false,
     );
     if a.json {

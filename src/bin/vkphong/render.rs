@@ -56,6 +56,10 @@ pub(crate) struct RenderArgs {
     /// see `shade --help`), baked or uniform.
     #[arg(long = "light-data", value_enum, default_value = "auto")]
     pub(crate) light_data: crate::LightDataArg,
+    /// Where the lighting kernel reads the material table from: auto (baked into the pipeline for
+    /// tables of at most 8 materials, see `shade --help`), baked or table.
+    #[arg(long = "material-data", value_enum, default_value = "auto")]
+    pub(crate) material_data: crate::MaterialDataArg,
     #[command(flatten)]
     pub(crate) device: DeviceArgs,
 }
@@ -246,6 +250,7 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         },
         keep_gbuffer: a.dump_gbuffer.is_some(),
         light_data: a.light_data.into(),
+        material_data: a.material_data.into(),
         ..Default::default()
     };
     progress.stage(&format!(
