@@ -230,8 +230,9 @@ impl Report {
 
     /// The table as aligned text (the front is marked with `*`).
     pub fn table(&self) -> String {
+        let w = self.rows.iter().map(|r| r.variant.len()).max().unwrap_or(0).max(22);
         let mut s = format!(
-            "{:<22} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10} {:>8} {:>12} {:>8} {:>5}\n",
+            "{:<w$} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10} {:>8} {:>12} {:>8} {:>5}\n",
             "variant",
             "kernel ms",
             "speedup",
@@ -247,7 +248,7 @@ impl Report {
         for r in &self.rows {
             let e = &r.error;
             s.push_str(&format!(
-                "{:<22} {:>10.2} {:>8.2} {:>10.1} {:>10.2e} {:>10.2e} {:>10.2e} {:>8.1} {:>12.1} {:>8.3} {:>5}{}\n",
+                "{:<w$} {:>10.2} {:>8.2} {:>10.1} {:>10.2e} {:>10.2e} {:>10.2e} {:>8.1} {:>12.1} {:>8.3} {:>5}{}\n",
                 r.variant,
                 r.kernel_ms,
                 r.speedup,
