@@ -43,7 +43,7 @@ layout(constant_id = 10) const bool COMPENSATED = false; // Kahan-compensated li
 layout(constant_id = 11) const bool RANGE = false;       // some light has a range cutoff (position.w = range^2)
 layout(constant_id = 12) const bool SAME_COLORS = false; // every point/spot light has specular == diffuse
 layout(constant_id = 13) const bool SAME_ATTENUATION = false; // every point/spot light has the same a, b, c
-// Baked materials (f32 and f16): the table, of at most 8 entries, arrives as specialisation constants
+// Baked materials (f32): the table, of at most 8 entries, arrives as specialisation constants
 // (baked_materials.glsl) and each pixel picks its entry with selects instead of fetching three texels.
 layout(constant_id = 14) const int BAKED_MATERIALS = 0;  // entries baked (0: read the table per pixel)
 // With baked materials whose shininess values are all integers below 2^14: x^alpha by repeated

@@ -304,11 +304,13 @@ impl Engine {
             light_budget: opts.light_budget,
             pipeline_cache_on_disk: true,
             bake_lights: opts.light_data.bakes(scene, opts.precision, culled, shared),
-            bake_materials: opts.material_data.bakes(scene.materials.len(), opts.precision).unwrap_or(false),
+            // The general kernel (comparisons) reads the table unless baking is asked for by name.
+            bake_materials: (opts.specialize || opts.material_data == MaterialData::Baked)
+                && opts.material_data.bakes(scene.materials.len(), opts.precision).unwrap_or(false),
         }
     }
 
-    /// Destroys the pipelines of baked light sets kept by this engine's passes
+    /// Destroys the pipelines of baked light sets and material tables kept by this engine's passes
     /// ([`LightingPass::release_baked_pipelines`]); `shade` waits for its work, so this is always safe.
     pub fn release_baked_pipelines(&mut self) {
         for p in self.passes.values_mut() {
@@ -318,6 +320,7 @@ impl Engine {
 
     /// Compiles every pipeline `scene` needs under `opts` (so later timings exclude compilation).
     pub fn prepare(&mut self, scene: &Scene, opts: &ShadeOptions) -> Result<usize> {
+        opts.material_data.bakes(scene.materials.len(), opts.precision)?;
         self.pass(Self::desc_for(opts, scene))?.prepare(scene)
     }
 
@@ -420,7 +423,7 @@ impl Engine {
                     .into(),
             ));
         }
-        opts.material_data.bakes(scene.materials.len(), opts.precision).map_err(Error::Usage)?;
+        opts.material_data.bakes(scene.materials.len(), opts.precision)?;
         // Decided before culling is (maybe) turned off below, so prepare and shade agree.
         let bake_lights = Self::desc_for(opts, scene).bake_lights;
         let mut opts = *opts;

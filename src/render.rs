@@ -720,7 +720,8 @@ impl Renderer {
         s
     }
 
-    /// Destroys the lighting pipelines of baked light sets ([`LightingPass::release_baked_pipelines`]);
+    /// Destroys the lighting pipelines of baked light sets and material tables
+    /// ([`LightingPass::release_baked_pipelines`]);
     /// `render` waits for its work, so this is always safe.
     pub fn release_baked_pipelines(&mut self) {
         for (_, p) in self.image_pass.iter_mut().chain(self.vertex_pass.iter_mut()) {
@@ -750,8 +751,7 @@ impl Renderer {
         }
         let scene = Self::scene_for_view(rs);
         scene.validate("<scene>")?;
-        let bake_materials =
-            opts.material_data.bakes(scene.materials.len(), opts.precision).map_err(Error::Usage)?;
+        let bake_materials = opts.material_data.bakes(scene.materials.len(), opts.precision)?;
         let gouraud = opts.shading == ShadingMode::Gouraud;
         self.ensure_targets(extent, opts.keep_gbuffer)?;
         let aspect = w as f64 / h as f64;

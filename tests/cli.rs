@@ -635,13 +635,20 @@ fn material_data_is_explained_and_a_table_too_large_to_bake_is_refused() {
         v.extend(extra.iter().map(std::ffi::OsString::from));
         run(&v)
     };
-    // The test scene's two materials (shininess 32 and 96) are baked and their power squared.
+    // The test scene's two materials (shininess 32 and 96) are baked; squaring up to 96 would cost
+    // more than exp2/log2. With 96 replaced by 16 the power is squared.
+    let small = d.join("small.json");
+    std::fs::write(&small, SCENE.replace(r#""shininess": 96"#, r#""shininess": 16"#)).expect("scene");
     for extra in [&[][..], &["--material-data", "baked"][..]] {
         let o = shade(&sp, extra);
         let text = String::from_utf8_lossy(&o.stdout);
         assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
         assert!(text.contains("materials: 2 baked into the pipeline"), "{text}");
-        assert!(text.contains("specular power: by repeated squaring") && text.contains("32, 96"), "{text}");
+        assert!(text.contains("specular power: exp2/log2 (the shininess values"), "{text}");
+        let o = shade(&small, extra);
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
+        assert!(text.contains("specular power: by repeated squaring") && text.contains("32, 16"), "{text}");
     }
     let o = shade(&sp, &["--material-data", "table"]);
     let text = String::from_utf8_lossy(&o.stdout);
@@ -663,7 +670,7 @@ fn material_data_is_explained_and_a_table_too_large_to_bake_is_refused() {
     std::fs::remove_file(&out).expect("output written");
     let args =
         argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &nine, &"-o", &out, &"--material-data", &"baked"]);
-    expect_refused(&args, &["nine.json", "materials", "at most 8", "has 9"], &[&out]);
+    expect_refused(&args, &["nine.json", "materials", "1 to 8", "has 9"], &[&out]);
 }
 
 #[test]

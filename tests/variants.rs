@@ -574,11 +574,13 @@ fn baked_materials_match_the_reference_and_follow_every_change_of_the_table() {
     let bound = |shininess: &[f64]| tol + shininess.iter().fold(1.0f64, |a, &s| a.max(s)) * 2f64.powi(-22);
     // (shininess per material, whether x^alpha is computed by squaring, whether to run the other
     // kernels too: each pipeline compiles, so only where the power's path is new)
-    let tables: [(&[f64], bool, bool); 7] = [
-        (&[8.0, 32.0, 64.0, 128.0], true, true),
-        (&[0.0, 1.0, 10000.0], true, true),
-        (&[0.0, 1.0, 2.0, 3.0, 5.0, 100.0, 1000.0, 10000.0], false, false), // 13 products: exp2/log2
+    let tables: [(&[f64], bool, bool); 9] = [
+        (&[8.0, 32.0, 64.0, 128.0], false, true), // seven squarings: exp2/log2
+        (&[0.0, 1.0, 3.0, 40.0], true, true),
+        (&[2.0, 4.0, 8.0, 16.0, 32.0, 0.0], true, false),
+        (&[0.0, 1.0, 2.0, 3.0, 5.0, 100.0, 1000.0, 10000.0], false, false), // 13 squarings: exp2/log2
         (&[16.0], true, false),
+        (&[0.0, 1.0, 10000.0], false, false),
         (&[8.5, 32.0], false, true), // a fraction: exp2/log2, with the table baked
         (&[127.0, 119.0, 111.0, 95.0], false, false), // squaring would cost more
         (&[20000.0, 2.0, 0.5], false, false),
@@ -625,6 +627,26 @@ fn baked_materials_match_the_reference_and_follow_every_change_of_the_table() {
         assert_eq!(out.culling.map(|c| c.1), Some(true), "{name}: the culling kernel ran");
         shade_and_check(&mut e, &format!("{name}, culled"), &g, &scene, &culled, tol);
     }
+    // A bright light on purely specular materials, where x^alpha is tiny over most of the image: the
+    // squared power keeps its error relative to the result (an error absolute in x^alpha, times
+    // ks is att of about 10^3 here, would exceed the bar wherever the image is dark).
+    let (g, mut bright) = striped(&[16.0, 40.0]);
+    for m in &mut bright.materials {
+        m.ka = DVec3::ZERO;
+        m.kd = DVec3::ZERO;
+        m.ks = DVec3::ONE;
+    }
+    bright.ambient = DVec3::ZERO;
+    bright.lights.retain(|l| matches!(l, Light::Point(_)));
+    for l in &mut bright.lights {
+        if let Light::Point(p) = l {
+            p.diffuse *= 2000.0;
+            p.specular = p.diffuse;
+        }
+    }
+    let out = e.shade(&g, &bright, &baked).expect("bright");
+    assert_eq!(out.baked_materials, Some(true));
+    shade_and_check(&mut e, "bright specular, baked", &g, &bright, &baked, bound(&[40.0]));
     // Every material of a full table reaches its own pixels: changing material 7 changes only the
     // last eighth of the columns, and the new image is still right.
     let (g, scene) = striped(&[8.0, 16.0, 24.0, 32.0, 40.0, 48.0, 56.0, 64.0]);
@@ -644,7 +666,7 @@ fn baked_materials_match_the_reference_and_follow_every_change_of_the_table() {
     // Nine materials: Baked refuses, Auto and LightingPassDesc::bake_materials read the table.
     let (g, nine) = striped(&[8.0; 9]);
     let err = e.shade(&g, &nine, &baked).expect_err("nine materials baked");
-    assert!(err.to_string().contains("at most 8"), "{err}");
+    assert!(err.to_string().contains("1 to 8"), "{err}");
     let auto = ShadeOptions { material_data: MaterialData::Auto, ..Default::default() };
     let out = e.shade(&g, &nine, &auto).expect("auto");
     assert_eq!(out.baked_materials, None);

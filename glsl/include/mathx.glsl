@@ -55,22 +55,27 @@ float pow_1m_f32(float t, float alpha, float zero_pow) {
 
 #if !defined(PRECISION_F64)
 // ------------------------------------------------------------------------------ integer exponents
-// (1 - t)^e for an integer e in [0, 2^14) by repeated squaring, with x = 1 - t carried as its
-// complement: c_0 = min(t, 1) and c_{j+1} = c_j (2 - c_j) = 1 - (1 - c_j)^2, so c_j = 1 - x^(2^j).
-// Two powers combine as a + b - a b = 1 - (1 - a)(1 - b). 1 - x is never rounded on the way, so
-// near the highlight (t tiny) the squarings only double t, exactly. Each step's rounding is relative to
-// c, and 1 - c shrinks it, so the result's error is absolute: a few ulp of 1 per squaring and product
-// (docs/numerics.md), where exp2(e log2 x) errs relative to the result. e = 0 gives 1, also for x = 0.
-// The exponents are specialisation constants: every test of a bit folds away, and NIR drops the
-// squarings no exponent needs.
+// (1 - t)^e for an integer e in [0, 2^14) by repeated squaring. x = 1 - t is first carried as its
+// complement, c_0 = min(t, 1) and c_{j+1} = c_j (2 - c_j) = 1 - (1 - c_j)^2 = 1 - x^(2^(j+1)), so 1 - t
+// is never rounded on the way (near the highlight, where t is tiny, each squaring just doubles c,
+// exactly). Each power y_j = x^(2^j) is taken from the complement, y_j = 1 - c_j, while c_j < 1/2:
+// then y_j > 1/2 and its relative error is a few ulp. Once c_j >= 1/2 the complement no longer fixes
+// y_j relative to its size, so y_j = y_{j-1}^2 continues in x itself, from a y_{j-1} that still had
+// that relative accuracy: the error then grows by one rounding and a doubling per squaring, as
+// |log2 y_j| does, so it stays relative to the result however small it gets (a few ulp times
+// |log2 x^e|, like exp2(e log2 x)). x^e is the product of the y_j of e's set bits. e = 0 gives 1, also
+// for x = 0; t >= 1 gives 0. The exponents are specialisation constants: every test of a bit folds
+// away, and NIR drops the squarings and powers no exponent needs.
 
-// The complement 1 - x^e of the product of x^(2^j) over e's set bits j.
-greal complement_power(int e, greal c[14]) {
-    greal acc = greal(0.0);
+// x^e as the product of the powers y_j = x^(2^j) of e's set bits j.
+greal power_product(int e, greal y0, greal y1, greal y2, greal y3, greal y4, greal y5, greal y6,
+                    greal y7, greal y8, greal y9, greal y10, greal y11, greal y12, greal y13) {
+    greal acc = greal(1.0);
     bool any = false;
 #define POW_BIT(j) \
     if ((e & (1 << (j))) != 0) { \
-        acc = any ? acc + c[j] - acc * c[j] : c[j]; \
+        greal next = acc * y##j; \
+        acc = any ? next : y##j; \
         any = true; \
     }
     POW_BIT(0) POW_BIT(1) POW_BIT(2) POW_BIT(3) POW_BIT(4) POW_BIT(5) POW_BIT(6)
@@ -78,21 +83,32 @@ greal complement_power(int e, greal c[14]) {
     return acc;
 }
 
-// (1 - t)^e_m for the baked exponent e_m of material m (t >= 0; t >= 1 gives 0, or 1 for e_m = 0).
+// (1 - t)^e_m for the baked exponent e_m of material m (t >= 0).
 greal integer_power_1m(greal t, uint m) {
-    greal c[14];
-    c[0] = min(t, greal(1.0));
-#define POW_SQUARE(j) c[j] = c[(j) - 1] * (greal(2.0) - c[(j) - 1]);
-    POW_SQUARE(1) POW_SQUARE(2) POW_SQUARE(3) POW_SQUARE(4) POW_SQUARE(5) POW_SQUARE(6) POW_SQUARE(7)
-    POW_SQUARE(8) POW_SQUARE(9) POW_SQUARE(10) POW_SQUARE(11) POW_SQUARE(12) POW_SQUARE(13)
-    greal q = greal(0.0);
+    greal c = min(t, greal(1.0));
+    greal y0 = greal(1.0) - c;
+// (Both candidates are formed first: a select of two plain values stays a select, where glslang
+// would turn a select of expressions into a branch.) A y below 2^-60 is flushed to 0 before it is
+// squared, as exp2_f32 flushes: its square would be a denormal, and every operation on a denormal costs
+// about 100 cycles on x86 (measured: without the flush the kernel was slower than with exp2/log2). Any
+// product of the y that are left stays >= 2^-120, a normal number.
+#define POW_SQUARE(j, i) \
+    c = c * (greal(2.0) - c); \
+    greal from_c##j = greal(1.0) - c; \
+    greal product##j = y##i * y##i; \
+    greal squared##j = y##i < greal(FLUSH_LIMIT) ? greal(0.0) : product##j; \
+    greal y##j = c < greal(0.5) ? from_c##j : squared##j;
+    POW_SQUARE(1, 0) POW_SQUARE(2, 1) POW_SQUARE(3, 2) POW_SQUARE(4, 3) POW_SQUARE(5, 4)
+    POW_SQUARE(6, 5) POW_SQUARE(7, 6) POW_SQUARE(8, 7) POW_SQUARE(9, 8) POW_SQUARE(10, 9)
+    POW_SQUARE(11, 10) POW_SQUARE(12, 11) POW_SQUARE(13, 12)
+    greal p = greal(1.0);
 #define POW_PICK(k, M, E) \
     if ((k) < BAKED_MATERIALS) { \
-        greal r = complement_power(E, c); \
-        q = ((k) == 0 || m == uint(k)) ? r : q; \
+        greal r = power_product(E, y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11, y12, y13); \
+        p = ((k) == 0 || m == uint(k)) ? r : p; \
     }
     BAKED_MATERIAL_SLOTS(POW_PICK)
-    return greal(1.0) - q;
+    return p;
 }
 #endif
 

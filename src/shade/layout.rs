@@ -242,7 +242,7 @@ pub const MATERIAL_BAKE_MAX: usize = 8;
 /// Id of material k's integer exponent: `EXPONENT_BAKE_BASE + k`.
 pub const EXPONENT_BAKE_BASE: u32 = MATERIAL_BAKE_BASE + (MATERIAL_BAKE_MAX * MATERIAL_VEC4S * 4) as u32;
 
-/// The specialisation constants of a baked material table (f32 and f16 kernels): (id, bits) for every
+/// The specialisation constants of a baked material table (f32 kernels): (id, bits) for every
 /// word of [`pack_materials`]' blocks, so the baked and the uniform kernels see identical values, and
 /// with `exponents` the integer exponent of each material. `None` when the table has more than
 /// [`MATERIAL_BAKE_MAX`] entries (or none).

@@ -91,10 +91,10 @@ pub struct LightingPassDesc {
     /// only; larger tables are read per pixel as usual): each pixel picks its material with selects
     /// instead of three texel fetches, and where every shininess is a small integer
     /// ([`super::variant::integer_exponents`]) with [`SpecularAccuracy::Accurate`], x^alpha is
-    /// computed by repeated squaring instead of exp2/log2. On lavapipe this made one light's kernel
-    /// about 1.3x and 64 lights' about 1.3x faster on the synthetic scene (four materials of
-    /// shininess 8 to 128). Every distinct table (ka * ia included, so the ambient light too)
-    /// compiles and keeps its own pipelines, as baked lights do; for tables that stay put.
+    /// computed by repeated squaring instead of exp2/log2. On lavapipe the selects made one light's
+    /// kernel about 1.06x faster on the synthetic scene (four materials of shininess 8 to 128, which
+    /// keep exp2/log2). Every distinct table (ka * ia included, so the ambient light too) compiles
+    /// and keeps its own pipelines, as baked lights do; for tables that stay put.
     pub bake_materials: bool,
 }
 

@@ -330,19 +330,19 @@ pub enum MaterialData {
 impl MaterialData {
     /// Whether a table of `materials` entries is baked for a kernel of `precision`. `Err` for
     /// [`MaterialData::Baked`] where baking is impossible, naming why.
-    pub fn bakes(self, materials: usize, precision: Precision) -> Result<bool, String> {
+    pub fn bakes(self, materials: usize, precision: Precision) -> crate::Result<bool> {
         let max = super::layout::MATERIAL_BAKE_MAX;
         let possible = precision == Precision::F32 && (1..=max).contains(&materials);
         match self {
             MaterialData::Table => Ok(false),
             MaterialData::Auto => Ok(possible),
-            MaterialData::Baked if precision != Precision::F32 => Err(format!(
+            MaterialData::Baked if precision != Precision::F32 => Err(crate::Error::Usage(format!(
                 "baked materials are implemented for f32 precision only, not {}",
                 precision.name()
-            )),
-            MaterialData::Baked if !possible => {
-                Err(format!("baked materials hold at most {max} materials; the scene has {materials}"))
-            }
+            ))),
+            MaterialData::Baked if !possible => Err(crate::Error::Usage(format!(
+                "baked materials hold 1 to {max} materials; the scene has {materials}"
+            ))),
             MaterialData::Baked => Ok(true),
         }
     }
@@ -362,14 +362,19 @@ pub const INTEGER_POWER_LIMIT: u32 = 1 << 14;
 
 /// Vector operations of the accurate power exp2(alpha log2(1 - t)) (`pow_1m_f32` in
 /// `glsl/include/mathx.glsl`, counted from the GLSL with its division as four): log2 27, exp2 21,
-/// the clamps and selects 4.
+/// the clamps and selects 4. Measured on lavapipe (2026-12-15, the synthetic scene, whose squarings
+/// count 62): the squarings were 1.2x faster at one point light, where the kernel waits on its
+/// dependency chains, and 1.4x slower at 64, where it is bound by throughput; so the count, which is
+/// what a light costs, decides.
 const ACCURATE_POWER_OPS: u32 = 52;
 
 /// The exponents for computing x^alpha by repeated squaring (`integer_power_1m` in
 /// `glsl/include/mathx.glsl`), when that costs less than the accurate exp2/log2: every material's
 /// shininess is an integer below [`INTEGER_POWER_LIMIT`], and the squarings up to the highest bit
-/// (2 operations each), the products of each exponent's set bits (3 each) and the per-material
-/// selects come to fewer than `ACCURATE_POWER_OPS`. `None` otherwise, and for an empty table.
+/// (8 operations each: the complement's step, the power taken from it, the square, the flush and the
+/// two selects), the products of each exponent's set bits (1 each), one select per material and 2
+/// more come to fewer than `ACCURATE_POWER_OPS`. In practice that means shininess values below 64
+/// (five squarings). `None` otherwise, and for an empty table.
 pub fn integer_exponents(materials: &[Material]) -> Option<Vec<u32>> {
     let exponents = materials
         .iter()
@@ -380,7 +385,7 @@ pub fn integer_exponents(materials: &[Material]) -> Option<Vec<u32>> {
         .collect::<Option<Vec<u32>>>()?;
     let highest = exponents.iter().map(|&e| 31u32.saturating_sub(e.leading_zeros())).max()?;
     let products: u32 = exponents.iter().map(|e| e.count_ones().saturating_sub(1)).sum();
-    let ops = 2 * highest + 3 * products + exponents.len() as u32 + 1;
+    let ops = 8 * highest + products + exponents.len() as u32 + 2;
     (ops < ACCURATE_POWER_OPS).then_some(exponents)
 }
 
@@ -666,9 +671,11 @@ pub fn explain(
                 INTEGER_POWER_LIMIT,
                 scene.materials.iter().map(|m| format!("{}", m.shininess)).collect::<Vec<_>>().join(", ")
             ),
-            Some(_) => "specular power: exp2/log2 (the shininess values are not all integers below 16384, \
-                        or squaring them would cost more)"
-                .into(),
+            Some(_) => format!(
+                "specular power: exp2/log2 (the shininess values are not all integers below {}, or squaring \
+                 them would cost more)",
+                INTEGER_POWER_LIMIT
+            ),
             None => "specular power: exp2/log2 (repeated squaring needs baked materials)".into(),
         });
     }
@@ -692,38 +699,42 @@ mod tests {
 
     #[test]
     fn integer_exponents_only_where_squaring_is_cheaper() {
-        // The synthetic scene: 7 squarings, no products, 4 selects.
-        assert_eq!(integer_exponents(&materials(&[8.0, 32.0, 64.0, 128.0])), Some(vec![8, 32, 64, 128]));
-        // 0 (x^0 = 1) and the largest integer, 2^14 - 1, alone; 10^4 (five set bits) too.
+        // The synthetic scene: 7 squarings, no products, 4 materials: 56 + 0 + 4 + 2 = 62.
+        assert_eq!(integer_exponents(&materials(&[8.0, 32.0, 64.0, 128.0])), None);
+        // 0 (x^0 = 1) alone costs 3; 0, 1, 3 and 40: 40 + 2 + 4 + 2 = 48; 2 to 32: 40 + 0 + 5 + 2 = 47.
         assert_eq!(integer_exponents(&materials(&[0.0])), Some(vec![0]));
-        assert_eq!(integer_exponents(&materials(&[1e4, 1.0])), Some(vec![10000, 1]));
+        assert_eq!(integer_exponents(&materials(&[0.0, 1.0, 3.0, 40.0])), Some(vec![0, 1, 3, 40]));
+        assert_eq!(integer_exponents(&materials(&[2.0, 4.0, 8.0, 16.0, 32.0])), Some(vec![2, 4, 8, 16, 32]));
+        // 10^4 needs 13 squarings: 104 + ..., more than exp2/log2.
+        assert_eq!(integer_exponents(&materials(&[1e4, 1.0])), None);
         // Fractions, 2^14 and beyond, negative zero's sign aside, and NaN are not integer exponents.
         for bad in [8.5, 16384.0, 1e6, f64::NAN, f64::INFINITY, -1.0] {
             assert_eq!(integer_exponents(&materials(&[8.0, bad])), None, "{bad}");
         }
         assert_eq!(integer_exponents(&[]), None);
-        // Too many set bits: 2^14 - 1 alone costs 2 * 13 + 3 * 13 + 2 ops, more than exp2/log2.
+        // 2^14 - 1 alone: 104 + 13 + 1 + 2; 63 alone: 40 + 5 + 1 + 2 = 48; 64 alone: 48 + 0 + 1 + 2 = 51;
+        // 128 alone: 56 + 0 + 1 + 2 = 59.
         assert_eq!(integer_exponents(&materials(&[16383.0])), None);
-        let busy = [127.0, 119.0, 111.0, 95.0];
-        assert_eq!(integer_exponents(&materials(&busy)), None);
-        assert!(integer_exponents(&materials(&busy[..1])).is_some());
+        assert!(integer_exponents(&materials(&[63.0])).is_some());
+        assert!(integer_exponents(&materials(&[64.0])).is_some());
+        assert_eq!(integer_exponents(&materials(&[128.0])), None);
     }
 
     #[test]
     fn material_data_bakes_small_f32_tables() {
         let max = super::super::layout::MATERIAL_BAKE_MAX;
-        assert_eq!(MaterialData::Auto.bakes(4, Precision::F32), Ok(true));
-        assert_eq!(MaterialData::Auto.bakes(max, Precision::F32), Ok(true));
-        assert_eq!(MaterialData::Auto.bakes(max + 1, Precision::F32), Ok(false));
-        assert_eq!(MaterialData::Auto.bakes(4, Precision::F16), Ok(false));
-        assert_eq!(MaterialData::Table.bakes(4, Precision::F32), Ok(false));
-        assert_eq!(MaterialData::Baked.bakes(1, Precision::F32), Ok(true));
-        let e = MaterialData::Baked.bakes(max + 1, Precision::F32).expect_err("too many");
-        assert!(e.contains("at most 8") && e.contains("has 9"), "{e}");
-        let e = MaterialData::Baked.bakes(2, Precision::F64).expect_err("f64");
+        assert_eq!(MaterialData::Auto.bakes(4, Precision::F32).ok(), Some(true));
+        assert_eq!(MaterialData::Auto.bakes(max, Precision::F32).ok(), Some(true));
+        assert_eq!(MaterialData::Auto.bakes(max + 1, Precision::F32).ok(), Some(false));
+        assert_eq!(MaterialData::Auto.bakes(4, Precision::F16).ok(), Some(false));
+        assert_eq!(MaterialData::Table.bakes(4, Precision::F32).ok(), Some(false));
+        assert_eq!(MaterialData::Baked.bakes(1, Precision::F32).ok(), Some(true));
+        let e = MaterialData::Baked.bakes(max + 1, Precision::F32).expect_err("too many").to_string();
+        assert!(e.contains("1 to 8") && e.contains("has 9"), "{e}");
+        let e = MaterialData::Baked.bakes(2, Precision::F64).expect_err("f64").to_string();
         assert!(e.contains("f32") && e.contains("f64"), "{e}");
         // A baked table carries its exponents only for the accurate power.
-        let scene = Scene { materials: materials(&[8.0, 32.0]), ..Scene::default() };
+        let scene = Scene { materials: materials(&[8.0, 32.0]), ..Scene::default() }; // 40 + 0 + 2 + 2
         let b = BakedMaterials::of(&scene, SpecularAccuracy::Accurate).expect("bakes");
         assert!(b.integer_power && b.count == 2 && b.constants.len() == 2 * 12 + 2);
         let f = BakedMaterials::of(&scene, SpecularAccuracy::Fast).expect("bakes");

@@ -150,8 +150,8 @@ pub(crate) struct KernelArgs {
     pub(crate) light_data: LightDataArg,
     /// Where the kernel reads the material table from: `baked` compiles a table of at most 8
     /// materials into the pipeline (each pixel picks its entry with selects instead of fetching it, and
-    /// where every shininess is a small integer x^alpha is computed by repeated squaring; on lavapipe
-    /// about 1.3x faster on the synthetic scene, but each table compiles its own pipelines); `table`
+    /// where every shininess is a small integer, below about 64, x^alpha is computed by repeated
+    /// squaring; each table compiles its own pipelines); `table`
     /// reads the table per pixel; `auto` bakes f32 tables of at most 8 materials.
     #[arg(long = "material-data", value_enum, default_value = "auto")]
     pub(crate) material_data: MaterialDataArg,
