@@ -671,6 +671,14 @@ fn material_data_is_explained_and_a_table_too_large_to_bake_is_refused() {
     let args =
         argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &nine, &"-o", &out, &"--material-data", &"baked"]);
     expect_refused(&args, &["nine.json", "materials", "1 to 8", "has 9"], &[&out]);
+    // validate says which it shaded with.
+    for (extra, line) in
+        [("auto", "materials: baked into the pipeline"), ("table", "materials: read from the table")]
+    {
+        let o = run(&argv(&[&"validate", &"--gbuffer", &gp, &"--scene", &sp, &"--material-data", &extra]));
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(String::from_utf8_lossy(&o.stdout).contains(line), "{extra}");
+    }
 }
 
 #[test]

@@ -480,6 +480,8 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
             "tolerance": a.tolerance,
             "pass": pass,
             "baked_lights": out.baked_lights,
+            "baked_materials": out.baked_materials.is_some(),
+            "integer_power": out.baked_materials == Some(true),
             "stats": stats,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -489,6 +491,14 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
         println!(
             "lights: {}",
             if out.baked_lights { "baked into the pipeline" } else { "read from uniform buffers" }
+        );
+        println!(
+            "materials: {}",
+            match out.baked_materials {
+                Some(true) => "baked into the pipeline, x^alpha by repeated squaring",
+                Some(false) => "baked into the pipeline",
+                None => "read from the table per pixel",
+            }
         );
         print_stats(&stats, a.tolerance);
         println!("{}", if pass { "PASS" } else { "FAIL" });
