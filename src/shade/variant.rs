@@ -363,9 +363,9 @@ pub const INTEGER_POWER_LIMIT: u32 = 1 << 14;
 /// Vector operations of the accurate power exp2(alpha log2(1 - t)) (`pow_1m_f32` in
 /// `glsl/include/mathx.glsl`, counted from the GLSL with its division as four): log2 27, exp2 21,
 /// the clamps and selects 4. Measured on lavapipe (2026-12-15, the synthetic scene, whose squarings
-/// count 62): the squarings were 1.2x faster at one point light, where the kernel waits on its
-/// dependency chains, and 1.4x slower at 64, where it is bound by throughput; so the count, which is
-/// what a light costs, decides.
+/// count 62): the kernel with them was 1.2x faster than with the table and exp2/log2 at one point
+/// light, where it waits on its dependency chains, and 1.4x slower at 64, where it is bound by
+/// throughput; so the count, which is what a light costs, decides.
 const ACCURATE_POWER_OPS: u32 = 52;
 
 /// The exponents for computing x^alpha by repeated squaring (`integer_power_1m` in
