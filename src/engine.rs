@@ -631,7 +631,7 @@ impl Engine {
             baked_lights: desc.bake_lights,
             baked_materials: desc
                 .bake_materials
-                .then(|| crate::shade::BakedMaterials::of(scene, desc.accuracy).map(|m| m.integer_power))
+                .then(|| crate::shade::BakedMaterials::squares(scene, desc.accuracy))
                 .flatten(),
         })
     }

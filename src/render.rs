@@ -756,9 +756,8 @@ impl Renderer {
         self.ensure_targets(extent, opts.keep_gbuffer)?;
         let aspect = w as f64 / h as f64;
         let view_proj = rs.view.view_proj(aspect);
-        let baked_materials = bake_materials
-            .then(|| crate::shade::BakedMaterials::of(&scene, opts.accuracy).map(|m| m.integer_power))
-            .flatten();
+        let baked_materials =
+            bake_materials.then(|| crate::shade::BakedMaterials::squares(&scene, opts.accuracy)).flatten();
         let desc = LightingPassDesc {
             precision: opts.precision,
             accuracy: opts.accuracy,

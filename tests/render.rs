@@ -205,19 +205,17 @@ fn image_input_lighting_matches_the_reference_on_its_own_gbuffer() {
     assert_no_validation_messages(r.device());
 }
 
+/// 160x90, one sample, the G-buffer kept: the size the baked-data comparisons render at.
+fn small(shading: vkphong::render::ShadingMode) -> RenderOptions {
+    RenderOptions { width: 160, height: 90, samples: 1, keep_gbuffer: true, shading, ..Default::default() }
+}
+
 #[test]
 fn baked_lights_render_what_uniform_lights_render() {
     let Some(mut r) = renderer("render_baked") else { return };
     let rs = vkphong::render::default_scene();
     for shading in [vkphong::render::ShadingMode::Phong, vkphong::render::ShadingMode::Gouraud] {
-        let opts = RenderOptions {
-            width: 160,
-            height: 90,
-            samples: 1,
-            keep_gbuffer: true,
-            shading,
-            ..Default::default()
-        };
+        let opts = small(shading);
         let plain = r.render(&rs, &opts).expect("render");
         let baked = r
             .render(&rs, &RenderOptions { light_data: vkphong::shade::LightData::Baked, ..opts })
@@ -239,14 +237,7 @@ fn baked_materials_render_what_the_material_table_renders() {
     let Some(mut r) = renderer("render_baked_materials") else { return };
     let rs = vkphong::render::default_scene();
     for shading in [vkphong::render::ShadingMode::Phong, vkphong::render::ShadingMode::Gouraud] {
-        let opts = RenderOptions {
-            width: 160,
-            height: 90,
-            samples: 1,
-            keep_gbuffer: true,
-            shading,
-            ..Default::default()
-        };
+        let opts = small(shading);
         let plain = r.render(&rs, &opts).expect("render");
         assert_eq!(plain.baked_materials, None);
         let baked = r
@@ -257,12 +248,7 @@ fn baked_materials_render_what_the_material_table_renders() {
         assert_eq!(baked.baked_materials, Some(squaring));
         // Two evaluations of the power, each within a few ulp: within the f32 bar of each other
         // (Gouraud has no f64 reference of its own, so this is its check).
-        let d = plain
-            .pixels
-            .iter()
-            .zip(&baked.pixels)
-            .flat_map(|(a, b)| (0..4).map(move |c| (a[c] - b[c]).abs() / a[c].abs().max(1.0)))
-            .fold(0.0f32, f32::max);
+        let d = max_rel_difference(&baked.pixels, &plain.pixels, 4);
         println!("{shading:?}: baked materials and the table differ by {d:e} relative to max(|table|, 1)");
         assert!(d <= 2f32.powi(-16), "{shading:?}: baked materials and the table differ by {d}");
         if shading == vkphong::render::ShadingMode::Phong {

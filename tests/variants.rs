@@ -595,12 +595,7 @@ fn baked_materials_match_the_reference_and_follow_every_change_of_the_table() {
         // The table read per pixel: the same values, so the same image up to the power's rounding
         // (exactly the same arithmetic where the power is exp2/log2 in both).
         let (t, _) = shade_and_check(&mut e, "table", &g, &scene, &ShadeOptions::default(), tol);
-        // (relative to max(|table|, 1), the measure of the f32 bar)
-        let d = a
-            .iter()
-            .zip(&t)
-            .flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs() / y[c].abs().max(1.0)))
-            .fold(0.0f32, f32::max);
+        let d = max_rel_difference(&a, &t, 3);
         println!("{name}: baked and table kernels differ by {d:e}");
         assert!(
             d < if squaring { 2f32.powi(-16) } else { 1e-6 },

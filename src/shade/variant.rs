@@ -401,11 +401,29 @@ pub struct BakedMaterials {
 }
 
 impl BakedMaterials {
+    /// The exponents a kernel of `accuracy` squares for `scene`'s table (only the accurate power
+    /// squares).
+    fn exponents(scene: &Scene, accuracy: SpecularAccuracy) -> Option<Vec<u32>> {
+        if accuracy == SpecularAccuracy::Accurate {
+            integer_exponents(&scene.materials)
+        } else {
+            None
+        }
+    }
+
+    /// What baking the scene's table for a kernel of `accuracy` gives, without packing it: `None`
+    /// when it cannot be baked (more than `MATERIAL_BAKE_MAX` entries, or none), else whether x^alpha
+    /// is squared ([`BakedMaterials::integer_power`] of [`BakedMaterials::of`]).
+    pub fn squares(scene: &Scene, accuracy: SpecularAccuracy) -> Option<bool> {
+        (1..=super::layout::MATERIAL_BAKE_MAX)
+            .contains(&scene.materials.len())
+            .then(|| Self::exponents(scene, accuracy).is_some())
+    }
+
     /// Bakes the scene's table for a kernel of `accuracy`, or `None` when it has more than
     /// `MATERIAL_BAKE_MAX` entries (or none).
     pub fn of(scene: &Scene, accuracy: SpecularAccuracy) -> Option<Self> {
-        let exponents =
-            if accuracy == SpecularAccuracy::Accurate { integer_exponents(&scene.materials) } else { None };
+        let exponents = Self::exponents(scene, accuracy);
         let constants = super::layout::baked_material_constants(scene, exponents.as_deref())?;
         Some(BakedMaterials {
             count: scene.materials.len() as u32,
@@ -651,10 +669,10 @@ pub fn explain(
     if c.spot == 0 {
         line("spot cone: removed (no spot lights)".into());
     }
-    let baked_table = if baked_materials { BakedMaterials::of(scene, accuracy) } else { None };
+    let baked_table = if baked_materials { BakedMaterials::squares(scene, accuracy) } else { None };
     line(format!(
         "materials: {}",
-        match &baked_table {
+        match baked_table {
             Some(_) => format!(
                 "{} baked into the pipeline as specialisation constants, picked per pixel by selects \
                  (--material-data table reads the table instead)",
@@ -665,13 +683,13 @@ pub fn explain(
         }
     ));
     if terms.specular && accuracy == SpecularAccuracy::Accurate {
-        line(match &baked_table {
-            Some(b) if b.integer_power => format!(
+        line(match baked_table {
+            Some(true) => format!(
                 "specular power: by repeated squaring (every shininess is an integer below {}: {})",
                 INTEGER_POWER_LIMIT,
                 scene.materials.iter().map(|m| format!("{}", m.shininess)).collect::<Vec<_>>().join(", ")
             ),
-            Some(_) => format!(
+            Some(false) => format!(
                 "specular power: exp2/log2 (the shininess values are not all integers below {}, or squaring \
                  them would cost more)",
                 INTEGER_POWER_LIMIT
@@ -739,6 +757,8 @@ mod tests {
         assert!(b.integer_power && b.count == 2 && b.constants.len() == 2 * 12 + 2);
         let f = BakedMaterials::of(&scene, SpecularAccuracy::Fast).expect("bakes");
         assert!(!f.integer_power && f.constants.len() == 2 * 12);
+        assert_eq!(BakedMaterials::squares(&scene, SpecularAccuracy::Accurate), Some(true));
+        assert_eq!(BakedMaterials::squares(&scene, SpecularAccuracy::Fast), Some(false));
         let spec = KernelSpec {
             materials: Some(b),
             ..KernelSpec::for_plan(

@@ -179,3 +179,12 @@ pub fn directional(direction: DVec3, diffuse: DVec3, specular: DVec3) -> Light {
 pub fn max_abs_difference(a: &[[f32; 4]], b: &[[f32; 4]], channels: usize) -> f32 {
     a.iter().zip(b).flat_map(|(x, y)| (0..channels).map(move |c| (x[c] - y[c]).abs())).fold(0.0f32, f32::max)
 }
+
+/// The largest difference of the first `channels` channels relative to max(|b|, 1), the measure of
+/// the f32 bar.
+pub fn max_rel_difference(a: &[[f32; 4]], b: &[[f32; 4]], channels: usize) -> f32 {
+    a.iter()
+        .zip(b)
+        .flat_map(|(x, y)| (0..channels).map(move |c| (x[c] - y[c]).abs() / y[c].abs().max(1.0)))
+        .fold(0.0f32, f32::max)
+}

@@ -216,13 +216,7 @@ impl KernelArgs {
 
     /// Refuses `--material-data baked` for a scene whose table is too large to bake, naming the file.
     fn check_scene(&self, scene: &Scene, path: &Path) -> Result<()> {
-        let opts = self.options();
-        if self.material_data == MaterialDataArg::Baked {
-            if let Err(why) = opts.material_data.bakes(scene.materials.len(), opts.precision) {
-                bail!("{}: materials: --material-data baked: {why}", path.display());
-            }
-        }
-        Ok(())
+        check_baked_materials(self.material_data, scene, self.options().precision, path.display())
     }
 
     /// `shade` and `validate` read positions from the G-buffer file, which carries no camera.
@@ -321,6 +315,21 @@ struct ValidateArgs {
     kernel: KernelArgs,
     #[command(flatten)]
     device: DeviceArgs,
+}
+
+/// Refuses `--material-data baked` where `scene` (named `label`) cannot be baked at `precision`.
+pub(crate) fn check_baked_materials(
+    arg: MaterialDataArg,
+    scene: &Scene,
+    precision: Precision,
+    label: impl std::fmt::Display,
+) -> Result<()> {
+    if arg == MaterialDataArg::Baked {
+        if let Err(why) = MaterialData::from(arg).bakes(scene.materials.len(), precision) {
+            bail!("{label}: materials: --material-data baked: {why}");
+        }
+    }
+    Ok(())
 }
 
 pub(crate) fn device_options(d: &DeviceArgs) -> DeviceOptions {

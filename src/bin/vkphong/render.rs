@@ -232,12 +232,7 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         (None, None) => "the built-in scene".to_string(),
     };
     rs.scene.validate(&label)?;
-    if a.material_data == crate::MaterialDataArg::Baked {
-        let data: vkphong::shade::MaterialData = a.material_data.into();
-        if let Err(why) = data.bakes(rs.scene.materials.len(), vkphong::Precision::F32) {
-            anyhow::bail!("{label}: materials: --material-data baked: {why}");
-        }
-    }
+    crate::check_baked_materials(a.material_data, &rs.scene, vkphong::Precision::F32, &label)?;
     progress.stage(&format!(
         "{} triangles, {} lights; starting Vulkan",
         rs.mesh.triangle_count(),
