@@ -40,8 +40,10 @@ fn main() {
     println!("device: {} ({})", info.name, info.driver);
     println!("G-buffer {w}x{h}; sample = GPU kernel time (timestamp queries)");
 
-    let variants = vkphong::tradeoff::variants(Some(vkphong::synthetic::view_proj(w, h, 1.0)), info.features);
     let g = vkphong::synthetic::gbuffer(w, h);
+    let materials = vkphong::synthetic::scene(1, 1, w as f64 / h as f64).materials.len();
+    let variants =
+        vkphong::tradeoff::variants(Some(vkphong::synthetic::view_proj(w, h, 1.0)), info.features, materials);
     let c = Criterion::default()
         .sample_size(10)
         .warm_up_time(Duration::from_millis(500))

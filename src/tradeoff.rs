@@ -24,8 +24,9 @@ pub struct Variant {
 
 /// The variants the report measures: precisions, specular evaluations, the general kernel, the
 /// G-buffer encodings and three culling bounds, each also with the tail estimate. `view_proj` enables
-/// the depth encoding; `features` leaves out the variants the device cannot run.
-pub fn variants(view_proj: Option<DMat4>, features: EnabledFeatures) -> Vec<Variant> {
+/// the depth encoding; `features` leaves out the variants the device cannot run, and `materials` (the
+/// size of the input's material table) the baked-material rows where the table is too large to bake.
+pub fn variants(view_proj: Option<DMat4>, features: EnabledFeatures, materials: usize) -> Vec<Variant> {
     let (f16, f64) = (features.shader_float16, features.shader_float64);
     let base = ShadeOptions::default();
     let mut v = vec![Variant { name: "f32 exact".into(), options: base }];
@@ -38,13 +39,15 @@ pub fn variants(view_proj: Option<DMat4>, features: EnabledFeatures) -> Vec<Vari
     v.push(with("f32 schlick", &|o| o.accuracy = SpecularAccuracy::Schlick));
     v.push(with("f32 general kernel", &|o| o.specialize = false));
     v.push(with("f32 baked lights", &|o| o.light_data = LightData::Baked));
-    // Baked materials only where the table fits (at most 8 entries); `Auto` leaves larger ones as
-    // they are, so the row then measures the plain kernel again.
-    v.push(with("f32 baked materials", &|o| o.material_data = MaterialData::Auto));
-    v.push(with("f32 baked lights+materials", &|o| {
-        o.light_data = LightData::Baked;
-        o.material_data = MaterialData::Auto
-    }));
+    // Baked materials only where the table can be baked (at most 8 entries): a row that read the
+    // table would measure the plain kernel again under that name.
+    if MaterialData::Baked.bakes(materials, Precision::F32).is_ok() {
+        v.push(with("f32 baked materials", &|o| o.material_data = MaterialData::Baked));
+        v.push(with("f32 baked lights+materials", &|o| {
+            o.light_data = LightData::Baked;
+            o.material_data = MaterialData::Baked
+        }));
+    }
     if f64 {
         v.push(with("f64", &|o| o.precision = Precision::F64));
     }
@@ -291,5 +294,25 @@ mod tests {
     fn pareto_front() {
         let p = [(1.0, 1e-3), (2.0, 1e-6), (3.0, 1e-6), (0.5, 1e-1), (2.5, 1e-2)];
         assert_eq!(mark_pareto(&p), vec![true, true, false, true, false]);
+    }
+
+    #[test]
+    fn baked_material_rows_only_where_the_table_bakes() {
+        let features =
+            EnabledFeatures { shader_float16: true, shader_float64: true, shared_float32_atomic_add: true };
+        let baked_rows = |materials| -> Vec<(String, MaterialData)> {
+            variants(None, features, materials)
+                .into_iter()
+                .filter(|v| {
+                    v.name.contains("materials") || v.options.material_data != MaterialData::default()
+                })
+                .map(|v| (v.name, v.options.material_data))
+                .collect()
+        };
+        let eight = baked_rows(8);
+        assert_eq!(eight.len(), 2, "{eight:?}");
+        assert!(eight.iter().all(|(_, m)| *m == MaterialData::Baked), "{eight:?}");
+        assert_eq!(baked_rows(9), vec![], "nine materials cannot be baked");
+        assert_eq!(variants(None, features, 9).len() + 2, variants(None, features, 1).len());
     }
 }

@@ -32,6 +32,7 @@ fn plot_of_a_real_tradeoff_run() {
     let variants = vkphong::tradeoff::variants(
         Some(vkphong::synthetic::view_proj(w, h, 1.0)),
         engine.device().info().features,
+        scene.materials.len(),
     );
     let report = vkphong::tradeoff::run(&mut engine, &g, &scene, &variants, 1, &mut |_, _, _| {})
         .expect("tradeoff run");

@@ -676,3 +676,40 @@ fn baked_materials_match_the_reference_and_follow_every_change_of_the_table() {
     }
     assert_no_validation_messages(e.device());
 }
+
+/// The squared power is the code that runs where `baked_materials` says so, told apart from exp2/log2
+/// by a result only it produces. x = R.V = 2^-8 and shininess 9 give x^9 = 2^-72: exp2/log2 flush
+/// any power below 2^-60 to 0 (mathx.glsl), while squaring forms 2^-8 * 2^-64 from powers that are
+/// all >= 2^-60. A specular intensity of 2^72 makes that power the pixel's value, about 1, so the
+/// squared kernel must match the reference and the table's kernel (exp2/log2) must give exactly 0.
+#[test]
+fn the_squared_power_is_the_code_that_ran() {
+    use vkphong::shade::MaterialData;
+    let Some(mut e) = engine("squared_power") else { return };
+    // N = V = Rv = +z (the eye straight above P) and L = -normalize(direction) = (1, 0, 2^-8) / |.|.
+    let g = one_pixel([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]);
+    let specular = DVec3::splat(2f64.powi(72));
+    let light = directional(DVec3::new(-1.0, 0.0, -2f64.powi(-8)), DVec3::ZERO, specular);
+    let m = vkphong::model::Material {
+        name: None,
+        ka: DVec3::ZERO,
+        kd: DVec3::ZERO,
+        ks: DVec3::ONE,
+        shininess: 9.0,
+    };
+    let s = scene(m, vec![light], DVec3::new(0.0, 0.0, 1.0));
+    let reference = vkphong::reference::shade(&g, &s).expect("reference")[0][0];
+    assert!((0.99..1.0).contains(&reference), "the reference is x^9 2^72 = 1 - 9 2^-17: {reference}");
+    let baked = ShadeOptions { material_data: MaterialData::Baked, ..Default::default() };
+    let squared = e.shade(&g, &s, &baked).expect("baked");
+    assert_eq!(squared.baked_materials, Some(true), "shininess 9 is squared");
+    // x carries the rounding of the unit vectors, a few ulp of 1 (2^-22) against x = 2^-8, so x^9 is
+    // within about 9 * 2^-14 of the reference, relatively.
+    let got = squared.pixels[0][0] as f64;
+    println!("squared: {got:e}, reference {reference:e}");
+    assert!((got - reference).abs() <= 2f64.powi(-10) * reference, "squared power {got} against {reference}");
+    let table = e.shade(&g, &s, &ShadeOptions::default()).expect("table");
+    assert_eq!(table.baked_materials, None);
+    assert_eq!(table.pixels[0][..3], [0.0; 3], "exp2/log2 flush 2^-72 to 0");
+    assert_no_validation_messages(e.device());
+}

@@ -134,9 +134,11 @@ fn choose_variants(engine: &Engine, size: [u32; 2], names: &[String]) -> Result<
         shader_float64: true,
         shared_float32_atomic_add: true,
     };
-    let all = vkphong::tradeoff::variants(view_proj, every);
+    // The bench's scene is the synthetic one, whose table can be baked.
+    let materials = vkphong::synthetic::scene(1, 1, 1.0).materials.len();
+    let all = vkphong::tradeoff::variants(view_proj, every, materials);
     let info = engine.device().info();
-    let available = vkphong::tradeoff::variants(view_proj, info.features);
+    let available = vkphong::tradeoff::variants(view_proj, info.features, materials);
     let mut chosen: Vec<Variant> = Vec::new();
     for name in names {
         let key = variant_key(name);
@@ -740,7 +742,8 @@ pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
         }
     };
     let mut engine = Engine::new(&device_options(&a.device))?;
-    let variants = vkphong::tradeoff::variants(view_proj, engine.device().info().features);
+    let variants =
+        vkphong::tradeoff::variants(view_proj, engine.device().info().features, scene.materials.len());
     let report = vkphong::tradeoff::run(&mut engine, &g, &scene, &variants, a.repeat, &mut progress_bar)?;
     println!(
         "device: {}; G-buffer {}x{}; {} lights; kernel time median of {} interleaved runs; errors against the f64 reference; * = Pareto front",
