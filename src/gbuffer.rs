@@ -7,9 +7,10 @@
 use crate::error::{Error, Result};
 use crate::model::{Scene, COORD_LIMIT};
 
-/// Largest host G-buffer accepted, in pixels (8192 x 8192): it keeps a G-buffer file, its host copy
-/// and the image within a few GiB. Larger inputs are refused up front; larger images on the GPU are
-/// shaded by the embedding API (`LightingPass`) in slices.
+/// Largest G-buffer held in host memory at once, in pixels (8192 x 8192): it keeps a G-buffer file, its
+/// host copy and the image within a few GiB. Larger in-memory G-buffers are refused up front; larger
+/// files are read a band of rows at a time ([`crate::io::exr::GBufferFile`], as `vkphong shade` does),
+/// and larger images on the GPU are shaded by the embedding API (`LightingPass`) in slices.
 pub const MAX_PIXELS: u64 = 8192 * 8192;
 /// Largest width or height accepted.
 pub const MAX_DIMENSION: u32 = 1 << 24;
@@ -84,11 +85,17 @@ impl GBuffer {
     /// Checks that every covered pixel's material index is inside the scene's table (and, first, the
     /// layout: [`GBuffer::check_layout`]).
     pub fn check_materials(&self, scene: &Scene, file: &str) -> Result<()> {
+        self.check_materials_from_row(scene, file, 0)
+    }
+
+    /// [`GBuffer::check_materials`] for a band of rows of a larger image that starts at row `first_row`:
+    /// an error names the pixel in the whole image's coordinates.
+    pub fn check_materials_from_row(&self, scene: &Scene, file: &str, first_row: u32) -> Result<()> {
         self.check_layout(file)?;
         let count = scene.materials.len() as u32;
         for (i, &m) in self.material.iter().enumerate() {
             if m >= count && !is_background(self.position[i], self.normal[i]) {
-                let (x, y) = (i as u32 % self.width.max(1), i as u32 / self.width.max(1));
+                let (x, y) = (i as u32 % self.width.max(1), first_row + i as u32 / self.width.max(1));
                 return Err(Error::input(
                     file,
                     "M",
@@ -124,8 +131,25 @@ impl GBuffer {
     }
 }
 
-/// Checks width and height against the engine's limits.
+/// Checks width and height against the engine's limits, [`MAX_PIXELS`] included (a G-buffer held in
+/// memory).
 pub fn check_size(width: u32, height: u32, file: &str) -> Result<()> {
+    check_dimensions(width, height, file)?;
+    let pixels = width as u64 * height as u64;
+    if pixels > MAX_PIXELS {
+        return Err(Error::Limit {
+            what: format!("{file}: the G-buffer size ({width}x{height}) in pixels"),
+            value: pixels,
+            limit: MAX_PIXELS,
+            hint: " (8192 x 8192); `vkphong shade` reads larger files a band of rows at a time".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Checks that width and height are non-zero and at most [`MAX_DIMENSION`] (a G-buffer read a band
+/// of rows at a time, which [`MAX_PIXELS`] does not limit).
+pub fn check_dimensions(width: u32, height: u32, file: &str) -> Result<()> {
     if width == 0 || height == 0 {
         return Err(Error::input(file, "size", format!("{width}x{height} is empty")));
     }
@@ -135,15 +159,6 @@ pub fn check_size(width: u32, height: u32, file: &str) -> Result<()> {
             value: width.max(height) as u64,
             limit: MAX_DIMENSION as u64,
             hint: String::new(),
-        });
-    }
-    let pixels = width as u64 * height as u64;
-    if pixels > MAX_PIXELS {
-        return Err(Error::Limit {
-            what: format!("{file}: the G-buffer size ({width}x{height}) in pixels"),
-            value: pixels,
-            limit: MAX_PIXELS,
-            hint: " (8192 x 8192); shade it in tiles".into(),
         });
     }
     Ok(())

@@ -926,3 +926,154 @@ fn shade_culls_with_cull_epsilon_and_states_it() {
     assert!(stderr(&o).contains("--cull-epsilon"), "{}", stderr(&o));
     assert!(!out.exists());
 }
+
+/// `shade` reads, shades and writes `--band-pixels` pixels at a time: in bands, the GPU and CPU
+/// backends write exactly the file they write in one band, as EXR and as PNG.
+#[test]
+fn shade_in_bands_writes_what_one_band_writes() {
+    if !have_gpu("cli_bands") {
+        return;
+    }
+    let d = tmp("bands");
+    let (gp, sp) = write_inputs(&d);
+    let shade = |out: &Path, backend: &str, band: &str| {
+        let o = run(&[
+            "shade".as_ref(),
+            "--gbuffer".as_ref(),
+            gp.as_os_str(),
+            "--scene".as_ref(),
+            sp.as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+            "--backend".as_ref(),
+            backend.as_ref(),
+            "--band-pixels".as_ref(),
+            band.as_ref(),
+        ]);
+        assert!(o.status.success(), "{backend}, {band}: {}", stderr(&o));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    for backend in ["gpu", "cpu"] {
+        for ext in ["exr", "png"] {
+            let whole = d.join(format!("{backend}-whole.{ext}"));
+            let banded = d.join(format!("{backend}-banded.{ext}"));
+            let stdout = shade(&whole, backend, "16777216");
+            assert!(!stdout.contains(" bands of "), "{stdout}");
+            // 300 pixels: 4 rows of 64 per band, 9 bands for 36 rows.
+            let stdout = shade(&banded, backend, "300");
+            assert!(stdout.contains("in 9 bands of 4 rows"), "{stdout}");
+            let (a, b) = (std::fs::read(&whole).unwrap(), std::fs::read(&banded).unwrap());
+            assert!(a == b, "{backend} {ext}: the banded file differs from the whole one");
+        }
+    }
+    let exr = vkphong::io::exr::read_rgba(&d.join("gpu-banded.exr")).expect("read");
+    assert_eq!((exr.0, exr.1), (64, 36));
+    assert!(exr.2.iter().any(|p| p[3] == 1.0 && p[0] > 0.0), "covered pixels were shaded");
+
+    // A material past the scene's table in the last band: the error names the pixel in the whole
+    // image, and neither the output nor a temporary file is left.
+    let mut g = gbuffer();
+    g.normal[33 * 64 + 5] = [0.0, 0.0, 1.0];
+    g.position[33 * 64 + 5] = [0.0, 0.0, 0.0];
+    g.material[33 * 64 + 5] = 7;
+    let bad = d.join("bad-material.exr");
+    vkphong::io::exr::write_gbuffer(&bad, &g).expect("write");
+    let out = d.join("bad-out.exr");
+    let o = run(&[
+        "shade".as_ref(),
+        "--gbuffer".as_ref(),
+        bad.as_os_str(),
+        "--scene".as_ref(),
+        sp.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--band-pixels".as_ref(),
+        "300".as_ref(),
+    ]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("bad-material.exr: M: pixel (5, 33) uses material 7, past the scene's table of 2"),
+        "{e}"
+    );
+    assert_eq!(e.lines().count(), 1, "{e}");
+    assert!(!out.exists());
+    let left: Vec<String> = std::fs::read_dir(&d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp"))
+        .collect();
+    assert!(left.is_empty(), "temporary files left: {left:?}");
+    // --band-pixels 0 is refused.
+    let o = run(&["shade", "--gbuffer", "g.exr", "--scene", "s.json", "-o", "o.exr", "--band-pixels", "0"]);
+    assert!(!o.status.success() && stderr(&o).contains("--band-pixels"), "{}", stderr(&o));
+}
+
+/// A G-buffer above the in-memory limit (8192 x 8192 pixels): `validate`, which holds both images in
+/// memory, refuses it and names `shade`, which reads, shades and writes it a band at a time.
+#[test]
+fn a_gbuffer_above_the_in_memory_limit_is_shaded_band_by_band() {
+    if !have_gpu("cli_huge") {
+        return;
+    }
+    let d = tmp("huge");
+    let (w, h) = (8200u32, 8200u32);
+    assert!(w as u64 * h as u64 > vkphong::gbuffer::MAX_PIXELS);
+    // Background everywhere but a 64 x 16 patch at (100, 6000), so the files compress to little.
+    let (px, py, pw, ph) = (100u32, 6000u32, 64u32, 16u32);
+    let patch = |y0: u32, rows: u32| -> GBuffer {
+        let mut g = GBuffer::new(w, rows).expect("band");
+        for y in y0.max(py)..(y0 + rows).min(py + ph) {
+            for x in px..px + pw {
+                let i = ((y - y0) * w + x) as usize;
+                g.position[i] = [x as f32 * 0.01, y as f32 * 0.01 - 60.0, 0.0];
+                g.normal[i] = [0.1, -0.2, 1.0];
+                g.material[i] = x % 2;
+            }
+        }
+        g
+    };
+    let gp = d.join("huge.exr");
+    let sp = d.join("scene.json");
+    std::fs::write(&sp, SCENE).expect("scene");
+    vkphong::io::exr::write_gbuffer_rows(&gp, w, h, &mut |y0| Ok(patch(y0, 1024.min(h - y0))))
+        .expect("write");
+
+    let o =
+        run(&["validate".as_ref(), "--gbuffer".as_ref(), gp.as_os_str(), "--scene".as_ref(), sp.as_os_str()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("huge.exr") && e.contains("above the limit of 67108864") && e.contains("vkphong shade"),
+        "{e}"
+    );
+
+    let out = d.join("out.exr");
+    let o = run(&[
+        "shade".as_ref(),
+        "--gbuffer".as_ref(),
+        gp.as_os_str(),
+        "--scene".as_ref(),
+        sp.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let background = w as u64 * h as u64 - (pw * ph) as u64;
+    assert!(
+        stdout
+            .contains(&format!("shaded 8200x8200 ({background} background pixels) in 5 bands of 2046 rows")),
+        "{stdout}"
+    );
+    // The patch's rows, with some background around them, against the reference.
+    let (y0, rows) = (py - 3, ph + 6);
+    let (ow, oh, shaded) = vkphong::io::exr::read_rgba_rows(&out, y0, rows).expect("read rows");
+    assert_eq!((ow, oh), (w, h));
+    let scene = vkphong::model::parse_scene(SCENE, "scene.json").expect("scene");
+    let reference = vkphong::reference::shade(&patch(y0, rows), &scene).expect("reference");
+    common::check_image("huge-patch", w, rows, &shaded, &reference, vkphong::metrics::DEFAULT_TOLERANCE);
+    assert_eq!(shaded.iter().filter(|p| p[3] == 1.0).count(), (pw * ph) as usize);
+    let (_, _, last) = vkphong::io::exr::read_rgba_rows(&out, h - 1, 1).expect("last row");
+    assert!(last.iter().all(|p| *p == [0.0; 4]));
+}

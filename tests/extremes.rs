@@ -593,8 +593,8 @@ fn gigantic_inputs_work_in_chunks_or_are_refused() {
     scene.lights.push(Light::Ambient(DVec3::ZERO));
     let err = scene.validate("s.json").expect_err("65537 lights must be refused").to_string();
     assert!(err.contains("65536"), "{err}");
-    // A 16384 x 16384 host G-buffer is refused up front (limit 8192 x 8192 on the host; larger images are
-    // shaded by the embedding API from GPU images in slices).
+    // A 16384 x 16384 G-buffer in host memory is refused up front (limit 8192 x 8192 in memory; `shade`
+    // reads larger files a band at a time, and the embedding API shades GPU images in slices).
     let err = GBuffer::new(16384, 16384).expect_err("too large").to_string();
     assert!(err.contains("67108864") && err.contains("16384x16384"), "{err}");
     assert_no_validation_messages(e.device());

@@ -8,10 +8,12 @@ use std::collections::HashMap;
 use std::io::Cursor;
 use std::path::Path;
 
+use ::exr::block::reader::ChunksReader as _;
+use ::exr::block::writer::ChunksWriter as _;
 use ::exr::prelude::*;
 
 use crate::error::{Error as VkError, Result};
-use crate::gbuffer::{check_size, is_background, GBuffer};
+use crate::gbuffer::{check_dimensions, check_size, is_background, GBuffer};
 
 /// Most channels a G-buffer file may declare (hostile files declare thousands).
 pub const MAX_CHANNELS: usize = 256;
@@ -189,167 +191,387 @@ fn check_tile_levels(path: &Path, headers: &[::exr::meta::header::Header]) -> Re
     Ok(())
 }
 
-/// Reads a G-buffer EXR. Sizes are checked from the header before any pixel is read.
+/// Reads a G-buffer EXR into memory. Sizes are checked from the header before any pixel is read, and
+/// the G-buffer must hold at most [`MAX_PIXELS`](crate::gbuffer::MAX_PIXELS) pixels; larger files are
+/// read a band of rows at a time through [`GBufferFile`].
 pub fn read_gbuffer(path: &Path) -> Result<GBuffer> {
-    let file = path.display().to_string();
-    let file_bytes = crate::io::input_metadata(path)?.len();
-    let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
-    let mut total_channels = 0;
-    for h in &meta.headers {
-        check_size(h.layer_size.0 as u32, h.layer_size.1 as u32, &file).map_err(|e| match e {
-            VkError::Input { .. } if h.layer_size.0 == 0 || h.layer_size.1 == 0 => {
-                bad(path, "size", format!("{}x{} is empty", h.layer_size.0, h.layer_size.1))
+    let f = GBufferFile::open_with(path, true)?;
+    f.read_rows(0, f.height)
+}
+
+/// Where one channel lives in the file: its part (header), its index in that part's channel list, and
+/// its sample type; with its size, the pixel its data window starts at and its subsampling.
+#[derive(Clone, Debug)]
+struct Source {
+    name: String,
+    layer: usize,
+    channel: usize,
+    sample_type: SampleType,
+    size: Vec2<usize>,
+    origin: Vec2<i32>,
+    sampling: Vec2<usize>,
+}
+
+/// A G-buffer EXR opened for reading by rows. [`GBufferFile::open`] reads and checks the headers and
+/// finds the channels, without reading a pixel; [`GBufferFile::read_rows`] decodes only the chunks
+/// that hold the rows asked for. So a G-buffer of any size is shaded band by band in bounded host
+/// memory (`vkphong shade` does this), and [`read_gbuffer`] is the same reader asked for every row.
+#[derive(Clone, Debug)]
+pub struct GBufferFile {
+    path: std::path::PathBuf,
+    width: u32,
+    height: u32,
+    /// P.X, P.Y, P.Z, N.X, N.Y, N.Z.
+    vectors: [Source; 6],
+    material: Option<Source>,
+}
+
+impl GBufferFile {
+    /// Opens a G-buffer EXR of any size up to [`MAX_DIMENSION`](crate::gbuffer::MAX_DIMENSION) per
+    /// side. Every check of the headers and channels [`read_gbuffer`] makes is made here.
+    pub fn open(path: &Path) -> Result<Self> {
+        Self::open_with(path, false)
+    }
+
+    /// The file's width in pixels.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    /// The file's height in pixels.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// `capped`: refuse files of more than `MAX_PIXELS` pixels (in-memory reading).
+    fn open_with(path: &Path, capped: bool) -> Result<Self> {
+        let file = path.display().to_string();
+        let file_bytes = crate::io::input_metadata(path)?.len();
+        let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
+        let mut total_channels = 0;
+        for h in &meta.headers {
+            let (w, hh) = (h.layer_size.0 as u32, h.layer_size.1 as u32);
+            let checked = if capped { check_size(w, hh, &file) } else { check_dimensions(w, hh, &file) };
+            checked.map_err(|e| match e {
+                VkError::Input { .. } if h.layer_size.0 == 0 || h.layer_size.1 == 0 => {
+                    bad(path, "size", format!("{}x{} is empty", h.layer_size.0, h.layer_size.1))
+                }
+                other => other,
+            })?;
+            if h.layer_size.0 > u32::MAX as usize || h.layer_size.1 > u32::MAX as usize {
+                return Err(bad(path, "size", "dimensions overflow"));
             }
-            other => other,
-        })?;
-        if h.layer_size.0 > u32::MAX as usize || h.layer_size.1 > u32::MAX as usize {
-            return Err(bad(path, "size", "dimensions overflow"));
+            if h.deep {
+                return Err(bad(path, "file", "deep-data EXR files are not supported"));
+            }
+            total_channels += h.channels.list.len();
         }
-        if h.deep {
-            return Err(bad(path, "file", "deep-data EXR files are not supported"));
+        if total_channels > MAX_CHANNELS {
+            return Err(VkError::Limit {
+                what: format!("{file}: the channel count"),
+                value: total_channels as u64,
+                limit: MAX_CHANNELS as u64,
+                hint: String::new(),
+            });
         }
-        total_channels += h.channels.list.len();
-    }
-    if total_channels > MAX_CHANNELS {
-        return Err(VkError::Limit {
-            what: format!("{file}: the channel count"),
-            value: total_channels as u64,
-            limit: MAX_CHANNELS as u64,
-            hint: String::new(),
-        });
-    }
-    check_declared_bytes(path, file_bytes, &meta.headers)?;
-    check_tile_levels(path, &meta.headers)?;
-    let image = read()
-        .no_deep_data()
-        .largest_resolution_level()
-        .all_channels()
-        .all_layers()
-        .all_attributes()
-        .from_file(path)
-        .map_err(|e| exr_error(path, e))?;
+        check_declared_bytes(path, file_bytes, &meta.headers)?;
+        check_tile_levels(path, &meta.headers)?;
 
-    // Flatten layers into full channel names with their sizes.
-    // Each channel's size, the pixel its data window starts at, and its samples.
-    let mut channels: HashMap<String, (Vec2<usize>, Vec2<i32>, &FlatSamples)> = HashMap::new();
-    let mut names = Vec::new();
-    for layer in &image.layer_data {
-        let origin = layer.attributes.layer_position;
-        let prefix = layer.attributes.layer_name.as_ref().map(|t| t.to_string());
-        for ch in &layer.channel_data.list {
-            let name = match &prefix {
-                Some(p) if !p.is_empty() => format!("{p}.{}", ch.name),
-                _ => ch.name.to_string(),
-            };
-            let size = Vec2(layer.size.0 / ch.sampling.0.max(1), layer.size.1 / ch.sampling.1.max(1));
-            names.push(name.clone());
-            channels.insert(name, (size, origin, &ch.sample_data));
-        }
-    }
-    let (pos_layer, pos) = find_vector(&names, "P", "Position")
-        .map_err(|m| bad(path, "P", m))?
-        .ok_or_else(|| bad(path, "P", missing_vector(&names, "P", "Position")))?;
-    let (_, nrm) = find_vector(&names, "N", "Normal")
-        .map_err(|m| bad(path, "N", m))?
-        .ok_or_else(|| bad(path, "N", missing_vector(&names, "N", "Normal")))?;
-    // The material index: Blender's IndexMA of the positions' layer, else the file's only material
-    // channel (M or an IndexMA); several candidates and none of the positions' layer are ambiguous.
-    let candidates: Vec<&String> = names
-        .iter()
-        .filter(|n| {
-            n.as_str() == "M"
-                || n.ends_with(".IndexMA.X")
-                || n.as_str() == "IndexMA.X"
-                || n.as_str() == "IndexMA"
-        })
-        .collect();
-    let own = if pos_layer.is_empty() { None } else { Some(format!("{pos_layer}.IndexMA.X")) };
-    let mat_name = match (own.filter(|o| names.contains(o)), candidates.as_slice()) {
-        (Some(o), _) => Some(o),
-        (None, []) => None,
-        (None, [one]) => Some(one.to_string()),
-        (None, many) => {
-            let list: Vec<&str> = many.iter().map(|s| s.as_str()).collect();
-            return Err(bad(
-                path,
-                "M",
-                format!("several material-index channels ({}): the file must hold one", list.join(", ")),
-            ));
-        }
-    };
-
-    let (size, origin, _) = channels[&pos[0]];
-    let (w, h) = (size.0, size.1);
-    check_size(w as u32, h as u32, &file)?;
-    let mut all: Vec<&String> = pos.iter().chain(nrm.iter()).collect();
-    if let Some(m) = &mat_name {
-        all.push(m);
-    }
-    for name in &all {
-        let (s, o, data) = channels[*name];
-        if o != origin {
-            // Parts of a multi-part file may cover different pixels; samples are paired by index.
-            return Err(bad(
-                path,
-                name,
-                format!(
-                    "data window starts at pixel ({}, {}) but {}'s starts at ({}, {}): the channels \
-                     must cover the same pixels",
-                    o.0, o.1, pos[0], origin.0, origin.1
-                ),
-            ));
-        }
-        if s != size || data.len() != w * h {
-            return Err(bad(
-                path,
-                name,
-                format!(
-                    "channel is {}x{} ({} samples) but {} is {w}x{h}: mismatched channel sizes",
-                    s.0,
-                    s.1,
-                    data.len(),
-                    pos[0]
-                ),
-            ));
-        }
-    }
-    let get = |name: &String| samples_f32(channels[name].2);
-    let (px, py, pz) = (get(&pos[0]), get(&pos[1]), get(&pos[2]));
-    let (nx, ny, nz) = (get(&nrm[0]), get(&nrm[1]), get(&nrm[2]));
-    let n = w * h;
-    let position: Vec<[f32; 3]> = (0..n).map(|i| [px[i], py[i], pz[i]]).collect();
-    let normal: Vec<[f32; 3]> = (0..n).map(|i| [nx[i], ny[i], nz[i]]).collect();
-    let mut material = vec![0u32; n];
-    if let Some(m) = &mat_name {
-        let mv = get(m);
-        for i in 0..n {
-            let v = mv[i];
-            if is_background(position[i], normal[i]) {
-                material[i] = if v.is_finite() && v >= 0.0 && v.fract() == 0.0 && v < u32::MAX as f32 {
-                    v as u32
-                } else {
-                    0
+        // Every channel under its full name (the part's name, if any, then the channel's), with its
+        // size, the pixel its data window starts at, and where it is stored.
+        let mut channels: HashMap<String, Source> = HashMap::new();
+        let mut names = Vec::new();
+        for (layer, h) in meta.headers.iter().enumerate() {
+            let origin = h.own_attributes.layer_position;
+            let prefix = h.own_attributes.layer_name.as_ref().map(|t| t.to_string());
+            for (channel, ch) in h.channels.list.iter().enumerate() {
+                let name = match &prefix {
+                    Some(p) if !p.is_empty() => format!("{p}.{}", ch.name),
+                    _ => ch.name.to_string(),
                 };
-                continue;
+                let sampling = Vec2(ch.sampling.0.max(1), ch.sampling.1.max(1));
+                let size = Vec2(h.layer_size.0 / sampling.0, h.layer_size.1 / sampling.1);
+                names.push(name.clone());
+                let source = Source {
+                    name: name.clone(),
+                    layer,
+                    channel,
+                    sample_type: ch.sample_type,
+                    size,
+                    origin,
+                    sampling,
+                };
+                channels.insert(name, source);
             }
-            let (x, y) = (i % w, i / w);
-            if !v.is_finite() || v < 0.0 {
+        }
+        let (pos_layer, pos) = find_vector(&names, "P", "Position")
+            .map_err(|m| bad(path, "P", m))?
+            .ok_or_else(|| bad(path, "P", missing_vector(&names, "P", "Position")))?;
+        let (_, nrm) = find_vector(&names, "N", "Normal")
+            .map_err(|m| bad(path, "N", m))?
+            .ok_or_else(|| bad(path, "N", missing_vector(&names, "N", "Normal")))?;
+        // The material index: Blender's IndexMA of the positions' layer, else the file's only material
+        // channel (M or an IndexMA); several candidates and none of the positions' layer are ambiguous.
+        let candidates: Vec<&String> = names
+            .iter()
+            .filter(|n| {
+                n.as_str() == "M"
+                    || n.ends_with(".IndexMA.X")
+                    || n.as_str() == "IndexMA.X"
+                    || n.as_str() == "IndexMA"
+            })
+            .collect();
+        let own = if pos_layer.is_empty() { None } else { Some(format!("{pos_layer}.IndexMA.X")) };
+        let mat_name = match (own.filter(|o| names.contains(o)), candidates.as_slice()) {
+            (Some(o), _) => Some(o),
+            (None, []) => None,
+            (None, [one]) => Some(one.to_string()),
+            (None, many) => {
+                let list: Vec<&str> = many.iter().map(|s| s.as_str()).collect();
                 return Err(bad(
                     path,
-                    m,
-                    format!("pixel ({x}, {y}) has material index {v}: must be a non-negative integer"),
+                    "M",
+                    format!("several material-index channels ({}): the file must hold one", list.join(", ")),
                 ));
             }
-            if v.fract() != 0.0 {
-                return Err(bad(path, m, format!("pixel ({x}, {y}) has fractional material index {v}")));
+        };
+
+        let (size, origin) = (channels[&pos[0]].size, channels[&pos[0]].origin);
+        let (w, h) = (size.0, size.1);
+        if capped {
+            check_size(w as u32, h as u32, &file)?;
+        } else {
+            check_dimensions(w as u32, h as u32, &file)?;
+        }
+        let mut all: Vec<&String> = pos.iter().chain(nrm.iter()).collect();
+        if let Some(m) = &mat_name {
+            all.push(m);
+        }
+        for name in &all {
+            let Source { size: s, origin: o, sampling, .. } = &channels[*name];
+            if *o != origin {
+                // Parts of a multi-part file may cover different pixels; samples are paired by index.
+                return Err(bad(
+                    path,
+                    name,
+                    format!(
+                        "data window starts at pixel ({}, {}) but {}'s starts at ({}, {}): the channels \
+                         must cover the same pixels",
+                        o.0, o.1, pos[0], origin.0, origin.1
+                    ),
+                ));
             }
-            if v >= 16_777_216.0 {
-                return Err(bad(path, m, format!("pixel ({x}, {y}) has material index {v}, too large")));
+            if *s != size {
+                return Err(bad(
+                    path,
+                    name,
+                    format!(
+                        "channel is {}x{} ({} samples) but {} is {w}x{h}: mismatched channel sizes",
+                        s.0,
+                        s.1,
+                        s.0 * s.1,
+                        pos[0]
+                    ),
+                ));
             }
-            material[i] = v as u32;
+            if *sampling != Vec2(1, 1) {
+                return Err(bad(
+                    path,
+                    name,
+                    format!(
+                        "channel is subsampled ({} x {}): G-buffer channels must hold one sample per pixel",
+                        sampling.0, sampling.1
+                    ),
+                ));
+            }
+        }
+        let source = |name: &String| channels[name].clone();
+        Ok(GBufferFile {
+            path: path.to_path_buf(),
+            width: w as u32,
+            height: h as u32,
+            vectors: [&pos[0], &pos[1], &pos[2], &nrm[0], &nrm[1], &nrm[2]].map(source),
+            material: mat_name.as_ref().map(source),
+        })
+    }
+
+    /// Reads rows `y0 .. y0 + rows` (row 0 at the top) as a `width` x `rows` G-buffer, decoding only
+    /// the chunks that hold them. Material indices are checked as [`read_gbuffer`] checks them, and an
+    /// error names the pixel in the whole image's coordinates.
+    pub fn read_rows(&self, y0: u32, rows: u32) -> Result<GBuffer> {
+        let path = self.path.as_path();
+        if rows == 0 || y0.checked_add(rows).is_none_or(|end| end > self.height) {
+            return Err(VkError::Usage(format!(
+                "{}: rows {y0} + {rows} are outside the G-buffer's {} rows",
+                path.display(),
+                self.height
+            )));
+        }
+        let w = self.width as usize;
+        let (first, end) = (y0 as usize, (y0 + rows) as usize);
+        let n = w * rows as usize;
+        // P.X .. N.Z, then M (which stays 0 when absent).
+        let sources: Vec<&Source> = self.vectors.iter().chain(self.material.iter()).collect();
+        let planes = read_planes(path, &sources, w, first, end)?;
+        let position: Vec<[f32; 3]> = (0..n).map(|i| [planes[0][i], planes[1][i], planes[2][i]]).collect();
+        let normal: Vec<[f32; 3]> = (0..n).map(|i| [planes[3][i], planes[4][i], planes[5][i]]).collect();
+        let mut material = vec![0u32; n];
+        if let Some(m) = &self.material {
+            let mv = &planes[6];
+            for i in 0..n {
+                let v = mv[i];
+                if is_background(position[i], normal[i]) {
+                    material[i] = if v.is_finite() && v >= 0.0 && v.fract() == 0.0 && v < u32::MAX as f32 {
+                        v as u32
+                    } else {
+                        0
+                    };
+                    continue;
+                }
+                let (x, y) = (i % w, first + i / w);
+                let m = &m.name;
+                if !v.is_finite() || v < 0.0 {
+                    return Err(bad(
+                        path,
+                        m,
+                        format!("pixel ({x}, {y}) has material index {v}: must be a non-negative integer"),
+                    ));
+                }
+                if v.fract() != 0.0 {
+                    return Err(bad(path, m, format!("pixel ({x}, {y}) has fractional material index {v}")));
+                }
+                if v >= 16_777_216.0 {
+                    return Err(bad(path, m, format!("pixel ({x}, {y}) has material index {v}, too large")));
+                }
+                material[i] = v as u32;
+            }
+        }
+        Ok(GBuffer { width: self.width, height: rows, position, normal, material })
+    }
+}
+
+/// The samples of channels `sources` in rows `first .. end` of a `w`-pixel-wide file, one plane (as
+/// f32, row-major) per source, decoding only the chunks that hold those rows. Pixels no chunk covers
+/// stay 0.
+fn read_planes(
+    path: &Path,
+    sources: &[&Source],
+    w: usize,
+    first: usize,
+    end: usize,
+) -> Result<Vec<Vec<f32>>> {
+    let n = w * (end - first);
+    let mut planes = vec![vec![0.0f32; n]; sources.len()];
+    let layers: Vec<usize> = sources.iter().map(|s| s.layer).collect();
+    let file = std::fs::File::open(path).map_err(|e| VkError::io(path, e))?;
+    let chunks = ::exr::block::read(std::io::BufReader::new(file), false)
+        .and_then(|r| {
+            r.filter_chunks(false, |_, tile, block| {
+                tile.level_index == Vec2(0, 0)
+                    && layers.contains(&block.layer)
+                    && block.pixel_position.1 < end
+                    && block.pixel_position.1 + block.pixel_size.1 > first
+            })
+        })
+        .map_err(|e| exr_error(path, e))?;
+    let meta = chunks.meta_data().clone();
+    for chunk in chunks {
+        let chunk = chunk.map_err(|e| exr_error(path, e))?;
+        let block = ::exr::block::UncompressedBlock::decompress_chunk(chunk, &meta, false)
+            .map_err(|e| exr_error(path, e))?;
+        if block.index.level != Vec2(0, 0) {
+            continue;
+        }
+        let header = &meta.headers[block.index.layer];
+        for line in block.lines(&header.channels) {
+            let at = line.location;
+            let y = at.position.1;
+            if y < first || y >= end {
+                continue;
+            }
+            for (plane, s) in sources.iter().enumerate() {
+                if s.layer != at.layer || s.channel != at.channel {
+                    continue;
+                }
+                let x = at.position.0;
+                if x + at.sample_count > w {
+                    return Err(truncated(path, &format!("a line of {} reaches past the image", s.name)));
+                }
+                let start = (y - first) * w + x;
+                read_line(line, s.sample_type, &mut planes[plane][start..start + at.sample_count])
+                    .map_err(|e| exr_error(path, e))?;
+            }
         }
     }
-    Ok(GBuffer { width: w as u32, height: h as u32, position, normal, material })
+    Ok(planes)
+}
+
+/// Reads rows `y0 .. y0 + rows` of an RGBA EXR (as [`write_rgba_rows`] writes it: channels R, G, B,
+/// A in its first part), decoding only the chunks that hold them. Returns the image's width and
+/// height and the rows' pixels.
+pub fn read_rgba_rows(path: &Path, y0: u32, rows: u32) -> Result<(u32, u32, Vec<[f32; 4]>)> {
+    let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
+    let h = meta.headers.first().ok_or_else(|| bad(path, "file", "no image part"))?;
+    let (w, height) = (h.layer_size.0, h.layer_size.1);
+    check_dimensions(w as u32, height as u32, &path.display().to_string())?;
+    if rows == 0 || y0 as usize + rows as usize > height {
+        return Err(VkError::Usage(format!(
+            "{}: rows {y0} + {rows} are outside the image's {height} rows",
+            path.display()
+        )));
+    }
+    let sources = ["R", "G", "B", "A"]
+        .map(|name| {
+            let channel = h.channels.list.iter().position(|c| c.name.to_string() == name);
+            if channel.is_some_and(|c| h.channels.list[c].sampling != Vec2(1, 1)) {
+                return Err(bad(
+                    path,
+                    name,
+                    "channel is subsampled: RGBA rows are read at one sample per pixel",
+                ));
+            }
+            channel
+                .map(|channel| Source {
+                    name: name.into(),
+                    layer: 0,
+                    channel,
+                    sample_type: h.channels.list[channel].sample_type,
+                    size: Vec2(w, height),
+                    origin: h.own_attributes.layer_position,
+                    sampling: Vec2(1, 1),
+                })
+                .ok_or_else(|| bad(path, name, "missing channel"))
+        })
+        .into_iter()
+        .collect::<Result<Vec<Source>>>()?;
+    let refs: Vec<&Source> = sources.iter().collect();
+    let planes = read_planes(path, &refs, w, y0 as usize, y0 as usize + rows as usize)?;
+    let pixels =
+        (0..w * rows as usize).map(|i| [planes[0][i], planes[1][i], planes[2][i], planes[3][i]]).collect();
+    Ok((w as u32, height as u32, pixels))
+}
+
+/// One line of a channel's samples, as f32, into `dst` (f16 widened, u32 converted).
+fn read_line(
+    line: ::exr::block::lines::LineRef<'_>,
+    t: SampleType,
+    dst: &mut [f32],
+) -> ::exr::error::UnitResult {
+    match t {
+        SampleType::F32 => line.read_samples_into_slice(dst),
+        SampleType::F16 => {
+            for (d, v) in dst.iter_mut().zip(line.read_samples::<f16>()) {
+                *d = v?.to_f32();
+            }
+            Ok(())
+        }
+        SampleType::U32 => {
+            for (d, v) in dst.iter_mut().zip(line.read_samples::<u32>()) {
+                *d = v? as f32;
+            }
+            Ok(())
+        }
+    }
 }
 
 /// Encodes a G-buffer as EXR bytes in vkphong's channel layout (`P.*`, `N.*`, `M`).
@@ -398,6 +620,148 @@ pub fn encode_rgba(width: u32, height: u32, pixels: &[[f32; 4]]) -> Result<Vec<u
     let mut out = Cursor::new(Vec::new());
     image.write().to_buffered(&mut out).map_err(|e| VkError::Usage(format!("encoding EXR: {e}")))?;
     Ok(out.into_inner())
+}
+
+/// Writes a `width` x `height` linear RGBA f32 EXR (A = coverage) whose rows come from `rows`, asked
+/// for consecutive bands from the top: `rows(y0)` returns the pixels of rows `y0 .. y0 + k` for some
+/// `k >= 1` (`k * width` of them, row-major). Only one band is held at a time, so an image of any size
+/// is written in bounded memory. The rows go to a temporary file beside `path` (RLE scan lines), which
+/// is renamed over `path` once every row is written; on any error, the temporary file is removed and
+/// `path` is untouched.
+pub fn write_rgba_rows(
+    path: &Path,
+    width: u32,
+    height: u32,
+    rows: &mut dyn FnMut(u32) -> Result<Vec<[f32; 4]>>,
+) -> Result<()> {
+    write_rows(path, width, height, ["R", "G", "B", "A"], rows)
+}
+
+/// Writes a G-buffer EXR in vkphong's channel layout (`P.*`, `N.*`, `M`) band by band, as
+/// [`write_rgba_rows`] writes an image: `rows(y0)` returns the G-buffer of rows `y0 .. y0 + k` (its
+/// width `width`, its height `k >= 1`).
+pub fn write_gbuffer_rows(
+    path: &Path,
+    width: u32,
+    height: u32,
+    rows: &mut dyn FnMut(u32) -> Result<GBuffer>,
+) -> Result<()> {
+    let names = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "M"];
+    write_rows(path, width, height, names, &mut |y0| {
+        let g = rows(y0)?;
+        g.check_layout("<gbuffer band>")?;
+        if g.width != width {
+            return Err(VkError::Usage(format!(
+                "a band {} pixels wide for a {width}-pixel-wide G-buffer",
+                g.width
+            )));
+        }
+        Ok((0..g.len())
+            .map(|i| {
+                let (p, n) = (g.position[i], g.normal[i]);
+                [p[0], p[1], p[2], n[0], n[1], n[2], g.material[i] as f32]
+            })
+            .collect())
+    })
+}
+
+/// Writes f32 channels `names` (in pixel order) band by band through a temporary file (see
+/// [`write_rgba_rows`]).
+fn write_rows<const N: usize>(
+    path: &Path,
+    width: u32,
+    height: u32,
+    names: [&str; N],
+    rows: &mut dyn FnMut(u32) -> Result<Vec<[f32; N]>>,
+) -> Result<()> {
+    if std::fs::metadata(path).is_ok_and(|m| m.is_dir()) {
+        return Err(VkError::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory"),
+        ));
+    }
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
+    let tmp = dir.join(format!(".{name}.tmp-{}-rows", std::process::id()));
+    let result = write_rows_to(&tmp, width, height, names, rows)
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| VkError::io(path, e)));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+fn write_rows_to<const N: usize>(
+    tmp: &Path,
+    width: u32,
+    height: u32,
+    names: [&str; N],
+    rows: &mut dyn FnMut(u32) -> Result<Vec<[f32; N]>>,
+) -> Result<()> {
+    let w = width as usize;
+    // The file lists channels in alphabetical order; `order[k]` is the pixel component of channel k.
+    let mut order: Vec<usize> = (0..N).collect();
+    order.sort_by_key(|&k| names[k]);
+    let list = order.iter().map(|&k| ChannelDescription::named(names[k], SampleType::F32)).collect();
+    let mut header = ::exr::meta::header::Header::new(Text::from("rows"), (w, height as usize), list)
+        .with_encoding(Compression::RLE, ::exr::meta::BlockDescription::ScanLines, LineOrder::Increasing);
+    header.own_attributes.layer_name = None;
+    let file = std::fs::File::create(tmp).map_err(|e| VkError::io(tmp, e))?;
+    let mut out = std::io::BufWriter::new(file);
+    // The band in hand: its first row and its pixels. A failure of `rows` is kept here and ends the
+    // write (exr's callbacks cannot return it).
+    let (mut band_y0, mut band): (u32, Vec<[f32; N]>) = (0, Vec::new());
+    let mut failure: Option<VkError> = None;
+    let written = ::exr::block::write(&mut out, SmallVec::from_vec(vec![header]), true, |meta, chunks| {
+        let mut compressor = chunks.sequential_blocks_compressor(&meta);
+        let channels = meta.headers[0].channels.clone();
+        for (index_in_header, block) in meta.enumerate_ordered_header_block_indices() {
+            let data =
+                ::exr::block::UncompressedBlock::collect_block_data_from_lines(&channels, block, |line| {
+                    let y = line.location.position.1 as u32;
+                    while failure.is_none() && y >= band_y0 + (band.len() / w.max(1)) as u32 {
+                        let next = band_y0 + (band.len() / w.max(1)) as u32;
+                        match rows(next) {
+                            Ok(px) if !px.is_empty() && px.len() % w == 0 => {
+                                band_y0 = next;
+                                band = px;
+                            }
+                            Ok(px) => {
+                                failure = Some(VkError::Usage(format!(
+                                    "row {next}: {} pixels is not a whole number of {w}-pixel rows",
+                                    px.len()
+                                )))
+                            }
+                            Err(e) => failure = Some(e),
+                        }
+                    }
+                    if failure.is_some() {
+                        return;
+                    }
+                    let component = order[line.location.channel];
+                    let start = (y - band_y0) as usize * w + line.location.position.0;
+                    let row = &band[start..start + line.location.sample_count];
+                    if let Err(e) = line.write_samples(|i| row[i][component]) {
+                        failure = Some(VkError::Usage(format!("encoding EXR: {e}")));
+                    }
+                });
+            if failure.is_some() {
+                return Err(::exr::error::Error::Aborted);
+            }
+            compressor
+                .compress_block(index_in_header, ::exr::block::UncompressedBlock { index: block, data })?;
+        }
+        Ok(())
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    written.map_err(|e| match e {
+        ::exr::error::Error::Io(io) => VkError::io(tmp, io),
+        other => VkError::Usage(format!("encoding EXR: {other}")),
+    })?;
+    let file = out.into_inner().map_err(|e| VkError::io(tmp, e.into_error()))?;
+    file.sync_all().map_err(|e| VkError::io(tmp, e))
 }
 
 /// Reads an RGBA EXR written by [`write_rgba`] (for tests and round trips).
@@ -548,6 +912,222 @@ mod tests {
         let path = file("tile-level.exr", &bytes);
         let e = read_gbuffer(&path).unwrap_err().to_string();
         assert!(e.contains("tile-level.exr: file: a chunk of layer 0") && e.contains("level (1, 0)"), "{e}");
+    }
+
+    /// A G-buffer in which every pixel differs, with some background pixels and materials 0 to 3.
+    fn varied(w: u32, h: u32) -> GBuffer {
+        let mut g = GBuffer::new(w, h).unwrap();
+        for i in 0..g.len() {
+            let (x, y) = ((i % w as usize) as f32, (i / w as usize) as f32);
+            g.position[i] = [x * 0.5, y * 0.25, x - y];
+            g.normal[i] = if i % 11 == 0 { [0.0; 3] } else { [x.sin(), y.cos(), 1.0] };
+            g.material[i] = (i % 4) as u32;
+        }
+        g
+    }
+
+    /// Rows `y0 .. y0 + rows` of `g`.
+    fn rows_of(g: &GBuffer, y0: u32, rows: u32) -> GBuffer {
+        let (a, b) = ((y0 * g.width) as usize, ((y0 + rows) * g.width) as usize);
+        GBuffer {
+            width: g.width,
+            height: rows,
+            position: g.position[a..b].to_vec(),
+            normal: g.normal[a..b].to_vec(),
+            material: g.material[a..b].to_vec(),
+        }
+    }
+
+    /// `g` written with exr's own writer in `encoding`, its channels split over the parts `parts` (each
+    /// a part name, or "" for a single unnamed part, and the channels it holds under their names there).
+    fn encode_parts(g: &GBuffer, encoding: Encoding, parts: &[(&str, &[(&str, &str)])]) -> Vec<u8> {
+        let n = g.len();
+        let plane = |full: &str| -> Vec<f32> {
+            (0..n)
+                .map(|i| match full {
+                    "P.X" => g.position[i][0],
+                    "P.Y" => g.position[i][1],
+                    "P.Z" => g.position[i][2],
+                    "N.X" => g.normal[i][0],
+                    "N.Y" => g.normal[i][1],
+                    "N.Z" => g.normal[i][2],
+                    _ => g.material[i] as f32,
+                })
+                .collect()
+        };
+        let size = (g.width as usize, g.height as usize);
+        let layers: Vec<Layer<AnyChannels<FlatSamples>>> = parts
+            .iter()
+            .map(|(name, channels)| {
+                let list = channels
+                    .iter()
+                    .map(|(own, full)| AnyChannel::new(*own, FlatSamples::F32(plane(full))))
+                    .collect();
+                let attributes =
+                    if name.is_empty() { LayerAttributes::default() } else { LayerAttributes::named(*name) };
+                Layer::new(size, attributes, encoding, AnyChannels::sort(SmallVec::from_vec(list)))
+            })
+            .collect();
+        let image = Image::from_layers(ImageAttributes::new(IntegerBounds::from_dimensions(size)), layers);
+        let mut out = Cursor::new(Vec::new());
+        image.write().to_buffered(&mut out).unwrap();
+        out.into_inner()
+    }
+
+    #[test]
+    fn rows_read_band_by_band_are_the_file_read_whole() {
+        let g = varied(37, 29);
+        let plain: &[(&str, &str)] = &[
+            ("P.X", "P.X"),
+            ("P.Y", "P.Y"),
+            ("P.Z", "P.Z"),
+            ("N.X", "N.X"),
+            ("N.Y", "N.Y"),
+            ("N.Z", "N.Z"),
+            ("M", "M"),
+        ];
+        let encoding = |compression, blocks, line_order| Encoding { compression, blocks, line_order };
+        let files = [
+            (
+                "tiles",
+                encoding(Compression::RLE, Blocks::Tiles(Vec2(7, 5)), LineOrder::Increasing),
+                vec![("", plain)],
+            ),
+            (
+                "zip16",
+                encoding(Compression::ZIP16, Blocks::ScanLines, LineOrder::Decreasing),
+                vec![("", plain)],
+            ),
+            (
+                "piz",
+                encoding(Compression::PIZ, Blocks::Tiles(Vec2(16, 16)), LineOrder::Unspecified),
+                vec![("", plain)],
+            ),
+        ];
+        // Two parts, "P" and "N", each holding X, Y and Z (so P.X and N.X), and no material channel.
+        let p_part: &[(&str, &str)] = &[("X", "P.X"), ("Y", "P.Y"), ("Z", "P.Z")];
+        let n_part: &[(&str, &str)] = &[("X", "N.X"), ("Y", "N.Y"), ("Z", "N.Z")];
+        let zip = encoding(Compression::ZIP1, Blocks::ScanLines, LineOrder::Increasing);
+        let mut no_material = g.clone();
+        no_material.material.fill(0);
+        let mut cases: Vec<(String, Vec<u8>, &GBuffer)> = files
+            .iter()
+            .map(|(name, e, parts)| (name.to_string(), encode_parts(&g, *e, parts), &g))
+            .collect();
+        cases.push((
+            "two parts".into(),
+            encode_parts(&g, zip, &[("P", p_part), ("N", n_part)]),
+            &no_material,
+        ));
+        for (name, bytes, expected) in &cases {
+            let path = file(&format!("rows-{}.exr", name.replace(' ', "-")), bytes);
+            assert_eq!(&read_gbuffer(&path).unwrap_or_else(|e| panic!("{name}: {e}")), *expected, "{name}");
+            let f = GBufferFile::open(&path).unwrap();
+            assert_eq!((f.width(), f.height()), (37, 29));
+            for (y0, rows) in [(0, 29), (0, 1), (4, 9), (28, 1), (13, 16)] {
+                let band = f.read_rows(y0, rows).unwrap_or_else(|e| panic!("{name}: {e}"));
+                assert_eq!(band, rows_of(expected, y0, rows), "{name}: rows {y0} + {rows}");
+            }
+            for (y0, rows) in [(20, 10), (0, 0), (29, 1), (u32::MAX, 2)] {
+                let e = f.read_rows(y0, rows).expect_err("outside the file").to_string();
+                assert!(e.contains("outside the G-buffer's 29 rows"), "{e}");
+            }
+        }
+        // write_gbuffer_rows, in uneven bands, writes what read_gbuffer reads back.
+        let path =
+            std::env::temp_dir().join(format!("vkphong-exr-tests-{}/written-rows.exr", std::process::id()));
+        let mut asked = Vec::new();
+        write_gbuffer_rows(&path, 37, 29, &mut |y0| {
+            asked.push(y0);
+            Ok(rows_of(&g, y0, (y0 % 7 + 1).min(29 - y0)))
+        })
+        .unwrap();
+        assert_eq!(asked, vec![0, 1, 3, 7, 8, 10, 14, 15, 17, 21, 22, 24, 28], "each band follows the last");
+        assert_eq!(read_gbuffer(&path).unwrap(), g);
+        let (w, h, rgba) = {
+            let path = path.with_file_name("written-rgba.exr");
+            let px: Vec<[f32; 4]> = (0..g.len()).map(|i| [i as f32, g.position[i][0], -1.5, 0.25]).collect();
+            write_rgba_rows(&path, 37, 29, &mut |y0| {
+                Ok(px[(y0 * 37) as usize..((y0 + 2).min(29) * 37) as usize].to_vec())
+            })
+            .unwrap();
+            assert_eq!(read_rgba(&path).unwrap().2, px, "read whole");
+            let (w, h, rows) = read_rgba_rows(&path, 10, 3).unwrap();
+            assert_eq!(rows, px[370..481].to_vec(), "rows 10 to 12");
+            (w, h, rows)
+        };
+        assert_eq!((w, h, rgba.len()), (37, 29, 111));
+    }
+
+    #[test]
+    fn a_band_that_fails_leaves_no_file() {
+        let g = varied(8, 6);
+        let path =
+            std::env::temp_dir().join(format!("vkphong-exr-tests-{}/failed-rows.exr", std::process::id()));
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        let _ = std::fs::remove_file(&path);
+        let e = write_gbuffer_rows(&path, 8, 6, &mut |y0| {
+            if y0 < 4 {
+                Ok(rows_of(&g, y0, 2))
+            } else {
+                Err(VkError::Usage("band 3 failed".into()))
+            }
+        })
+        .expect_err("the third band fails");
+        assert!(e.to_string().contains("band 3 failed"), "{e}");
+        let e = write_rgba_rows(&path, 8, 6, &mut |_| Ok(vec![[0.0; 4]; 5])).expect_err("5 pixels");
+        assert!(e.to_string().contains("not a whole number of 8-pixel rows"), "{e}");
+        assert!(!path.exists());
+        let leftovers: Vec<_> = std::fs::read_dir(path.parent().unwrap())
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().starts_with(".failed-rows.exr.tmp"))
+            .collect();
+        assert!(leftovers.is_empty(), "{leftovers:?}");
+    }
+
+    #[test]
+    fn a_bad_material_index_is_named_in_the_whole_image() {
+        let mut g = varied(9, 30);
+        g.normal.fill([0.0, 0.0, 1.0]);
+        let mut bytes = encode_parts(
+            &g,
+            Encoding::FAST_LOSSLESS,
+            &[(
+                "",
+                &[
+                    ("P.X", "P.X"),
+                    ("P.Y", "P.Y"),
+                    ("P.Z", "P.Z"),
+                    ("N.X", "N.X"),
+                    ("N.Y", "N.Y"),
+                    ("N.Z", "N.Z"),
+                ],
+            )],
+        );
+        // An M channel with 2.5 at pixel (3, 20).
+        let m: Vec<f32> = (0..g.len()).map(|i| if i == 20 * 9 + 3 { 2.5 } else { 1.0 }).collect();
+        let mut list: Vec<AnyChannel<FlatSamples>> = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z"]
+            .iter()
+            .enumerate()
+            .map(|(k, n)| {
+                let v =
+                    (0..g.len()).map(|i| if k < 3 { g.position[i][k] } else { g.normal[i][k - 3] }).collect();
+                AnyChannel::new(*n, FlatSamples::F32(v))
+            })
+            .collect();
+        list.push(AnyChannel::new("M", FlatSamples::F32(m)));
+        let image = Image::from_channels((9, 30), AnyChannels::sort(SmallVec::from_vec(list)));
+        let mut out = Cursor::new(Vec::new());
+        image.write().to_buffered(&mut out).unwrap();
+        bytes.clear();
+        bytes.extend(out.into_inner());
+        let path = file("bad-m-band.exr", &bytes);
+        let f = GBufferFile::open(&path).unwrap();
+        assert!(f.read_rows(0, 20).is_ok(), "the pixel is not in rows 0 to 19");
+        let e = f.read_rows(16, 8).unwrap_err().to_string();
+        assert!(e.contains("bad-m-band.exr: M: pixel (3, 20) has fractional material index 2.5"), "{e}");
+        assert_eq!(read_gbuffer(&path).unwrap_err().to_string(), e);
     }
 
     #[test]

@@ -291,11 +291,20 @@ struct ShadeArgs {
     /// Print which kernel variant was chosen and why.
     #[arg(long)]
     explain: bool,
+    /// Host memory: the G-buffer is read, shaded and written this many pixels (whole rows, at least
+    /// one) at a time, so a file of any size shades in bounded memory.
+    #[arg(long, default_value_t = DEFAULT_BAND_PIXELS, value_parser = clap::value_parser!(u64).range(1..))]
+    band_pixels: u64,
     #[command(flatten)]
     kernel: KernelArgs,
     #[command(flatten)]
     device: DeviceArgs,
 }
+
+/// `shade --band-pixels`'s default: 2^24 pixels (4096 x 4096), about 1.5 GiB of host memory per band.
+const DEFAULT_BAND_PIXELS: u64 = 1 << 24;
+/// Largest PNG `shade` writes: PNG is encoded from the whole 8-bit image in memory (4 bytes a pixel).
+const MAX_PNG_PIXELS: u64 = 1 << 28;
 
 #[derive(Args)]
 struct ValidateArgs {
@@ -357,7 +366,7 @@ pub(crate) fn out_format(path: &Path) -> Result<OutFormat> {
 }
 
 /// The f64 reference rounded to the output format, saturating at f32's largest value like the GPU.
-fn reference_pixels(g: &GBuffer, scene: &Scene) -> Result<Vec<[f32; 4]>> {
+fn reference_pixels(g: &GBuffer, scene: &Scene) -> vkphong::Result<Vec<[f32; 4]>> {
     Ok(vkphong::reference::shade(g, scene)?
         .into_iter()
         .map(|p| p.map(|v| metrics::saturate(v) as f32))
@@ -385,73 +394,107 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
     if matches!(format, OutFormat::Exr) && a.encoding.is_some() {
         bail!("--encoding: applies to .png output only (.exr output is always linear f32)");
     }
-    let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
+    let scene = io::read_scene(&a.scene)?;
+    // The headers only: rows are read, shaded and written a band at a time, so host memory is bounded
+    // by --band-pixels whatever the G-buffer's size.
+    let file = io::exr::GBufferFile::open(&a.gbuffer)?;
     a.kernel.check_scene(&scene, &a.scene)?;
+    let (width, height) = (file.width(), file.height());
+    let pixels_total = width as u64 * height as u64;
+    if matches!(format, OutFormat::Png) && pixels_total > MAX_PNG_PIXELS {
+        bail!(
+            "{}: output: a {width}x{height} PNG is above the limit of {MAX_PNG_PIXELS} pixels (16384 x 16384): \
+             PNG is encoded whole in memory; write .exr, which is written a band at a time",
+            a.output.display()
+        );
+    }
+    let band_rows = (a.band_pixels / width as u64).clamp(1, height as u64) as u32;
+    let bands = height.div_ceil(band_rows);
     let opts = a.kernel.options();
+    let label = a.gbuffer.display().to_string();
     let t = std::time::Instant::now();
-    let (pixels, how) = match a.backend {
-        Backend::Cpu => (reference_pixels(&g, &scene)?, "the f64 CPU reference".to_string()),
-        Backend::Gpu => {
-            let mut engine = Engine::new(&device_options(&a.device))?;
-            if a.explain {
-                let terms = if opts.specialize { SceneTerms::of(&scene) } else { SceneTerms::general() };
-                let desc = Engine::desc_for(&opts, &scene);
-                print!(
-                    "{}",
-                    explain(
-                        &scene,
-                        terms,
-                        opts.precision,
-                        opts.accuracy,
-                        desc.bake_lights,
-                        desc.bake_materials
-                    )
-                );
+    let mut engine = match a.backend {
+        Backend::Cpu => None,
+        Backend::Gpu => Some(Engine::new(&device_options(&a.device))?),
+    };
+    if a.explain {
+        let terms = if opts.specialize { SceneTerms::of(&scene) } else { SceneTerms::general() };
+        let desc = Engine::desc_for(&opts, &scene);
+        print!(
+            "{}",
+            explain(&scene, terms, opts.precision, opts.accuracy, desc.bake_lights, desc.bake_materials)
+        );
+    }
+    let mut background = 0usize;
+    let mut timings = vkphong::engine::Timings::default();
+    // Per band: its pixels, the share of (pixel, point light) pairs within the cull radii, and whether
+    // it was culled.
+    let mut culling: Vec<(usize, f64, bool)> = Vec::new();
+    let mut shade_band = |y0: u32| -> vkphong::Result<Vec<[f32; 4]>> {
+        let g = file.read_rows(y0, band_rows.min(height - y0))?;
+        g.check_materials_from_row(&scene, &label, y0)?;
+        background += g.background_count();
+        match engine.as_mut() {
+            None => reference_pixels(&g, &scene),
+            Some(engine) => {
+                let out = engine.shade(&g, &scene, &opts)?;
+                if let Some((kept, used)) = out.culling {
+                    culling.push((g.len(), kept, used));
+                }
+                timings.kernel_ms += out.timings.kernel_ms;
+                timings.upload_ms += out.timings.upload_ms;
+                timings.readback_ms += out.timings.readback_ms;
+                Ok(out.pixels)
             }
-            let out = engine.shade(&g, &scene, &opts)?;
-            if let Some((kept, used)) = out.culling {
-                println!(
-                    "culling at E = {:.3e}: {:.2}% of the (pixel, point light) pairs are within the cull radii; {}",
-                    opts.cull_epsilon,
-                    kept * 100.0,
-                    if used {
-                        "culled, so each pixel's error is at most E per culled light"
-                    } else {
-                        "not culled: the culling kernel would be slower here, so every light was evaluated"
-                    }
-                );
-            }
-            let tm = out.timings;
-            (
-                out.pixels,
-                format!(
-                    "{} (kernel {:.2} ms, upload {:.2} ms, readback {:.2} ms)",
-                    engine.device().info().name,
-                    tm.kernel_ms,
-                    tm.upload_ms,
-                    tm.readback_ms
-                ),
-            )
         }
     };
     match format {
-        OutFormat::Png => io::png::write(
-            &a.output,
-            g.width,
-            g.height,
-            &pixels,
-            match a.encoding.unwrap_or(PngEncoding::Srgb) {
+        OutFormat::Png => {
+            let encoding = match a.encoding.unwrap_or(PngEncoding::Srgb) {
                 PngEncoding::Srgb => io::png::Encoding::Srgb,
                 PngEncoding::Linear => io::png::Encoding::Linear,
-            },
-        )?,
-        OutFormat::Exr => io::exr::write_rgba(&a.output, g.width, g.height, &pixels)?,
+            };
+            let mut rgba = Vec::with_capacity(pixels_total as usize * 4);
+            let mut y = 0;
+            while y < height {
+                let px = shade_band(y)?;
+                y += (px.len() / width as usize) as u32;
+                rgba.extend(io::png::to_rgba8(&px, encoding));
+            }
+            io::write_atomic(&a.output, &io::png::encode(width, height, &rgba)?)?;
+        }
+        OutFormat::Exr => io::exr::write_rgba_rows(&a.output, width, height, &mut shade_band)?,
     }
+    if !culling.is_empty() {
+        let covered: usize = culling.iter().map(|c| c.0).sum();
+        let kept = culling.iter().map(|c| c.0 as f64 * c.1).sum::<f64>() / covered.max(1) as f64;
+        let used = culling.iter().filter(|c| c.2).count();
+        let how = if used == culling.len() {
+            "culled, so each pixel's error is at most E per culled light".to_string()
+        } else if used == 0 {
+            "not culled: the culling kernel would be slower here, so every light was evaluated".to_string()
+        } else {
+            format!(
+                "culled in {used} of {} bands (each pixel's error at most E per culled light); the others \
+                 evaluated every light, where the culling kernel would have been slower",
+                culling.len()
+            )
+        };
+        println!("culling at E = {:.3e}: {:.2}% of the (pixel, point light) pairs are within the cull radii; {how}", opts.cull_epsilon, kept * 100.0);
+    }
+    let how = match &engine {
+        None => "the f64 CPU reference".to_string(),
+        Some(engine) => format!(
+            "{} (kernel {:.2} ms, upload {:.2} ms, readback {:.2} ms)",
+            engine.device().info().name,
+            timings.kernel_ms,
+            timings.upload_ms,
+            timings.readback_ms
+        ),
+    };
+    let banded = if bands > 1 { format!(" in {bands} bands of {band_rows} rows") } else { String::new() };
     println!(
-        "shaded {}x{} ({} background pixels) in {:.0} ms on {how} -> {}",
-        g.width,
-        g.height,
-        g.background_count(),
+        "shaded {width}x{height} ({background} background pixels){banded} in {:.0} ms on {how} -> {}",
         t.elapsed().as_secs_f64() * 1e3,
         a.output.display()
     );
