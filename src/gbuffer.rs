@@ -9,7 +9,8 @@ use crate::model::{Scene, COORD_LIMIT};
 
 /// Largest G-buffer held in host memory at once, in pixels (8192 x 8192): it keeps a G-buffer file, its
 /// host copy and the image within a few GiB. Larger in-memory G-buffers are refused up front; larger
-/// files are read a band of rows at a time ([`crate::io::exr::GBufferFile`], as `vkphong shade` does),
+/// files are read a band of rows at a time ([`crate::io::exr::GBufferFile`], as `vkphong shade` and
+/// `validate` do),
 /// and larger images on the GPU are shaded by the embedding API (`LightingPass`) in slices.
 pub const MAX_PIXELS: u64 = 8192 * 8192;
 /// Largest width or height accepted.

@@ -69,48 +69,78 @@ pub fn compare(test: &[[f32; 4]], reference: &[[f64; 4]]) -> ErrorStats {
 
 /// [`compare`] for an f64 test image (the f64 variant's own output, before rounding to f32).
 pub fn compare_f64(test: &[[f64; 4]], reference: &[[f64; 4]]) -> ErrorStats {
-    let mut s = ErrorStats { pixels: test.len().min(reference.len()) as u64, ..Default::default() };
-    let mut sum_sq = 0.0;
-    let mut channels = 0u64;
-    let mut srgb_diff = 0u64;
-    let mut peak: f64 = 1.0;
-    for (t, r) in test.iter().zip(reference) {
-        s.non_finite += t.iter().filter(|v| !v.is_finite()).count() as u64;
-        let covered = r[3] > 0.0;
-        if (t[3] > 0.0) != covered || (!covered && t.iter().any(|&v| v != 0.0)) {
-            s.coverage_mismatch += 1;
-        }
-        if !covered {
-            continue;
-        }
-        s.covered += 1;
-        let mut differs = false;
-        for c in 0..3 {
-            // The reference is compared as the output format holds it.
-            let (tv, rv) = (t[c], saturate(r[c]));
-            let err = if tv.is_finite() { (tv - rv).abs() } else { f64::INFINITY };
-            s.max_abs = s.max_abs.max(err);
-            s.max_rel = s.max_rel.max(err / rv.abs().max(1.0));
-            sum_sq += err * err;
-            channels += 1;
-            peak = peak.max(rv.abs());
-            if rv.abs() >= f32::MIN_POSITIVE as f64 {
-                s.max_ulp = s.max_ulp.max(err / ulp_f32(rv));
+    let mut acc = ErrorAccumulator::default();
+    acc.add_f64(test, reference);
+    acc.finish()
+}
+
+/// [`compare`] over an image taken a band at a time: [`ErrorAccumulator::add`] each band's pixels (in
+/// any order), then [`ErrorAccumulator::finish`]. The statistics are those of [`compare`] on the whole
+/// image, up to the rounding of the RMSE's sum.
+#[derive(Clone, Debug, Default)]
+pub struct ErrorAccumulator {
+    stats: ErrorStats,
+    sum_sq: f64,
+    channels: u64,
+    srgb_diff: u64,
+    peak: f64,
+}
+
+impl ErrorAccumulator {
+    /// Adds a band of an f32 test image and its reference.
+    pub fn add(&mut self, test: &[[f32; 4]], reference: &[[f64; 4]]) {
+        let t: Vec<[f64; 4]> = test.iter().map(|p| p.map(|v| v as f64)).collect();
+        self.add_f64(&t, reference);
+    }
+
+    /// Adds a band of an f64 test image and its reference.
+    pub fn add_f64(&mut self, test: &[[f64; 4]], reference: &[[f64; 4]]) {
+        let s = &mut self.stats;
+        s.pixels += test.len().min(reference.len()) as u64;
+        for (t, r) in test.iter().zip(reference) {
+            s.non_finite += t.iter().filter(|v| !v.is_finite()).count() as u64;
+            let covered = r[3] > 0.0;
+            if (t[3] > 0.0) != covered || (!covered && t.iter().any(|&v| v != 0.0)) {
+                s.coverage_mismatch += 1;
             }
-            let d = (srgb8(tv) as i32 - srgb8(rv) as i32).unsigned_abs();
-            s.srgb8_max_diff = s.srgb8_max_diff.max(d);
-            differs |= d != 0;
+            if !covered {
+                continue;
+            }
+            s.covered += 1;
+            let mut differs = false;
+            for c in 0..3 {
+                // The reference is compared as the output format holds it.
+                let (tv, rv) = (t[c], saturate(r[c]));
+                let err = if tv.is_finite() { (tv - rv).abs() } else { f64::INFINITY };
+                s.max_abs = s.max_abs.max(err);
+                s.max_rel = s.max_rel.max(err / rv.abs().max(1.0));
+                self.sum_sq += err * err;
+                self.channels += 1;
+                self.peak = self.peak.max(rv.abs());
+                if rv.abs() >= f32::MIN_POSITIVE as f64 {
+                    s.max_ulp = s.max_ulp.max(err / ulp_f32(rv));
+                }
+                let d = (srgb8(tv) as i32 - srgb8(rv) as i32).unsigned_abs();
+                s.srgb8_max_diff = s.srgb8_max_diff.max(d);
+                differs |= d != 0;
+            }
+            self.srgb_diff += differs as u64;
         }
-        srgb_diff += differs as u64;
     }
-    if channels > 0 {
-        s.rmse = (sum_sq / channels as f64).sqrt();
-        s.psnr_db = if s.rmse > 0.0 { 20.0 * (peak / s.rmse).log10() } else { f64::INFINITY };
+
+    /// The statistics of every band added.
+    pub fn finish(&self) -> ErrorStats {
+        let mut s = self.stats.clone();
+        if self.channels > 0 {
+            let peak = self.peak.max(1.0);
+            s.rmse = (self.sum_sq / self.channels as f64).sqrt();
+            s.psnr_db = if s.rmse > 0.0 { 20.0 * (peak / s.rmse).log10() } else { f64::INFINITY };
+        }
+        if s.covered > 0 {
+            s.srgb8_diff_share = self.srgb_diff as f64 / s.covered as f64;
+        }
+        s
     }
-    if s.covered > 0 {
-        s.srgb8_diff_share = srgb_diff as f64 / s.covered as f64;
-    }
-    s
 }
 
 /// The error measure of the numerical guarantee (docs/numerics.md): the largest
@@ -147,6 +177,43 @@ impl ErrorStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bands_accumulate_to_the_whole_image() {
+        // Covered and background pixels, exact and off values, a non-finite one, coverage mismatches.
+        let reference: Vec<[f64; 4]> = (0..97)
+            .map(|i| {
+                let v = (i as f64 * 0.37).sin().abs() * 3.0;
+                [v, v * 0.5, 0.01 * i as f64, if i % 7 == 0 { 0.0 } else { 1.0 }]
+            })
+            .collect();
+        let test: Vec<[f32; 4]> = reference
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let off = if i % 5 == 0 { 1e-4 } else if i == 33 { 0.02 } else { 0.0 };
+                let mut t = r.map(|v| (v + off) as f32);
+                if r[3] == 0.0 {
+                    t = [0.0; 4];
+                }
+                if i == 14 {
+                    t[0] = f32::NAN; // a background pixel that is not 0
+                }
+                if i == 64 {
+                    t[3] = 0.0; // a covered pixel shaded as background
+                }
+                t
+            })
+            .collect();
+        let whole = compare(&test, &reference);
+        assert!(whole.non_finite == 1 && whole.coverage_mismatch == 2, "{whole:?}");
+        assert!(whole.max_abs > 0.0 && whole.rmse.is_finite() && whole.srgb8_diff_share > 0.0, "{whole:?}");
+        let mut acc = ErrorAccumulator::default();
+        for (t, r) in test.chunks(10).zip(reference.chunks(10)) {
+            acc.add(t, r);
+        }
+        assert_eq!(acc.finish(), whole);
+    }
 
     #[test]
     fn a_background_pixel_that_is_not_zero_is_a_mismatch() {

@@ -966,6 +966,25 @@ fn shade_in_bands_writes_what_one_band_writes() {
             assert!(a == b, "{backend} {ext}: the banded file differs from the whole one");
         }
     }
+    // validate in bands: the same statistics.
+    let validate = |band: &str| -> serde_json::Value {
+        let o = run(&[
+            "validate".as_ref(),
+            "--gbuffer".as_ref(),
+            gp.as_os_str(),
+            "--scene".as_ref(),
+            sp.as_os_str(),
+            "--json".as_ref(),
+            "--band-pixels".as_ref(),
+            band.as_ref(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_slice(&o.stdout).expect("json")
+    };
+    let (whole, banded) = (validate("16777216"), validate("300"));
+    assert_eq!((&whole["bands"], &banded["bands"]), (&1.into(), &9.into()));
+    assert_eq!(whole["stats"], banded["stats"]);
+    assert_eq!(whole["background_pixels"], banded["background_pixels"]);
     let exr = vkphong::io::exr::read_rgba(&d.join("gpu-banded.exr")).expect("read");
     assert_eq!((exr.0, exr.1), (64, 36));
     assert!(exr.2.iter().any(|p| p[3] == 1.0 && p[0] > 0.0), "covered pixels were shaded");
@@ -1009,8 +1028,8 @@ fn shade_in_bands_writes_what_one_band_writes() {
     assert!(!o.status.success() && stderr(&o).contains("--band-pixels"), "{}", stderr(&o));
 }
 
-/// A G-buffer above the in-memory limit (8192 x 8192 pixels): `validate`, which holds both images in
-/// memory, refuses it and names `shade`, which reads, shades and writes it a band at a time.
+/// A G-buffer above the in-memory limit (8192 x 8192 pixels): `tradeoff`, which holds it in memory,
+/// refuses it naming `shade`; `shade` and `validate` read, shade (and compare) it a band at a time.
 #[test]
 fn a_gbuffer_above_the_in_memory_limit_is_shaded_band_by_band() {
     if !have_gpu("cli_huge") {
@@ -1039,14 +1058,30 @@ fn a_gbuffer_above_the_in_memory_limit_is_shaded_band_by_band() {
     vkphong::io::exr::write_gbuffer_rows(&gp, w, h, &mut |y0| Ok(patch(y0, 1024.min(h - y0))))
         .expect("write");
 
+    // tradeoff holds the G-buffer in memory to time every variant on it: refused, naming shade.
     let o =
-        run(&["validate".as_ref(), "--gbuffer".as_ref(), gp.as_os_str(), "--scene".as_ref(), sp.as_os_str()]);
+        run(&["tradeoff".as_ref(), "--gbuffer".as_ref(), gp.as_os_str(), "--scene".as_ref(), sp.as_os_str()]);
     assert!(!o.status.success());
     let e = stderr(&o);
     assert!(
         e.contains("huge.exr") && e.contains("above the limit of 67108864") && e.contains("vkphong shade"),
         "{e}"
     );
+    // validate reads, shades and compares it band by band.
+    let o = run(&[
+        "validate".as_ref(),
+        "--gbuffer".as_ref(),
+        gp.as_os_str(),
+        "--scene".as_ref(),
+        sp.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["bands"], 5);
+    assert_eq!(v["pass"], true);
+    assert_eq!(v["stats"]["pixels"], w as u64 * h as u64);
+    assert_eq!(v["stats"]["covered"], (pw * ph) as u64);
 
     let out = d.join("out.exr");
     let o = run(&[

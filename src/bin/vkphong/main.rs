@@ -320,6 +320,10 @@ struct ValidateArgs {
     /// Print the figures as JSON.
     #[arg(long)]
     json: bool,
+    /// Host memory: the G-buffer is read, shaded and compared this many pixels (whole rows, at least
+    /// one) at a time.
+    #[arg(long, default_value_t = DEFAULT_BAND_PIXELS, value_parser = clap::value_parser!(u64).range(1..))]
+    band_pixels: u64,
     #[command(flatten)]
     kernel: KernelArgs,
     #[command(flatten)]
@@ -408,7 +412,7 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
             a.output.display()
         );
     }
-    let band_rows = (a.band_pixels / width as u64).clamp(1, height as u64) as u32;
+    let band_rows = band_rows(a.band_pixels, width, height);
     let bands = height.div_ceil(band_rows);
     let opts = a.kernel.options();
     let label = a.gbuffer.display().to_string();
@@ -518,35 +522,58 @@ fn print_stats(s: &ErrorStats, tolerance: f64) {
 fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
     a.kernel.check()?;
     a.kernel.check_file_input()?;
-    let (g, scene) = load_inputs(&a.gbuffer, &a.scene)?;
+    let scene = io::read_scene(&a.scene)?;
+    // Band by band, as `shade` reads: the statistics accumulate over the bands.
+    let file = io::exr::GBufferFile::open(&a.gbuffer)?;
     a.kernel.check_scene(&scene, &a.scene)?;
     let mut engine = Engine::new(&device_options(&a.device))?;
-    let out = engine.shade(&g, &scene, &a.kernel.options())?;
-    let reference = vkphong::reference::shade(&g, &scene)?;
-    let stats = metrics::compare(&out.pixels, &reference);
+    let (width, height) = (file.width(), file.height());
+    let band_rows = band_rows(a.band_pixels, width, height);
+    let label = a.gbuffer.display().to_string();
+    let opts = a.kernel.options();
+    let mut acc = metrics::ErrorAccumulator::default();
+    let (mut background, mut bands) = (0usize, 0u32);
+    let (mut baked_lights, mut baked_materials) = (false, None);
+    let mut y0 = 0;
+    while y0 < height {
+        let rows = band_rows.min(height - y0);
+        let g = file.read_rows(y0, rows)?;
+        g.check_materials_from_row(&scene, &label, y0)?;
+        background += g.background_count();
+        let out = engine.shade(&g, &scene, &opts)?;
+        acc.add(&out.pixels, &vkphong::reference::shade(&g, &scene)?);
+        (baked_lights, baked_materials) = (out.baked_lights, out.baked_materials);
+        bands += 1;
+        y0 += rows;
+    }
+    let stats = acc.finish();
     let pass = stats.passes(a.tolerance);
     if a.json {
         let v = serde_json::json!({
             "device": engine.device().info().name,
-            "background_pixels": g.background_count(),
+            "background_pixels": background,
+            "bands": bands,
             "tolerance": a.tolerance,
             "pass": pass,
-            "baked_lights": out.baked_lights,
-            "baked_materials": out.baked_materials.is_some(),
-            "integer_power": out.baked_materials == Some(true),
+            "baked_lights": baked_lights,
+            "baked_materials": baked_materials.is_some(),
+            "integer_power": baked_materials == Some(true),
             "stats": stats,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!("device: {}", engine.device().info().name);
-        println!("background pixels: {}", g.background_count());
+        println!("background pixels: {background}");
+        if bands > 1 {
+            println!("shaded and compared in {bands} bands of {band_rows} rows");
+        }
         println!(
             "lights: {}",
-            if out.baked_lights { "baked into the pipeline" } else { "read from uniform buffers" }
+            if baked_lights { "baked into the pipeline" } else { "read from uniform buffers" }
         );
         println!(
             "materials: {}",
-            match out.baked_materials {
+            match baked_materials {
                 Some(true) => "baked into the pipeline, x^alpha by repeated squaring",
                 Some(false) => "baked into the pipeline",
                 None => "read from the table per pixel",
@@ -556,6 +583,11 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
         println!("{}", if pass { "PASS" } else { "FAIL" });
     }
     Ok(pass)
+}
+
+/// Rows per band for `--band-pixels`: whole rows, at least one, at most the image.
+fn band_rows(band_pixels: u64, width: u32, height: u32) -> u32 {
+    (band_pixels / width.max(1) as u64).clamp(1, height.max(1) as u64) as u32
 }
 
 fn main() -> ExitCode {
