@@ -191,7 +191,13 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, r)| {
-                let off = if i % 5 == 0 { 1e-4 } else if i == 33 { 0.02 } else { 0.0 };
+                let off = if i % 5 == 0 {
+                    1e-4
+                } else if i == 33 {
+                    0.02
+                } else {
+                    0.0
+                };
                 let mut t = r.map(|v| (v + off) as f32);
                 if r[3] == 0.0 {
                     t = [0.0; 4];

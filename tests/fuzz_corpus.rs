@@ -74,7 +74,7 @@ fn scene_json_corpus() {
 #[test]
 fn exr_gbuffer_corpus() {
     replay("exr_gbuffer", |path| match read_gbuffer(path) {
-        Ok(g) => g.check_layout("corpus.exr").unwrap(),
+        Ok(g) => checks::check_exr_gbuffer(path, &g),
         Err(e) => names_file(&e, path),
     });
 }

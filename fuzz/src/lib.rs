@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 mod checks;
-pub use checks::check_gltf_scene;
+pub use checks::{check_exr_gbuffer, check_gltf_scene};
 
 /// Writes `bytes` to `name` in this process's scratch folder (`$TMPDIR/vkphong-fuzz-<pid>/`) and returns
 /// its path. The folder holds nothing else, so a glTF buffer URI relative to the file names a missing
