@@ -431,19 +431,20 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
     }
     let mut background = 0usize;
     let mut timings = vkphong::engine::Timings::default();
-    // Per band: its pixels, the share of (pixel, point light) pairs within the cull radii, and whether
-    // it was culled.
+    // Per band: its covered pixels, the share of their (pixel, point light) pairs within the cull radii,
+    // and whether it was culled.
     let mut culling: Vec<(usize, f64, bool)> = Vec::new();
     let mut shade_band = |y0: u32| -> vkphong::Result<Vec<[f32; 4]>> {
         let g = file.read_rows(y0, band_rows.min(height - y0))?;
         g.check_materials_from_row(&scene, &label, y0)?;
-        background += g.background_count();
+        let band_background = g.background_count();
+        background += band_background;
         match engine.as_mut() {
             None => reference_pixels(&g, &scene),
             Some(engine) => {
                 let out = engine.shade(&g, &scene, &opts)?;
                 if let Some((kept, used)) = out.culling {
-                    culling.push((g.len(), kept, used));
+                    culling.push((g.len() - band_background, kept, used));
                 }
                 timings.kernel_ms += out.timings.kernel_ms;
                 timings.upload_ms += out.timings.upload_ms;
