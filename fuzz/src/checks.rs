@@ -42,4 +42,53 @@ pub fn check_exr_gbuffer(path: &std::path::Path, g: &vkphong::GBuffer) {
         assert_eq!(band.material, g.material[a..b], "materials of rows {y0} + {rows}");
         y0 += rows;
     }
+    check_against_exr_reader(path, g);
+}
+
+/// exr's own whole-image reader, which `read_gbuffer` used before the band reader, must read the same
+/// bits from a file that names its channels plainly (`P.X` to `N.Z`, and `M` if any) in a single
+/// part. (Other layouts are resolved by vkphong's channel rules, which the unit tests cover.)
+fn check_against_exr_reader(path: &std::path::Path, g: &vkphong::GBuffer) {
+    use exr::prelude::*;
+    let single = exr::meta::MetaData::read_from_file(path, false).is_ok_and(|m| {
+        m.headers.len() == 1
+            && m.headers[0].own_attributes.layer_name.as_ref().is_none_or(|n| n.to_string().is_empty())
+    });
+    if !single {
+        return;
+    }
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(path)
+        .expect("read_gbuffer read it, so exr's reader does");
+    let list = &image.layer_data.channel_data.list;
+    let plane = |name: &str| -> Option<Vec<f32>> {
+        list.iter().find(|c| c.name.to_string() == name).map(|c| match &c.sample_data {
+            FlatSamples::F16(v) => v.iter().map(|h| h.to_f32()).collect(),
+            FlatSamples::F32(v) => v.clone(),
+            FlatSamples::U32(v) => v.iter().map(|&u| u as f32).collect(),
+        })
+    };
+    let names = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z"];
+    let Some(planes) = names.iter().map(|n| plane(n)).collect::<Option<Vec<Vec<f32>>>>() else {
+        return;
+    };
+    let n = g.position.len();
+    for (k, p) in planes.iter().enumerate() {
+        let ours: Vec<u32> =
+            (0..n).map(|i| if k < 3 { g.position[i][k] } else { g.normal[i][k - 3] }.to_bits()).collect();
+        let theirs: Vec<u32> = p.iter().map(|v| v.to_bits()).collect();
+        assert_eq!(ours, theirs, "{} read by exr's reader", names[k]);
+    }
+    if let Some(m) = plane("M") {
+        for (i, v) in m.iter().enumerate() {
+            let valid = v.is_finite() && *v >= 0.0 && v.fract() == 0.0 && *v < u32::MAX as f32;
+            let expected = if valid { *v as u32 } else { 0 };
+            assert_eq!(g.material[i], expected, "M of pixel {i} ({v}) read by exr's reader");
+        }
+    }
 }

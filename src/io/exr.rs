@@ -159,32 +159,136 @@ fn check_declared_bytes(path: &Path, file_bytes: u64, headers: &[::exr::meta::he
     Ok(())
 }
 
-/// Refuses a tiled file whose full-resolution chunks declare another resolution level. exr 1.74 trusts
-/// the tile coordinates a chunk declares, and a chunk in a level-0 slot of the offset table that names
-/// level 1 trips a `debug_assert!` in its decoder ("line should have been filtered": a panic in debug
-/// builds; release builds place the samples inside the image). The chunks are read, not decoded.
-fn check_tile_levels(path: &Path, headers: &[::exr::meta::header::Header]) -> Result<()> {
-    if !headers.iter().any(|h| matches!(h.blocks, ::exr::meta::BlockDescription::Tiles(_))) {
-        return Ok(());
+/// Largest decoded chunk a file read a band at a time may have, in bytes (2 GiB): a band decodes and
+/// holds every chunk it overlaps whole, so this, not the band size, bounds memory for a file stored in
+/// huge tiles. (The in-memory reader holds the whole image anyway and needs no such limit.)
+pub const MAX_CHUNK_BYTES: u64 = 1 << 31;
+
+/// Refuses a file whose chunks do not declare the block their slot of the offset table stands for:
+/// the part, then the row (scan lines) or the tile and its resolution level. exr places a chunk where
+/// the chunk says, so one that names another block would be read by a whole-file read and skipped by a
+/// band read of its slot's rows (and a level-0 slot naming level 1 trips a `debug_assert!` in exr's
+/// decoder). OpenEXR's reader refuses such files too. Only the offset tables and the first bytes of
+/// each chunk are read.
+fn check_chunk_coordinates(path: &Path, file: &std::fs::File, meta: &::exr::meta::MetaData) -> Result<()> {
+    use std::io::{BufRead, Read, Seek, SeekFrom};
+    let len = file.metadata().map_err(|e| VkError::io(path, e))?.len();
+    let mut r = std::io::BufReader::with_capacity(256, file);
+    let eof = |e: std::io::Error| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            truncated(path, &e)
+        } else {
+            VkError::io(path, e)
+        }
+    };
+    let word = |r: &mut std::io::BufReader<&std::fs::File>| -> Result<i32> {
+        let mut b = [0u8; 4];
+        r.read_exact(&mut b).map_err(eof)?;
+        Ok(i32::from_le_bytes(b))
+    };
+    r.seek(SeekFrom::Start(0)).map_err(|e| VkError::io(path, e))?;
+    let _magic = word(&mut r)?;
+    let multipart = (word(&mut r)? >> 12) & 1 == 1;
+    // Past the headers: each a list of (name, type, size, value) attributes ended by an empty name,
+    // and in a multi-part file one more empty header.
+    let mut name = Vec::new();
+    for _ in 0..meta.headers.len() {
+        loop {
+            name.clear();
+            r.by_ref().take(256).read_until(0, &mut name).map_err(eof)?;
+            if name.last() != Some(&0) {
+                return Err(bad(path, "file", "an attribute name of more than 255 bytes: corrupt header"));
+            }
+            if name.len() == 1 {
+                break;
+            }
+            name.clear();
+            r.by_ref().take(256).read_until(0, &mut name).map_err(eof)?;
+            let size = word(&mut r)?;
+            if size < 0 {
+                return Err(bad(path, "file", format!("an attribute of {size} bytes: corrupt header")));
+            }
+            r.seek_relative(size as i64).map_err(|e| VkError::io(path, e))?;
+        }
     }
-    let file = std::fs::File::open(path).map_err(|e| VkError::io(path, e))?;
-    let chunks = ::exr::block::read(std::io::BufReader::new(file), false)
-        .and_then(|r| r.filter_chunks(false, |_, tile, _| tile.level_index == Vec2(0, 0)))
-        .map_err(|e| exr_error(path, e))?;
-    for chunk in chunks {
-        let chunk = chunk.map_err(|e| exr_error(path, e))?;
-        if let ::exr::block::chunk::CompressedBlock::Tile(tile) = &chunk.compressed_block {
-            let level = tile.coordinates.level_index;
-            if level != Vec2(0, 0) {
-                return Err(bad(
-                    path,
-                    "file",
-                    format!(
-                        "a chunk of layer {} in the full-resolution part of the offset table declares \
-                         resolution level ({}, {}): corrupt offset table or chunk",
-                        chunk.layer_index, level.0, level.1
-                    ),
-                ));
+    if multipart {
+        r.seek_relative(1).map_err(|e| VkError::io(path, e))?;
+    }
+    let mut tables: Vec<Vec<u64>> = Vec::with_capacity(meta.headers.len());
+    for h in &meta.headers {
+        if (h.chunk_count as u64).saturating_mul(8) > len {
+            return Err(truncated(path, &format!("an offset table of {} chunks", h.chunk_count)));
+        }
+        let mut table = vec![0u64; h.chunk_count];
+        for t in &mut table {
+            let mut b = [0u8; 8];
+            r.read_exact(&mut b).map_err(eof)?;
+            *t = u64::from_le_bytes(b);
+        }
+        tables.push(table);
+    }
+    for (part, (h, table)) in meta.headers.iter().zip(&tables).enumerate() {
+        let lines = h.compression.scan_lines_per_block() as i64;
+        for (slot, tile) in h.blocks_increasing_y_order().enumerate() {
+            let Some(&offset) = table.get(slot) else {
+                return Err(truncated(path, &format!("part {part} has fewer chunks than blocks")));
+            };
+            if offset >= len {
+                return Err(truncated(path, &format!("chunk {slot} of part {part} starts at byte {offset}")));
+            }
+            r.seek(SeekFrom::Start(offset)).map_err(|e| VkError::io(path, e))?;
+            if multipart {
+                let declared = word(&mut r)?;
+                if declared != part as i32 {
+                    return Err(bad(
+                        path,
+                        "file",
+                        format!(
+                            "a chunk of layer {part} in slot {slot} of the offset table declares layer \
+                             {declared}: corrupt offset table or chunk"
+                        ),
+                    ));
+                }
+            }
+            let (t, l) = (tile.location.tile_index, tile.location.level_index);
+            match h.blocks {
+                ::exr::meta::BlockDescription::ScanLines => {
+                    let y = word(&mut r)? as i64;
+                    let expected = h.own_attributes.layer_position.1 as i64 + t.1 as i64 * lines;
+                    if y != expected {
+                        return Err(bad(
+                            path,
+                            "file",
+                            format!(
+                                "a chunk of layer {part} in slot {slot} of the offset table declares row \
+                                 {y}, but the slot is row {expected}: corrupt offset table or chunk"
+                            ),
+                        ));
+                    }
+                }
+                ::exr::meta::BlockDescription::Tiles(_) => {
+                    let declared = [word(&mut r)?, word(&mut r)?, word(&mut r)?, word(&mut r)?];
+                    let expected = [t.0, t.1, l.0, l.1].map(|v| v as i64);
+                    if declared.map(|v| v as i64) != expected {
+                        return Err(bad(
+                            path,
+                            "file",
+                            format!(
+                                "a chunk of layer {part} in slot {slot} of the offset table declares tile \
+                                 ({}, {}) of resolution level ({}, {}), but the slot is tile ({}, {}) of \
+                                 level ({}, {}): corrupt offset table or chunk",
+                                declared[0],
+                                declared[1],
+                                declared[2],
+                                declared[3],
+                                expected[0],
+                                expected[1],
+                                expected[2],
+                                expected[3]
+                            ),
+                        ));
+                    }
+                }
             }
         }
     }
@@ -216,9 +320,12 @@ struct Source {
 /// finds the channels, without reading a pixel; [`GBufferFile::read_rows`] decodes only the chunks
 /// that hold the rows asked for. So a G-buffer of any size is shaded band by band in bounded host
 /// memory (`vkphong shade` does this), and [`read_gbuffer`] is the same reader asked for every row.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct GBufferFile {
     path: std::path::PathBuf,
+    /// The file opened once: every band reads the file `open` checked, even if another is renamed
+    /// over its path meanwhile (a renderer writing its next frame). One band reads at a time.
+    handle: std::sync::Mutex<std::fs::File>,
     width: u32,
     height: u32,
     /// P.X, P.Y, P.Z, N.X, N.Y, N.Z.
@@ -246,8 +353,11 @@ impl GBufferFile {
     /// `capped`: refuse files of more than `MAX_PIXELS` pixels (in-memory reading).
     fn open_with(path: &Path, capped: bool) -> Result<Self> {
         let file = path.display().to_string();
-        let file_bytes = crate::io::input_metadata(path)?.len();
-        let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
+        crate::io::input_metadata(path)?;
+        let handle = std::fs::File::open(path).map_err(|e| VkError::io(path, e))?;
+        let file_bytes = handle.metadata().map_err(|e| VkError::io(path, e))?.len();
+        let meta = ::exr::meta::MetaData::read_from_buffered(std::io::BufReader::new(&handle), false)
+            .map_err(|e| exr_error(path, e))?;
         let mut total_channels = 0;
         for h in &meta.headers {
             let (w, hh) = (h.layer_size.0 as u32, h.layer_size.1 as u32);
@@ -275,7 +385,27 @@ impl GBufferFile {
             });
         }
         check_declared_bytes(path, file_bytes, &meta.headers)?;
-        check_tile_levels(path, &meta.headers)?;
+        if !capped {
+            for h in &meta.headers {
+                let lines = h.compression.scan_lines_per_block() as u64;
+                let pixels = match h.blocks {
+                    ::exr::meta::BlockDescription::Tiles(t) => {
+                        (t.tile_size.0 as u64).saturating_mul(t.tile_size.1 as u64)
+                    }
+                    ::exr::meta::BlockDescription::ScanLines => lines.saturating_mul(h.layer_size.0 as u64),
+                };
+                let bytes = pixels.saturating_mul(h.channels.bytes_per_pixel as u64);
+                if bytes > MAX_CHUNK_BYTES {
+                    return Err(VkError::Limit {
+                        what: format!("{file}: one chunk's pixel data, in bytes,"),
+                        value: bytes,
+                        limit: MAX_CHUNK_BYTES,
+                        hint: " (a band read decodes and holds whole chunks: store the file in scan lines or smaller tiles)".into(),
+                    });
+                }
+            }
+        }
+        check_chunk_coordinates(path, &handle, &meta)?;
 
         // Every channel under its full name (the part's name, if any, then the channel's), with its
         // size, the pixel its data window starts at, and where it is stored.
@@ -388,6 +518,7 @@ impl GBufferFile {
         let source = |name: &String| channels[name].clone();
         Ok(GBufferFile {
             path: path.to_path_buf(),
+            handle: std::sync::Mutex::new(handle),
             width: w as u32,
             height: h as u32,
             vectors: [&pos[0], &pos[1], &pos[2], &nrm[0], &nrm[1], &nrm[2]].map(source),
@@ -412,7 +543,8 @@ impl GBufferFile {
         let n = w * rows as usize;
         // P.X .. N.Z, then M (which stays 0 when absent).
         let sources: Vec<&Source> = self.vectors.iter().chain(self.material.iter()).collect();
-        let planes = read_planes(path, &sources, w, first, end)?;
+        let handle = self.handle.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let planes = read_planes(path, &handle, &sources, w, first, end)?;
         let position: Vec<[f32; 3]> = (0..n).map(|i| [planes[0][i], planes[1][i], planes[2][i]]).collect();
         let normal: Vec<[f32; 3]> = (0..n).map(|i| [planes[3][i], planes[4][i], planes[5][i]]).collect();
         let mut material = vec![0u32; n];
@@ -455,6 +587,7 @@ impl GBufferFile {
 /// stay 0.
 fn read_planes(
     path: &Path,
+    handle: &std::fs::File,
     sources: &[&Source],
     w: usize,
     first: usize,
@@ -463,8 +596,10 @@ fn read_planes(
     let n = w * (end - first);
     let mut planes = vec![vec![0.0f32; n]; sources.len()];
     let layers: Vec<usize> = sources.iter().map(|s| s.layer).collect();
-    let file = std::fs::File::open(path).map_err(|e| VkError::io(path, e))?;
-    let chunks = ::exr::block::read(std::io::BufReader::new(file), false)
+    use std::io::Seek as _;
+    let mut handle = handle;
+    handle.rewind().map_err(|e| VkError::io(path, e))?;
+    let chunks = ::exr::block::read(std::io::BufReader::new(handle), false)
         .and_then(|r| {
             r.filter_chunks(false, |_, tile, block| {
                 tile.level_index == Vec2(0, 0)
@@ -545,7 +680,8 @@ pub fn read_rgba_rows(path: &Path, y0: u32, rows: u32) -> Result<(u32, u32, Vec<
         .into_iter()
         .collect::<Result<Vec<Source>>>()?;
     let refs: Vec<&Source> = sources.iter().collect();
-    let planes = read_planes(path, &refs, w, y0 as usize, y0 as usize + rows as usize)?;
+    let handle = std::fs::File::open(path).map_err(|e| VkError::io(path, e))?;
+    let planes = read_planes(path, &handle, &refs, w, y0 as usize, y0 as usize + rows as usize)?;
     let pixels =
         (0..w * rows as usize).map(|i| [planes[0][i], planes[1][i], planes[2][i], planes[3][i]]).collect();
     Ok((w as u32, height as u32, pixels))
@@ -896,16 +1032,7 @@ mod tests {
         assert_eq!(read_gbuffer(&valid).unwrap().background_count(), 0);
         // The header (attributes: name, type, size, value; then a zero byte) is followed by the offset
         // table; the first offset names the chunk of tile (0, 0): tile x, tile y, level x, level y.
-        let offsets_at = {
-            let mut at = 8;
-            while bytes[at] != 0 {
-                let name_end = at + bytes[at..].iter().position(|&b| b == 0).unwrap();
-                let type_end = name_end + 1 + bytes[name_end + 1..].iter().position(|&b| b == 0).unwrap();
-                let size = u32::from_le_bytes(bytes[type_end + 1..type_end + 5].try_into().unwrap()) as usize;
-                at = type_end + 5 + size;
-            }
-            at + 1
-        };
+        let offsets_at = offsets_at(&bytes);
         let chunk = u64::from_le_bytes(bytes[offsets_at..offsets_at + 8].try_into().unwrap()) as usize;
         assert_eq!(&bytes[chunk..chunk + 16], &[0u8; 16], "tile (0, 0) of level (0, 0)");
         bytes[chunk + 8] = 1;
@@ -1128,6 +1255,115 @@ mod tests {
         let e = f.read_rows(16, 8).unwrap_err().to_string();
         assert!(e.contains("bad-m-band.exr: M: pixel (3, 20) has fractional material index 2.5"), "{e}");
         assert_eq!(read_gbuffer(&path).unwrap_err().to_string(), e);
+    }
+
+    /// The byte offset of the offset table of a single-part file: just past its header.
+    fn offsets_at(bytes: &[u8]) -> usize {
+        let mut at = 8;
+        while bytes[at] != 0 {
+            let name_end = at + bytes[at..].iter().position(|&b| b == 0).unwrap();
+            let type_end = name_end + 1 + bytes[name_end + 1..].iter().position(|&b| b == 0).unwrap();
+            let size = u32::from_le_bytes(bytes[type_end + 1..type_end + 5].try_into().unwrap()) as usize;
+            at = type_end + 5 + size;
+        }
+        at + 1
+    }
+
+    #[test]
+    fn a_chunk_declaring_another_row_is_refused() {
+        // exr would place the chunk of slot 6 at row 2: a whole-file read and a band of rows 4 to 7
+        // would disagree about rows 2 and 6.
+        let mut g = varied(8, 8);
+        g.normal.fill([0.0, 0.0, 1.0]);
+        let plain: &[(&str, &str)] =
+            &[("P.X", "P.X"), ("P.Y", "P.Y"), ("P.Z", "P.Z"), ("N.X", "N.X"), ("N.Y", "N.Y"), ("N.Z", "N.Z")];
+        let lines = Encoding {
+            compression: Compression::Uncompressed,
+            blocks: Blocks::ScanLines,
+            line_order: LineOrder::Increasing,
+        };
+        let mut bytes = encode_parts(&g, lines, &[("", plain)]);
+        assert!(read_gbuffer(&file("rows-valid.exr", &bytes)).is_ok());
+        let slot6 = offsets_at(&bytes) + 6 * 8;
+        let chunk = u64::from_le_bytes(bytes[slot6..slot6 + 8].try_into().unwrap()) as usize;
+        assert_eq!(&bytes[chunk..chunk + 4], &6i32.to_le_bytes(), "the chunk of row 6");
+        bytes[chunk..chunk + 4].copy_from_slice(&2i32.to_le_bytes());
+        let path = file("row-moved.exr", &bytes);
+        for e in [read_gbuffer(&path).unwrap_err(), GBufferFile::open(&path).unwrap_err()] {
+            let e = e.to_string();
+            assert!(e.contains("row-moved.exr: file: a chunk of layer 0 in slot 6"), "{e}");
+            assert!(e.contains("declares row 2, but the slot is row 6"), "{e}");
+        }
+    }
+
+    #[test]
+    fn bands_read_the_file_that_was_opened() {
+        // A renderer renames its next frame over the path while the last one is being shaded: every
+        // band still comes from the file `open` checked, whose channels may not even match the new one.
+        let dir = std::env::temp_dir().join(format!("vkphong-exr-tests-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("frame.exr");
+        let first = varied(12, 10);
+        write_gbuffer(&path, &first).unwrap();
+        let f = GBufferFile::open(&path).unwrap();
+        assert_eq!(f.read_rows(0, 4).unwrap(), rows_of(&first, 0, 4));
+        let mut next = GBuffer::new(12, 10).unwrap();
+        next.normal.fill([1.0, 0.0, 0.0]);
+        let half = Encoding {
+            compression: Compression::ZIP1,
+            blocks: Blocks::ScanLines,
+            line_order: LineOrder::Increasing,
+        };
+        let f16_file = {
+            let n = next.len();
+            let list = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z"]
+                .iter()
+                .enumerate()
+                .map(|(k, name)| {
+                    let v = (0..n)
+                        .map(|i| f16::from_f32(if k < 3 { 0.0 } else { next.normal[i][k - 3] }))
+                        .collect();
+                    AnyChannel::new(*name, FlatSamples::F16(v))
+                })
+                .collect();
+            let channels = AnyChannels::sort(SmallVec::from_vec(list));
+            let image = Image::from_layer(Layer::new((12, 10), LayerAttributes::default(), half, channels));
+            let mut out = Cursor::new(Vec::new());
+            image.write().to_buffered(&mut out).unwrap();
+            out.into_inner()
+        };
+        let tmp = dir.join("frame.exr.next");
+        std::fs::write(&tmp, f16_file).unwrap();
+        std::fs::rename(&tmp, &path).unwrap();
+        assert_eq!(f.read_rows(4, 6).unwrap(), rows_of(&first, 4, 6), "the opened file, not the new one");
+        assert_eq!(
+            read_gbuffer(&path).unwrap().normal[0],
+            [1.0, 0.0, 0.0],
+            "the path now names the next frame"
+        );
+    }
+
+    #[test]
+    fn a_chunk_too_large_to_hold_per_band_is_refused() {
+        // One ZIP tile as large as a 32768 x 32768 image, in a file padded to the size its header could
+        // compress into: a band read would decode (and hold) the whole 7-channel tile for every band.
+        let side = 32768usize;
+        let tile = Encoding {
+            compression: Compression::ZIP1,
+            blocks: Blocks::Tiles(Vec2(side, side)),
+            line_order: LineOrder::Increasing,
+        };
+        let mut bytes = encode(1, tile, 0);
+        patch_box(&mut bytes, "dataWindow", side as i32 - 1);
+        patch_box(&mut bytes, "displayWindow", side as i32 - 1);
+        let declared = (side * side * 7 * 4) as u64;
+        bytes.resize((declared / 2048 + 1) as usize, 0);
+        let path = file("one-huge-tile.exr", &bytes);
+        let e = GBufferFile::open(&path).unwrap_err().to_string();
+        assert!(e.contains("one-huge-tile.exr: one chunk's pixel data, in bytes,"), "{e}");
+        assert!(e.contains(&format!("is {declared}, above the limit of {MAX_CHUNK_BYTES}")), "{e}");
+        let e = read_gbuffer(&path).unwrap_err().to_string();
+        assert!(e.contains("above the limit of 67108864"), "in memory, the pixel limit: {e}");
     }
 
     #[test]
