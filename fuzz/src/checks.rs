@@ -29,7 +29,16 @@ pub fn check_exr_gbuffer(path: &std::path::Path, g: &vkphong::GBuffer) {
     if let Err(e) = g.check_layout("fuzz.exr") {
         panic!("read_gbuffer returned an inconsistent G-buffer: {e}");
     }
-    let file = vkphong::io::exr::GBufferFile::open(path).expect("read_gbuffer read it, so open does");
+    // The band reader refuses what read_gbuffer, holding the whole image anyway, does not: a chunk that
+    // decodes to more than MAX_CHUNK_BYTES.
+    let file = match vkphong::io::exr::GBufferFile::open(path) {
+        Ok(f) => f,
+        Err(vkphong::Error::Limit { what, value, limit, .. }) if what.contains("one chunk's pixel data") => {
+            assert!(value > limit && limit == vkphong::io::exr::MAX_CHUNK_BYTES);
+            return;
+        }
+        Err(e) => panic!("read_gbuffer read it, so open does: {e}"),
+    };
     assert_eq!((file.width(), file.height()), (g.width, g.height));
     let bits = |v: &[[f32; 3]]| v.iter().flat_map(|p| p.map(f32::to_bits)).collect::<Vec<u32>>();
     let mut y0 = 0;

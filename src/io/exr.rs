@@ -387,12 +387,14 @@ impl GBufferFile {
         check_declared_bytes(path, file_bytes, &meta.headers)?;
         if !capped {
             for h in &meta.headers {
-                let lines = h.compression.scan_lines_per_block() as u64;
+                // A block's pixels, clipped to the image (a declared tile may be larger).
+                let (w, hh) = (h.layer_size.0 as u64, h.layer_size.1 as u64);
+                let lines = (h.compression.scan_lines_per_block() as u64).min(hh);
                 let pixels = match h.blocks {
                     ::exr::meta::BlockDescription::Tiles(t) => {
-                        (t.tile_size.0 as u64).saturating_mul(t.tile_size.1 as u64)
+                        (t.tile_size.0 as u64).min(w) * (t.tile_size.1 as u64).min(hh)
                     }
-                    ::exr::meta::BlockDescription::ScanLines => lines.saturating_mul(h.layer_size.0 as u64),
+                    ::exr::meta::BlockDescription::ScanLines => lines * w,
                 };
                 let bytes = pixels.saturating_mul(h.channels.bytes_per_pixel as u64);
                 if bytes > MAX_CHUNK_BYTES {
