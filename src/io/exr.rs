@@ -168,8 +168,7 @@ pub const MAX_CHUNK_BYTES: u64 = 1 << 31;
 /// the part, then the row (scan lines) or the tile and its resolution level. exr places a chunk where
 /// the chunk says, so one that names another block would be read by a whole-file read and skipped by a
 /// band read of its slot's rows (and a level-0 slot naming level 1 trips a `debug_assert!` in exr's
-/// decoder). OpenEXR's reader refuses such files too. Only the offset tables and the first bytes of
-/// each chunk are read.
+/// decoder). Only the offset tables and the first bytes of each chunk are read.
 fn check_chunk_coordinates(path: &Path, file: &std::fs::File, meta: &::exr::meta::MetaData) -> Result<()> {
     use std::io::{BufRead, Read, Seek, SeekFrom};
     let len = file.metadata().map_err(|e| VkError::io(path, e))?.len();
