@@ -164,6 +164,34 @@ fn check_declared_bytes(path: &Path, file_bytes: u64, headers: &[::exr::meta::he
 /// huge tiles. (The in-memory reader holds the whole image anyway and needs no such limit.)
 pub const MAX_CHUNK_BYTES: u64 = 1 << 31;
 
+/// Refuses a file one of whose chunks decodes to more than [`MAX_CHUNK_BYTES`] (its block clipped to the
+/// image, every channel of its part): a band read decodes and holds whole chunks.
+fn check_chunk_bytes(file: &str, headers: &[::exr::meta::header::Header]) -> Result<()> {
+    for h in headers {
+        // A block's pixels, clipped to the image (a declared tile may be larger).
+        let (w, hh) = (h.layer_size.0 as u64, h.layer_size.1 as u64);
+        let pixels = match h.blocks {
+            ::exr::meta::BlockDescription::Tiles(t) => {
+                (t.tile_size.0 as u64).min(w) * (t.tile_size.1 as u64).min(hh)
+            }
+            ::exr::meta::BlockDescription::ScanLines => {
+                (h.compression.scan_lines_per_block() as u64).min(hh) * w
+            }
+        };
+        let bytes = pixels.saturating_mul(h.channels.bytes_per_pixel as u64);
+        if bytes > MAX_CHUNK_BYTES {
+            return Err(VkError::Limit {
+                what: format!("{file}: one chunk's pixel data, in bytes,"),
+                value: bytes,
+                limit: MAX_CHUNK_BYTES,
+                hint: " (a band read decodes and holds whole chunks: store the file in scan lines or smaller tiles)"
+                    .into(),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Refuses a file whose chunks do not declare the block their slot of the offset table stands for:
 /// the part, then the row (scan lines) or the tile and its resolution level. exr places a chunk where
 /// the chunk says, so one that names another block would be read by a whole-file read and skipped by a
@@ -385,26 +413,7 @@ impl GBufferFile {
         }
         check_declared_bytes(path, file_bytes, &meta.headers)?;
         if !capped {
-            for h in &meta.headers {
-                // A block's pixels, clipped to the image (a declared tile may be larger).
-                let (w, hh) = (h.layer_size.0 as u64, h.layer_size.1 as u64);
-                let lines = (h.compression.scan_lines_per_block() as u64).min(hh);
-                let pixels = match h.blocks {
-                    ::exr::meta::BlockDescription::Tiles(t) => {
-                        (t.tile_size.0 as u64).min(w) * (t.tile_size.1 as u64).min(hh)
-                    }
-                    ::exr::meta::BlockDescription::ScanLines => lines * w,
-                };
-                let bytes = pixels.saturating_mul(h.channels.bytes_per_pixel as u64);
-                if bytes > MAX_CHUNK_BYTES {
-                    return Err(VkError::Limit {
-                        what: format!("{file}: one chunk's pixel data, in bytes,"),
-                        value: bytes,
-                        limit: MAX_CHUNK_BYTES,
-                        hint: " (a band read decodes and holds whole chunks: store the file in scan lines or smaller tiles)".into(),
-                    });
-                }
-            }
+            check_chunk_bytes(&file, &meta.headers)?;
         }
         check_chunk_coordinates(path, &handle, &meta)?;
 
@@ -811,15 +820,7 @@ fn write_rows<const N: usize>(
     names: [&str; N],
     rows: &mut dyn FnMut(u32) -> Result<Vec<[f32; N]>>,
 ) -> Result<()> {
-    if std::fs::metadata(path).is_ok_and(|m| m.is_dir()) {
-        return Err(VkError::io(
-            path,
-            std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory"),
-        ));
-    }
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-    let tmp = dir.join(format!(".{name}.tmp-{}-rows", std::process::id()));
+    let tmp = super::temp_beside(path, "rows")?;
     let result = write_rows_to(&tmp, width, height, names, rows)
         .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| VkError::io(path, e)));
     if result.is_err() {
@@ -1218,21 +1219,6 @@ mod tests {
     fn a_bad_material_index_is_named_in_the_whole_image() {
         let mut g = varied(9, 30);
         g.normal.fill([0.0, 0.0, 1.0]);
-        let mut bytes = encode_parts(
-            &g,
-            Encoding::FAST_LOSSLESS,
-            &[(
-                "",
-                &[
-                    ("P.X", "P.X"),
-                    ("P.Y", "P.Y"),
-                    ("P.Z", "P.Z"),
-                    ("N.X", "N.X"),
-                    ("N.Y", "N.Y"),
-                    ("N.Z", "N.Z"),
-                ],
-            )],
-        );
         // An M channel with 2.5 at pixel (3, 20).
         let m: Vec<f32> = (0..g.len()).map(|i| if i == 20 * 9 + 3 { 2.5 } else { 1.0 }).collect();
         let mut list: Vec<AnyChannel<FlatSamples>> = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z"]
@@ -1248,9 +1234,7 @@ mod tests {
         let image = Image::from_channels((9, 30), AnyChannels::sort(SmallVec::from_vec(list)));
         let mut out = Cursor::new(Vec::new());
         image.write().to_buffered(&mut out).unwrap();
-        bytes.clear();
-        bytes.extend(out.into_inner());
-        let path = file("bad-m-band.exr", &bytes);
+        let path = file("bad-m-band.exr", &out.into_inner());
         let f = GBufferFile::open(&path).unwrap();
         assert!(f.read_rows(0, 20).is_ok(), "the pixel is not in rows 0 to 19");
         let e = f.read_rows(16, 8).unwrap_err().to_string();

@@ -42,16 +42,13 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
         }
     };
     for &(path, bytes) in files {
-        if std::fs::metadata(path).is_ok_and(|m| m.is_dir()) {
-            remove_all(&written);
-            return Err(Error::io(
-                path,
-                std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory"),
-            ));
-        }
-        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-        let tmp = dir.join(format!(".{name}.tmp-{}-{}", std::process::id(), written.len()));
+        let tmp = match temp_beside(path, &written.len().to_string()) {
+            Ok(tmp) => tmp,
+            Err(e) => {
+                remove_all(&written);
+                return Err(e);
+            }
+        };
         let result = (|| {
             let mut f = std::fs::File::create(&tmp)?;
             f.write_all(bytes)?;
@@ -71,6 +68,17 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The temporary file an atomic write of `path` goes through: `.<name>.tmp-<pid>-<tag>` in the same
+/// folder, so the final rename stays within one file system. Refuses a `path` that is a folder.
+pub(crate) fn temp_beside(path: &Path, tag: &str) -> Result<std::path::PathBuf> {
+    if std::fs::metadata(path).is_ok_and(|m| m.is_dir()) {
+        return Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory")));
+    }
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
+    Ok(dir.join(format!(".{name}.tmp-{}-{tag}", std::process::id())))
 }
 
 /// Whether `a` and `b` name the same existing file (through links too: same device and inode).
