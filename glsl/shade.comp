@@ -4,12 +4,16 @@
 // Why the code looks like this (lavapipe; measured, see docs/design.md):
 //   * Light data is read from uniform buffers at constant offsets, in straight-line code. llvmpipe emits
 //     one scalar load + broadcast for such a read, but a per-lane gather (8 loads) for any read inside a
-//     loop or a branch. So the light loop is unrolled: POINT_COUNT etc. are specialisation constants and
-//     each `if (k < POINT_COUNT)` folds away when the pipeline is created. A scene with more lights than
-//     one chunk holds is shaded by several dispatches that accumulate (ACCUMULATE).
+//     loop or a branch. So the light loops are unrolled: POINT_COUNT etc. are specialisation constants,
+//     and each `[[unroll]]` loop becomes that many copies of its body, with constant offsets, when the
+//     pipeline is created. The SPIR-V holds one copy, not one per slot: Mesa's front end works on the
+//     module before specialisation, and 96 written-out slots cost ~1.5 s per pipeline against ~0.1 s.
+//     A scene with more lights than one chunk holds is shaded by several dispatches that accumulate
+//     (ACCUMULATE).
 //   * No early return: invocations outside the band compute on a clamped pixel and skip the store.
 //   * Every term a scene does not use is removed by a specialisation constant.
 #extension GL_GOOGLE_include_directive : require
+#extension GL_EXT_control_flow_attributes : require
 
 #include "precision.glsl"
 
@@ -346,11 +350,6 @@ void aggregate(uint b, Surface s, vec3 x, inout vec3 d_sum, inout vec3 s_sum) {
 #define UNROLL4(F, b) F(b) F((b) + 1) F((b) + 2) F((b) + 3)
 #define UNROLL16(F, b) UNROLL4(F, b) UNROLL4(F, (b) + 4) UNROLL4(F, (b) + 8) UNROLL4(F, (b) + 12)
 #define UNROLL64(F, b) UNROLL16(F, b) UNROLL16(F, (b) + 16) UNROLL16(F, (b) + 32) UNROLL16(F, (b) + 48)
-// With SAME_ATTENUATION every light reads the chunk's first light's coefficients: constant offsets, so
-// the compiler loads them once (scalar uniform reads cost ~5 instructions each on lavapipe).
-#define POINT(k) if ((k) < POINT_COUNT) point_light(points[k], points[SAME_ATTENUATION ? 0 : k].attenuation, s, acc);
-#define DIR(k) if ((k) < DIR_COUNT) dir_light(dirs[k], s, acc);
-#define SPOT(k) if ((k) < SPOT_COUNT) spot_light(spots[k], spots[SAME_ATTENUATION ? 0 : k].light.attenuation, s, acc);
 
 #if !defined(TAIL_PREPASS)
 void main() {
@@ -483,19 +482,28 @@ void main() {
     vec3 tail = clamp(tail_ok, vec3(0.0), vec3(uintBitsToFloat(pc.cull_epsilon) * culled));
 #endif
 #elif defined(BAKED)
-#define BAKED_POINT(k, l) if ((k) < POINT_COUNT) { PointLight bl = l; point_light(bl, bl.attenuation, s, acc); }
-#define BAKED_DIR(k, l) if ((k) < DIR_COUNT) dir_light(l, s, acc);
-#define BAKED_SPOT(k, l) if ((k) < SPOT_COUNT) { SpotLight bl = l; spot_light(bl, bl.light.attenuation, s, acc); }
-    BAKED_POINTS(BAKED_POINT)
+    [[unroll]] for (int k = 0; k < POINT_COUNT; ++k) {
+        PointLight bl = BAKED_POINT(k);
+        point_light(bl, bl.attenuation, s, acc);
+    }
 #else
-    UNROLL64(POINT, 0)
+    // With SAME_ATTENUATION every light reads the chunk's first light's coefficients: constant offsets,
+    // so the compiler loads them once (scalar uniform reads cost ~5 instructions each on lavapipe).
+    [[unroll]] for (int k = 0; k < POINT_COUNT; ++k) {
+        point_light(points[k], points[SAME_ATTENUATION ? 0 : k].attenuation, s, acc);
+    }
 #endif
 #if defined(BAKED)
-    BAKED_DIRS(BAKED_DIR)
-    BAKED_SPOTS(BAKED_SPOT)
+    [[unroll]] for (int k = 0; k < DIR_COUNT; ++k) dir_light(BAKED_DIR(k), s, acc);
+    [[unroll]] for (int k = 0; k < SPOT_COUNT; ++k) {
+        SpotLight bl = BAKED_SPOT(k);
+        spot_light(bl, bl.light.attenuation, s, acc);
+    }
 #else
-    UNROLL16(DIR, 0)
-    UNROLL16(SPOT, 0)
+    [[unroll]] for (int k = 0; k < DIR_COUNT; ++k) dir_light(dirs[k], s, acc);
+    [[unroll]] for (int k = 0; k < SPOT_COUNT; ++k) {
+        spot_light(spots[k], spots[SAME_ATTENUATION ? 0 : k].light.attenuation, s, acc);
+    }
 #endif
 
     // Clamp the sums before the material products: inf * 0 would be NaN.

@@ -446,6 +446,7 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
                 if let Some((kept, used)) = out.culling {
                     culling.push((g.len() - band_background, kept, used));
                 }
+                timings.compile_ms += out.timings.compile_ms;
                 timings.kernel_ms += out.timings.kernel_ms;
                 timings.upload_ms += out.timings.upload_ms;
                 timings.readback_ms += out.timings.readback_ms;
@@ -490,8 +491,9 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
     let how = match &engine {
         None => "the f64 CPU reference".to_string(),
         Some(engine) => format!(
-            "{} (kernel {:.2} ms, upload {:.2} ms, readback {:.2} ms)",
+            "{} (pipelines {:.0} ms, kernel {:.2} ms, upload {:.2} ms, readback {:.2} ms)",
             engine.device().info().name,
+            timings.compile_ms,
             timings.kernel_ms,
             timings.upload_ms,
             timings.readback_ms
