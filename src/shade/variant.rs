@@ -275,11 +275,12 @@ pub enum LightData {
 }
 
 /// The most chunks [`LightData::Auto`] bakes. Measured on lavapipe with Mesa's shader cache off
-/// (2026-12-15): a baked chunk compiles in 0.5 to 0.9 s, a uniform-buffer pipeline in about 4 s, and a
-/// scene of two or more chunks needs two of those (the first chunk and the accumulating ones); baking
-/// shades 1.2x to 1.6x faster. So for one shade from a cold cache baking pays up to about 9 chunks (more
-/// at large sizes, where the faster kernel counts). A warm Mesa cache keeps the uniform pipelines across
-/// runs of any light set, the baked ones only for the same light set.
+/// (2026-12-15): a 320x180 shade took 0.60 s baked against 4.35 s through uniform buffers with 64 point
+/// lights, and 2.42 s (four baked chunks) against 8.30 s with 256 (a scene of two or more chunks needs
+/// two uniform pipelines, the first chunk's and the accumulating one, most of it llvmpipe's JIT); baking
+/// shades 1.2x to 1.6x faster. So for one shade from a cold cache baking pays up to about 13 chunks. A
+/// warm Mesa cache keeps the uniform pipelines across runs of any light set, the baked ones only for the
+/// same light set.
 pub const AUTO_BAKE_MAX_CHUNKS: usize = 8;
 
 impl LightData {
