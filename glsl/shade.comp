@@ -347,10 +347,6 @@ void aggregate(uint b, Surface s, vec3 x, inout vec3 d_sum, inout vec3 s_sum) {
 }
 #endif
 
-#define UNROLL4(F, b) F(b) F((b) + 1) F((b) + 2) F((b) + 3)
-#define UNROLL16(F, b) UNROLL4(F, b) UNROLL4(F, (b) + 4) UNROLL4(F, (b) + 8) UNROLL4(F, (b) + 12)
-#define UNROLL64(F, b) UNROLL16(F, b) UNROLL16(F, (b) + 16) UNROLL16(F, (b) + 32) UNROLL16(F, (b) + 48)
-
 #if !defined(TAIL_PREPASS)
 void main() {
     uvec2 gid = gl_GlobalInvocationID.xy;
@@ -464,14 +460,15 @@ void main() {
         point_light(l, l.attenuation, s, acc);
     }
 #if defined(CULL_TAIL)
-    // 4. The aggregates, straight-line (constant shared offsets: scalar loads on lavapipe).
+    // 4. The aggregates, straight-line once unrolled (constant shared offsets: scalar loads on lavapipe).
     finish_bins(rec, centre - 0.5 * (s_lo.xyz + s_hi), super_ok);
     barrier();
     vec3 tail_d = vec3(0.0);
     vec3 tail_sp = vec3(0.0);
     vec3 x = s.P - centre;
-#define AGG(b) aggregate(uint(b), s, x, tail_d, tail_sp);
-    UNROLL64(AGG, 0)
+    [[unroll]] for (uint b = 0u; b < TAIL_BINS; ++b) {
+        aggregate(b, s, x, tail_d, tail_sp);
+    }
     // Every culled light adds less than E to any channel, so the tail lies in [0, E x culled]; so does
     // the estimate after this clamp, which keeps the guarantee |error| <= E x culled.
     // An aggregate of extreme lights can overflow (lum x q beyond f32): a non-finite estimate is
