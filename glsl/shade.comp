@@ -57,6 +57,11 @@ layout(constant_id = 15) const bool INTEGER_POWER = false;
 #define MAX_POINT 64
 #define MAX_DIR 16
 #define MAX_SPOT 16
+// The light loops' bounds, clamped to the arrays: the host never asks for more, and a count past them
+// then reads no light block out of range.
+const int POINT_LOOP = POINT_COUNT < MAX_POINT ? POINT_COUNT : MAX_POINT;
+const int DIR_LOOP = DIR_COUNT < MAX_DIR ? DIR_COUNT : MAX_DIR;
+const int SPOT_LOOP = SPOT_COUNT < MAX_SPOT ? SPOT_COUNT : MAX_SPOT;
 #if defined(PRECISION_F64)
 #define MAX_MATERIALS 512
 #else
@@ -479,26 +484,26 @@ void main() {
     vec3 tail = clamp(tail_ok, vec3(0.0), vec3(uintBitsToFloat(pc.cull_epsilon) * culled));
 #endif
 #elif defined(BAKED)
-    [[unroll]] for (int k = 0; k < POINT_COUNT; ++k) {
+    [[unroll]] for (int k = 0; k < POINT_LOOP; ++k) {
         PointLight bl = BAKED_POINT(k);
         point_light(bl, bl.attenuation, s, acc);
     }
 #else
     // With SAME_ATTENUATION every light reads the chunk's first light's coefficients: constant offsets,
     // so the compiler loads them once (scalar uniform reads cost ~5 instructions each on lavapipe).
-    [[unroll]] for (int k = 0; k < POINT_COUNT; ++k) {
+    [[unroll]] for (int k = 0; k < POINT_LOOP; ++k) {
         point_light(points[k], points[SAME_ATTENUATION ? 0 : k].attenuation, s, acc);
     }
 #endif
 #if defined(BAKED)
-    [[unroll]] for (int k = 0; k < DIR_COUNT; ++k) dir_light(BAKED_DIR(k), s, acc);
-    [[unroll]] for (int k = 0; k < SPOT_COUNT; ++k) {
+    [[unroll]] for (int k = 0; k < DIR_LOOP; ++k) dir_light(BAKED_DIR(k), s, acc);
+    [[unroll]] for (int k = 0; k < SPOT_LOOP; ++k) {
         SpotLight bl = BAKED_SPOT(k);
         spot_light(bl, bl.light.attenuation, s, acc);
     }
 #else
-    [[unroll]] for (int k = 0; k < DIR_COUNT; ++k) dir_light(dirs[k], s, acc);
-    [[unroll]] for (int k = 0; k < SPOT_COUNT; ++k) {
+    [[unroll]] for (int k = 0; k < DIR_LOOP; ++k) dir_light(dirs[k], s, acc);
+    [[unroll]] for (int k = 0; k < SPOT_LOOP; ++k) {
         spot_light(spots[k], spots[SAME_ATTENUATION ? 0 : k].light.attenuation, s, acc);
     }
 #endif
