@@ -54,6 +54,12 @@ pub struct BenchRow {
     pub mevals_per_s: f64,
     /// Every kernel time measured, ms.
     pub kernel_samples_ms: Vec<f64>,
+    /// Host time creating this row's lighting pipelines ([`Engine::prepare`]), ms: 0 where an earlier
+    /// row already created them.
+    pub pipelines_ms: f64,
+    /// Kernel time of the warm-up run, ms. On lavapipe it includes compiling the kernel at its first
+    /// dispatch (or loading it from Mesa's shader cache).
+    pub first_kernel_ms: f64,
     /// Median kernel time of the plain baseline kernel, ms (with `--baseline`).
     pub baseline_kernel_ms: Option<f64>,
     /// Baseline kernel time over vkphong's kernel time.
@@ -116,8 +122,11 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
     let mut rows = Vec::new();
     for &n in &cfg.lights {
         let scene = crate::synthetic::scene(n, cfg.directional, w as f64 / h as f64);
-        engine.prepare(&scene, &cfg.options)?;
-        engine.shade(&g, &scene, &cfg.options)?; // warm-up: lavapipe compiles on first use
+        let t_prepare = std::time::Instant::now();
+        let created = engine.prepare(&scene, &cfg.options)?;
+        let pipelines_ms = if created > 0 { t_prepare.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
+        // Warm-up: lavapipe compiles on first use.
+        let first_kernel_ms = engine.shade(&g, &scene, &cfg.options)?.timings.kernel_ms;
         if let Some(sk) = simple.as_mut() {
             if cfg.baseline {
                 sk.setup_baseline(&scene)?;
@@ -172,13 +181,16 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
             copy_kernel_ms: cfg.roofline.then(|| median(&copy)),
             ratio_to_copy: cfg.roofline.then(|| ratio(&copy)),
             kernel_samples_ms: k,
+            pipelines_ms,
+            first_kernel_ms,
             baked_lights,
             baked_materials: baked_materials.is_some(),
             integer_power: baked_materials == Some(true),
         };
         progress(&format!(
-            "{n} point + {} directional lights: kernel {:.2} ms median, {:.1} M light-evals/s",
-            cfg.directional, row.kernel_ms, row.mevals_per_s
+            "{n} point + {} directional lights: kernel {:.2} ms median, {:.1} M light-evals/s \
+             (pipelines {:.0} ms, first dispatch {:.2} ms)",
+            cfg.directional, row.kernel_ms, row.mevals_per_s, row.pipelines_ms, row.first_kernel_ms
         ));
         rows.push(row);
     }

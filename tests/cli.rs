@@ -808,9 +808,10 @@ fn bench_and_tradeoff_run_and_report() {
     let rows = v["rows"].as_array().expect("rows");
     assert_eq!(rows.len(), 2);
     for r in rows {
-        for key in ["kernel_ms", "baseline_kernel_ms", "copy_kernel_ms", "mevals_per_s"] {
+        for key in ["kernel_ms", "baseline_kernel_ms", "copy_kernel_ms", "mevals_per_s", "first_kernel_ms"] {
             assert!(r[key].as_f64().is_some_and(|x| x > 0.0), "{key} in {r}");
         }
+        assert!(r["pipelines_ms"].as_f64().is_some_and(|x| x >= 0.0), "pipelines_ms in {r}");
     }
     // tradeoff on a small input, writing its files.
     let dir = tmp("tradeoff");
