@@ -253,7 +253,9 @@ struct Targets {
     _depth: Image,
     output: Image,
     readback: Buffer,
-    gbuffer_readback: Option<Buffer>,
+    /// Position, normal and material readbacks: three buffers, since one would pass the device's
+    /// largest allocation (2 GiB on lavapipe) at sizes the G-buffer images themselves fit.
+    gbuffer_readback: Option<[Buffer; 3]>,
     extent: vk::Extent2D,
 }
 
@@ -599,13 +601,14 @@ impl Renderer {
             Location::Readback,
         )?;
         let gbuffer_readback = if keep_gbuffer {
-            Some(Buffer::new(
-                d,
-                "vkphong gbuffer readback",
-                pixels * 36,
-                vk::BufferUsageFlags::TRANSFER_DST,
-                Location::Readback,
-            )?)
+            let buffer = |name: &str, texel: u64| {
+                Buffer::new(d, name, pixels * texel, vk::BufferUsageFlags::TRANSFER_DST, Location::Readback)
+            };
+            Some([
+                buffer("vkphong gbuffer position readback", 16)?,
+                buffer("vkphong gbuffer normal readback", 16)?,
+                buffer("vkphong gbuffer material readback", 4)?,
+            ])
         } else {
             None
         };
@@ -918,9 +921,8 @@ impl Renderer {
             if !gouraud {
                 let read = vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL;
                 let src = vk::ImageLayout::TRANSFER_SRC_OPTIMAL;
-                let px = extent.width as u64 * extent.height as u64;
-                for (img, offset) in
-                    [(&targets.position, 0), (&targets.normal, px * 16), (&targets.material, px * 32)]
+                for (img, buffer) in
+                    [&targets.position, &targets.normal, &targets.material].into_iter().zip(gr)
                 {
                     image_barrier(
                         raw,
@@ -932,7 +934,7 @@ impl Renderer {
                         (vk::PipelineStageFlags::TRANSFER, vk::AccessFlags::TRANSFER_READ),
                         vk::ImageAspectFlags::COLOR,
                     );
-                    copy_image(raw, cmd, img.raw(), extent, gr.raw(), offset);
+                    copy_image(raw, cmd, img.raw(), extent, buffer.raw(), 0);
                 }
             }
         }
@@ -1123,12 +1125,14 @@ fn copy_image(
     };
 }
 
-fn read_gbuffer(buf: &Buffer, extent: vk::Extent2D) -> Result<GBuffer> {
-    let bytes = buf.mapped().ok_or_else(|| Error::Usage("G-buffer readback not mapped".into()))?;
+fn read_gbuffer(bufs: &[Buffer; 3], extent: vk::Extent2D) -> Result<GBuffer> {
+    fn mapped(b: &Buffer) -> Result<&[u8]> {
+        b.mapped().ok_or_else(|| Error::Usage("G-buffer readback not mapped".into()))
+    }
     let n = extent.width as usize * extent.height as usize;
-    let pos: &[[f32; 4]] = bytemuck::cast_slice(&bytes[..n * 16]);
-    let nrm: &[[f32; 4]] = bytemuck::cast_slice(&bytes[n * 16..n * 32]);
-    let mat: &[u32] = bytemuck::cast_slice(&bytes[n * 32..n * 36]);
+    let pos: &[[f32; 4]] = bytemuck::cast_slice(&mapped(&bufs[0])?[..n * 16]);
+    let nrm: &[[f32; 4]] = bytemuck::cast_slice(&mapped(&bufs[1])?[..n * 16]);
+    let mat: &[u32] = bytemuck::cast_slice(&mapped(&bufs[2])?[..n * 4]);
     Ok(GBuffer {
         width: extent.width,
         height: extent.height,
