@@ -54,8 +54,8 @@ pub struct BenchRow {
     pub mevals_per_s: f64,
     /// Every kernel time measured, ms.
     pub kernel_samples_ms: Vec<f64>,
-    /// Host time creating this row's lighting pipelines ([`Engine::prepare`]), ms: 0 where an earlier
-    /// row already created them.
+    /// Host time creating this row's lighting pipelines ([`Engine::prepare`], and any the warm-up run
+    /// created, as when culling does not pay), ms: 0 where an earlier row already created them.
     pub pipelines_ms: f64,
     /// Kernel time of the warm-up run, ms. On lavapipe it includes compiling the kernel at its first
     /// dispatch (or loading it from Mesa's shader cache).
@@ -126,7 +126,9 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
         let created = engine.prepare(&scene, &cfg.options)?;
         let pipelines_ms = if created > 0 { t_prepare.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
         // Warm-up: lavapipe compiles on first use.
-        let first_kernel_ms = engine.shade(&g, &scene, &cfg.options)?.timings.kernel_ms;
+        let warm_up = engine.shade(&g, &scene, &cfg.options)?;
+        let (pipelines_ms, first_kernel_ms) =
+            (pipelines_ms + warm_up.timings.compile_ms, warm_up.timings.kernel_ms);
         if let Some(sk) = simple.as_mut() {
             if cfg.baseline {
                 sk.setup_baseline(&scene)?;

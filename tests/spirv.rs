@@ -91,7 +91,7 @@ fn light_loops_are_written_once() {
         } else {
             3
         };
-        assert!(unrolled >= light_loops, "{name}: {unrolled} [[unroll]] loops, expected {light_loops}");
+        assert_eq!(unrolled, light_loops, "{name}: {unrolled} [[unroll]] loops, expected {light_loops}");
         if light_loops > 0 {
             assert!(calls.contains_key("dir_light"), "{name}: no call of dir_light found (names stripped?)");
         }

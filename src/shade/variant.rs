@@ -274,13 +274,17 @@ pub enum LightData {
     Auto,
 }
 
-/// The most chunks [`LightData::Auto`] bakes. Measured on lavapipe with Mesa's shader cache off
-/// (2026-12-15): a 320x180 shade took 0.60 s baked against 4.35 s through uniform buffers with 64 point
-/// lights, and 2.42 s (four baked chunks) against 8.30 s with 256 (a scene of two or more chunks needs
-/// two uniform pipelines, the first chunk's and the accumulating one, most of it llvmpipe's JIT); baking
-/// shades 1.2x to 1.6x faster. So for one shade from a cold cache baking pays up to about 13 chunks. A
-/// warm Mesa cache keeps the uniform pipelines across runs of any light set, the baked ones only for the
-/// same light set.
+/// The most chunks [`LightData::Auto`] bakes. Measured on lavapipe (2026-12-15), a 320x180 shade:
+/// - with Mesa's shader cache off, 0.60 s baked against 4.35 s through uniform buffers with 64 point
+///   lights, and 2.42 s (four baked chunks) against 8.30 s with 256 (a scene of two or more chunks
+///   needs two uniform pipelines, the first chunk's and the accumulating one; most of it is llvmpipe's
+///   JIT), so from a cold cache baking pays up to about 13 chunks;
+/// - with the cache warm, 0.25 s baked against 0.17 s with 64 lights and 0.78 s against 0.49 s with
+///   256: the uniform pipelines come from the cache for any light set, a baked chunk is created (about
+///   0.16 s) for every new one, so at small sizes baking costs about 0.07 to 0.08 s per chunk more.
+///
+/// Baking shades 1.2x to 1.6x faster, which repays that at large sizes. 8 chunks keeps the cold case's
+/// gain and bounds the warm case's cost.
 pub const AUTO_BAKE_MAX_CHUNKS: usize = 8;
 
 impl LightData {
