@@ -292,7 +292,8 @@ struct ShadeArgs {
     #[arg(long)]
     explain: bool,
     /// Host memory: the G-buffer is read, shaded and written this many pixels (whole rows, at least
-    /// one) at a time, so a file of any size shades in bounded memory.
+    /// one) at a time, so a file of any size shades in bounded memory (two bands at once: the next
+    /// band is read while one is shaded).
     #[arg(long, default_value_t = DEFAULT_BAND_PIXELS, value_parser = clap::value_parser!(u64).range(1..))]
     band_pixels: u64,
     #[command(flatten)]
@@ -301,7 +302,8 @@ struct ShadeArgs {
     device: DeviceArgs,
 }
 
-/// `shade --band-pixels`'s default: 2^24 pixels (4096 x 4096), about 1.5 GiB of host memory per band.
+/// `shade --band-pixels`'s default: 2^24 pixels (4096 x 4096). An 8192^2 shade peaked at 2.0 GB
+/// resident with the next band read ahead (1.5 GB without).
 const DEFAULT_BAND_PIXELS: u64 = 1 << 24;
 /// Largest PNG `shade` writes: PNG is encoded from the whole 8-bit image in memory (4 bytes a pixel).
 const MAX_PNG_PIXELS: u64 = 1 << 28;
@@ -321,7 +323,7 @@ struct ValidateArgs {
     #[arg(long)]
     json: bool,
     /// Host memory: the G-buffer is read, shaded and compared this many pixels (whole rows, at least
-    /// one) at a time.
+    /// one) at a time (two bands at once: the next band is read while one is shaded).
     #[arg(long, default_value_t = DEFAULT_BAND_PIXELS, value_parser = clap::value_parser!(u64).range(1..))]
     band_pixels: u64,
     #[command(flatten)]
@@ -434,8 +436,8 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
     // Per band: its covered pixels, the share of their (pixel, point light) pairs within the cull radii,
     // and whether it was culled.
     let mut culling: Vec<(usize, f64, bool)> = Vec::new();
-    let mut shade_band = |y0: u32| -> vkphong::Result<Vec<[f32; 4]>> {
-        let g = file.read_rows(y0, band_rows.min(height - y0))?;
+    let mut shade_band = |bands: &mut BandReader, y0: u32| -> vkphong::Result<Vec<[f32; 4]>> {
+        let g = bands.take(y0)?;
         g.check_materials_from_row(&scene, &label, y0)?;
         let band_background = g.background_count();
         background += band_background;
@@ -454,23 +456,30 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
             }
         }
     };
-    match format {
-        OutFormat::Png => {
-            let encoding = match a.encoding.unwrap_or(PngEncoding::Srgb) {
-                PngEncoding::Srgb => io::png::Encoding::Srgb,
-                PngEncoding::Linear => io::png::Encoding::Linear,
-            };
-            let mut rgba = Vec::with_capacity(pixels_total as usize * 4);
-            let mut y = 0;
-            while y < height {
-                let px = shade_band(y)?;
-                y += (px.len() / width as usize) as u32;
-                rgba.extend(io::png::to_rgba8(&px, encoding));
+    // The next band is read on another thread while this one is shaded and written.
+    std::thread::scope(|scope| -> Result<()> {
+        let mut bands = BandReader::start(scope, &file, band_rows);
+        match format {
+            OutFormat::Png => {
+                let encoding = match a.encoding.unwrap_or(PngEncoding::Srgb) {
+                    PngEncoding::Srgb => io::png::Encoding::Srgb,
+                    PngEncoding::Linear => io::png::Encoding::Linear,
+                };
+                let mut rgba = Vec::with_capacity(pixels_total as usize * 4);
+                let mut y = 0;
+                while y < height {
+                    let px = shade_band(&mut bands, y)?;
+                    y += (px.len() / width as usize) as u32;
+                    rgba.extend(io::png::to_rgba8(&px, encoding));
+                }
+                io::write_atomic(&a.output, &io::png::encode(width, height, &rgba)?)?;
             }
-            io::write_atomic(&a.output, &io::png::encode(width, height, &rgba)?)?;
+            OutFormat::Exr => {
+                io::exr::write_rgba_rows(&a.output, width, height, &mut |y0| shade_band(&mut bands, y0))?
+            }
         }
-        OutFormat::Exr => io::exr::write_rgba_rows(&a.output, width, height, &mut shade_band)?,
-    }
+        Ok(())
+    })?;
     if !culling.is_empty() {
         let covered: usize = culling.iter().map(|c| c.0).sum();
         let kept = culling.iter().map(|c| c.0 as f64 * c.1).sum::<f64>() / covered.max(1) as f64;
@@ -537,18 +546,22 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
     let mut acc = metrics::ErrorAccumulator::default();
     let (mut background, mut bands) = (0usize, 0u32);
     let (mut baked_lights, mut baked_materials) = (false, None);
-    let mut y0 = 0;
-    while y0 < height {
-        let rows = band_rows.min(height - y0);
-        let g = file.read_rows(y0, rows)?;
-        g.check_materials_from_row(&scene, &label, y0)?;
-        background += g.background_count();
-        let out = engine.shade(&g, &scene, &opts)?;
-        acc.add(&out.pixels, &vkphong::reference::shade(&g, &scene)?);
-        (baked_lights, baked_materials) = (out.baked_lights, out.baked_materials);
-        bands += 1;
-        y0 += rows;
-    }
+    // The next band is read on another thread while this one is shaded and compared.
+    std::thread::scope(|scope| -> Result<()> {
+        let mut reader = BandReader::start(scope, &file, band_rows);
+        let mut y0 = 0;
+        while y0 < height {
+            let g = reader.take(y0)?;
+            g.check_materials_from_row(&scene, &label, y0)?;
+            background += g.background_count();
+            let out = engine.shade(&g, &scene, &opts)?;
+            acc.add(&out.pixels, &vkphong::reference::shade(&g, &scene)?);
+            (baked_lights, baked_materials) = (out.baked_lights, out.baked_materials);
+            bands += 1;
+            y0 += g.height;
+        }
+        Ok(())
+    })?;
     let stats = acc.finish();
     let pass = stats.passes(a.tolerance);
     if a.json {
@@ -586,6 +599,50 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
         println!("{}", if pass { "PASS" } else { "FAIL" });
     }
     Ok(pass)
+}
+
+/// Reads a G-buffer file's bands, `band_rows` rows at a time from the top, on a thread of its own, one
+/// band ahead of [`BandReader::take`]: reading the next band overlaps shading this one. So two bands are
+/// in memory at once, the one taken and the one being read. The thread stops after the last band, after
+/// a band that failed, or when the reader is dropped.
+struct BandReader {
+    bands: std::sync::mpsc::Receiver<(u32, vkphong::Result<vkphong::GBuffer>)>,
+}
+
+impl BandReader {
+    fn start<'scope>(
+        scope: &'scope std::thread::Scope<'scope, '_>,
+        file: &'scope io::exr::GBufferFile,
+        band_rows: u32,
+    ) -> Self {
+        // A rendezvous channel: the thread reads one band, then waits until it is taken.
+        let (send, bands) = std::sync::mpsc::sync_channel(0);
+        let height = file.height();
+        scope.spawn(move || {
+            let mut y0 = 0;
+            while y0 < height {
+                let rows = band_rows.max(1).min(height - y0);
+                let band = file.read_rows(y0, rows);
+                let failed = band.is_err();
+                if send.send((y0, band)).is_err() || failed {
+                    return;
+                }
+                y0 += rows;
+            }
+        });
+        BandReader { bands }
+    }
+
+    /// The band that starts at row `y0` (bands are taken in order).
+    fn take(&mut self, y0: u32) -> vkphong::Result<vkphong::GBuffer> {
+        match self.bands.recv() {
+            Ok((y, band)) if y == y0 => band,
+            Ok((y, _)) => {
+                Err(vkphong::Error::Usage(format!("band at row {y} read where row {y0} was asked for")))
+            }
+            Err(_) => Err(vkphong::Error::Usage(format!("the band reader stopped before row {y0}"))),
+        }
+    }
 }
 
 /// Rows per band for `--band-pixels`: whole rows, at least one, at most the image.
