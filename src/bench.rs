@@ -124,11 +124,11 @@ pub fn run(engine: &mut Engine, cfg: &BenchConfig, progress: &mut dyn FnMut(&str
         let scene = crate::synthetic::scene(n, cfg.directional, w as f64 / h as f64);
         let t_prepare = std::time::Instant::now();
         let created = engine.prepare(&scene, &cfg.options)?;
-        let pipelines_ms = if created > 0 { t_prepare.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
+        let prepare_ms = if created > 0 { t_prepare.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
         // Warm-up: lavapipe compiles on first use.
         let warm_up = engine.shade(&g, &scene, &cfg.options)?;
-        let (pipelines_ms, first_kernel_ms) =
-            (pipelines_ms + warm_up.timings.compile_ms, warm_up.timings.kernel_ms);
+        let pipelines_ms = prepare_ms + warm_up.timings.compile_ms;
+        let first_kernel_ms = warm_up.timings.kernel_ms;
         if let Some(sk) = simple.as_mut() {
             if cfg.baseline {
                 sk.setup_baseline(&scene)?;

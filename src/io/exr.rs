@@ -948,6 +948,20 @@ mod tests {
         bytes[at..at + 16].copy_from_slice(&[0, 0, max, max].map(i32::to_le_bytes).concat());
     }
 
+    /// A 1 x 1 file (plus `extra` f16 channels) stored as one tile of `side` x `side`, whose header
+    /// then declares a `side` x `side` image: a tiny file that claims a huge one.
+    fn one_tile_declaring(side: usize, compression: Compression, extra: usize) -> Vec<u8> {
+        let tile = Encoding {
+            compression,
+            blocks: Blocks::Tiles(Vec2(side, side)),
+            line_order: LineOrder::Increasing,
+        };
+        let mut bytes = encode(1, tile, extra);
+        patch_box(&mut bytes, "dataWindow", side as i32 - 1);
+        patch_box(&mut bytes, "displayWindow", side as i32 - 1);
+        bytes
+    }
+
     /// A `side` x `side` G-buffer EXR (all background) with `encoding` and `extra` f16 channels.
     fn encode(side: usize, encoding: Encoding, extra: usize) -> Vec<u8> {
         let n = side * side;
@@ -987,14 +1001,7 @@ mod tests {
         // One tile as large as the largest image allowed, and 32 f16 channels the decoder would fill with
         // zeros (4 GiB) before it finds that the file holds one 1 x 1 tile.
         let side = (crate::gbuffer::MAX_PIXELS as f64).sqrt() as usize;
-        let tile = Encoding {
-            compression: Compression::RLE,
-            blocks: Blocks::Tiles(Vec2(side, side)),
-            line_order: LineOrder::Increasing,
-        };
-        let mut bytes = encode(1, tile, 32);
-        patch_box(&mut bytes, "dataWindow", side as i32 - 1);
-        patch_box(&mut bytes, "displayWindow", side as i32 - 1);
+        let bytes = one_tile_declaring(side, Compression::RLE, 32);
         let path = file("tiny-huge.exr", &bytes);
         match read_gbuffer(&path) {
             Err(e @ VkError::Limit { .. }) => {
@@ -1333,14 +1340,7 @@ mod tests {
         // One ZIP tile as large as a 32768 x 32768 image, in a file padded to the size its header could
         // compress into: a band read would decode (and hold) the whole 7-channel tile for every band.
         let side = 32768usize;
-        let tile = Encoding {
-            compression: Compression::ZIP1,
-            blocks: Blocks::Tiles(Vec2(side, side)),
-            line_order: LineOrder::Increasing,
-        };
-        let mut bytes = encode(1, tile, 0);
-        patch_box(&mut bytes, "dataWindow", side as i32 - 1);
-        patch_box(&mut bytes, "displayWindow", side as i32 - 1);
+        let mut bytes = one_tile_declaring(side, Compression::ZIP1, 0);
         let declared = (side * side * 7 * 4) as u64;
         bytes.resize((declared / 2048 + 1) as usize, 0);
         let path = file("one-huge-tile.exr", &bytes);
