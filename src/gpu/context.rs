@@ -139,7 +139,8 @@ pub struct DeviceInfo {
 /// The features and extensions vkphong's kernels need, for a host that creates its own device.
 #[derive(Clone, Debug)]
 pub struct RequiredDeviceFeatures {
-    /// Minimum Vulkan API version (the kernels are SPIR-V 1.5).
+    /// Minimum Vulkan API version (the kernels are SPIR-V 1.5): both the instance's
+    /// `VkApplicationInfo::apiVersion` and the physical device's version must be at least this.
     pub api_version: u32,
     /// Device extensions: none.
     pub extensions: Vec<&'static CStr>,
@@ -665,9 +666,11 @@ impl Device {
     /// vkphong creates its own allocator on the host's device.
     ///
     /// # Safety
-    /// `instance`, `physical` and `device` must be valid, related handles; `device` must have been
-    /// created with at least Vulkan 1.2 and a queue of `queue_family`, and must outlive the returned
-    /// `Device` and everything built on it. `enabled` must describe the device truthfully.
+    /// `instance`, `physical` and `device` must be valid, related handles; `instance` must have been
+    /// created with `VkApplicationInfo::apiVersion` of at least Vulkan 1.2 (vkphong checks the physical
+    /// device's version, but the version in effect is the lower of the two, and `ash::Instance` cannot
+    /// report the instance's), `device` with a queue of `queue_family`, and `device` must outlive the
+    /// returned `Device` and everything built on it. `enabled` must describe the device truthfully.
     pub unsafe fn from_host(
         instance: ash::Instance,
         physical: vk::PhysicalDevice,
@@ -797,7 +800,8 @@ impl Device {
     }
 
     /// Gives a Vulkan object a debug name, so validation messages name it. No-op without debug utils.
-    pub fn set_name<H: vk::Handle>(&self, handle: H, name: impl std::fmt::Display) {
+    /// Crate-internal: `handle` must be a live object of this device that no other thread is using.
+    pub(crate) fn set_name<H: vk::Handle>(&self, handle: H, name: impl std::fmt::Display) {
         let Some(du) = &self.debug_utils else { return };
         let Ok(cname) = CString::new(name.to_string()) else { return };
         let info = vk::DebugUtilsObjectNameInfoEXT::default().object_handle(handle).object_name(&cname);
@@ -806,7 +810,8 @@ impl Device {
     }
 
     /// Submits `cmd` on vkphong's own queue and waits for it (self-contained path only).
-    pub fn submit_and_wait(&self, cmd: vk::CommandBuffer, what: &str) -> Result<()> {
+    /// Crate-internal: `cmd` must be a recorded primary command buffer of this device.
+    pub(crate) fn submit_and_wait(&self, cmd: vk::CommandBuffer, what: &str) -> Result<()> {
         let owned = self.owned.as_ref().ok_or_else(|| {
             Error::Usage("a host device: vkphong does not submit to the host's queues".into())
         })?;
@@ -833,10 +838,23 @@ impl Device {
         result
     }
 
-    /// Waits until the device is idle.
+    /// Waits until vkphong's own device is idle. On a host's device (see [`Device::from_host`]) it
+    /// returns [`Error::Usage`]: `vkDeviceWaitIdle` needs every queue of the device externally
+    /// synchronised, and only the host can do that for its queues, so wait on its fences instead.
     pub fn wait_idle(&self) -> Result<()> {
-        // SAFETY: valid device; the caller's objects stay alive.
-        unsafe { self.raw.device_wait_idle() }.vk_context("vkDeviceWaitIdle")
+        let owned = self.owned.as_ref().ok_or_else(|| {
+            Error::Usage(
+                "a host device: vkphong cannot synchronise the host's queues for vkDeviceWaitIdle; wait \
+                 on the host's fences"
+                    .into(),
+            )
+        })?;
+        // vkphong's device has one queue, and every use of it holds this mutex.
+        let queue = owned.queue.lock().map_err(|_| Error::Usage("the queue mutex was poisoned".into()))?;
+        // SAFETY: vkphong created this device; its only queue is externally synchronised by the lock.
+        let r = unsafe { self.raw.device_wait_idle() }.vk_context("vkDeviceWaitIdle");
+        drop(queue);
+        r
     }
 }
 

@@ -804,17 +804,33 @@ impl LightingPass {
     /// `GENERAL`; leaves them so. On return the output is written by `COMPUTE_SHADER` with `SHADER_WRITE` access:
     /// the caller's next barrier must make that visible. Never submits or waits.
     ///
-    /// What can be checked is: the frame and view indices, the extent against the bound images and
-    /// buffer ranges, the layouts and formats the pass was built for. A failed check records nothing.
+    /// What is checked: the frame and view indices; that the G-buffer and output kinds match the
+    /// pass's; the encoding's buffers; the G-buffer images' layout; the row stride; the output
+    /// buffer's offset and range against the region and the device's limits; and that the region's
+    /// indices fit the kernels' 32-bit (signed, for texel buffers) indexing, the device's
+    /// `maxTexelBufferElements` and, for images, `maxImageDimension2D`. A failed check records nothing.
+    /// The views' own extents and formats cannot be read back from raw handles, hence the contract
+    /// below.
     ///
     /// # Safety
     ///
     /// `cmd` and every handle in `inputs` are raw Vulkan handles that vkphong cannot check, so:
-    /// - `cmd` is a command buffer of this pass's device, in the recording state, allocated from a pool
-    ///   of the queue family the device was created or wrapped with;
+    /// - `cmd` is a command buffer of this pass's device, in the recording state, outside a render
+    ///   pass instance, allocated from a pool of the queue family the device was created or wrapped
+    ///   with;
     /// - every image view and buffer in `inputs` is a live object of that device, created with the
     ///   usage its binding needs (sampled or storage images, uniform-texel or storage buffers), and in
     ///   the layout this documentation names when the commands execute;
+    /// - the views cover the region, since the kernels do not bounds-check (out of range is undefined
+    ///   behaviour without robustness features): G-buffer and output images are single-layer 2D views
+    ///   that contain the pixels `origin .. origin + extent`, and G-buffer texel-buffer views hold at
+    ///   least `base_index + (extent[1] - 1) * row_stride + extent[0]` elements;
+    /// - the formats are the ones the kernels read and write: texel-buffer views in the formats of
+    ///   [`BufferEncoding::formats`], position and normal images in a float format with at least three
+    ///   components, the material image in an unsigned-integer format, the output image
+    ///   `R32G32B32A32_SFLOAT`;
+    /// - the output does not share memory with the G-buffer or with another view's output of the same
+    ///   submission;
     /// - those objects, and this pass with its pipelines (do not drop it or call
     ///   [`LightingPass::release_baked_pipelines`] in the meantime), stay alive until the GPU has
     ///   finished executing `cmd`;
@@ -887,8 +903,18 @@ impl LightingPass {
         slot.dirs.write(0, &packed.dirs)?;
         slot.spots.write(0, &packed.spots)?;
         slot.materials.write(0, &layout::pack_materials(&scene, p))?;
+        let mut cull_bytes = 0;
         if let Some(eps) = self.desc.cull {
             let bytes = layout::pack_cull_lights(&scene, eps.0);
+            cull_bytes = bytes.len() as u64;
+            if cull_bytes > device.info().limits.max_storage_range {
+                return Err(Error::Limit {
+                    what: "the culled point lights' buffer, in bytes,".into(),
+                    value: cull_bytes,
+                    limit: device.info().limits.max_storage_range,
+                    hint: " (maxStorageBufferRange, 80 bytes per point light); use fewer point lights".into(),
+                });
+            }
             let name = format!("vkphong culled lights {f}");
             FrameSlot::ensure_storage(
                 &device,
@@ -903,12 +929,19 @@ impl LightingPass {
         }
         let tail_prepass = self.kernels.tail_prepass.as_ref().map(|(_, p)| p.raw());
         let tile = if self.desc.cull.is_some() { 16 } else { 8 };
-        let slices = dispatch_slices(inputs, device.info().limits.max_workgroups, tile);
+        let limits = &device.info().limits;
+        let max_groups = if tail_prepass.is_some() {
+            tail_slice_groups(limits.max_workgroups, inputs.extent, limits.max_storage_range)
+        } else {
+            limits.max_workgroups
+        };
+        let slices = dispatch_slices(inputs, max_groups, tile);
+        let mut tail_bytes = 0;
         if tail_prepass.is_some() {
             // Every slice reuses the buffer in turn (barriers order them).
-            let need = slices.iter().map(|s| s.supertiles()).max().unwrap_or(1).max(1) * TAIL_RECORD_BYTES;
+            tail_bytes = slices.iter().map(|s| s.supertiles()).max().unwrap_or(1).max(1) * TAIL_RECORD_BYTES;
             let name = format!("vkphong culling tail {f}");
-            FrameSlot::ensure_storage(&device, &mut slot.tail_data, need, &name, Location::Device)?;
+            FrameSlot::ensure_storage(&device, &mut slot.tail_data, tail_bytes, &name, Location::Device)?;
         }
         slot.frame.write(
             0,
@@ -965,12 +998,13 @@ impl LightingPass {
         }
         let cl;
         if let Some(b) = &slot.cull_lights {
-            cl = [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range: vk::WHOLE_SIZE }];
+            // The lights' bytes, not the whole (power-of-two) buffer: that is what fits the limit.
+            cl = [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range: cull_bytes }];
             writes.push(write(10, vk::DescriptorType::STORAGE_BUFFER).buffer_info(&cl));
         }
         let td;
         if let (Some(b), Some(_)) = (&slot.tail_data, tail_prepass) {
-            td = [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range: vk::WHOLE_SIZE }];
+            td = [vk::DescriptorBufferInfo { buffer: b.raw(), offset: 0, range: tail_bytes }];
             writes.push(write(11, vk::DescriptorType::STORAGE_BUFFER).buffer_info(&td));
         }
         match inputs.gbuffer {
@@ -1130,6 +1164,30 @@ fn check_bindings(desc: &LightingPassDesc, limits: &DeviceLimits, inputs: &Frame
             hint: " (the kernels index with 32-bit integers); shade it in bands".into(),
         });
     }
+    // Texel buffers are indexed with a signed int, and no view holds more than maxTexelBufferElements.
+    if matches!(inputs.gbuffer, GBufferInput::Buffers { .. }) {
+        let limit = limits.max_texel_elements.min(i32::MAX as u64);
+        if last_element > limit {
+            return Err(Error::Limit {
+                what: "the region's last G-buffer texel (base_index + (height - 1) * row_stride + width)"
+                    .into(),
+                value: last_element,
+                limit,
+                hint: " (maxTexelBufferElements, and the kernels' signed texel index); shade it in bands"
+                    .into(),
+            });
+        }
+    }
+    let images = matches!(inputs.gbuffer, GBufferInput::Images { .. })
+        || matches!(inputs.output, OutputTarget::Image(_));
+    if images && far_corner > limits.max_image_dimension as u64 {
+        return Err(Error::Limit {
+            what: "the region's far corner (origin + extent), in pixels,".into(),
+            value: far_corner,
+            limit: limits.max_image_dimension as u64,
+            hint: " (maxImageDimension2D: no image holds it)".into(),
+        });
+    }
     if let GBufferInput::Images { layout, .. } = inputs.gbuffer {
         let readable = [
             vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL,
@@ -1245,6 +1303,19 @@ impl Slice {
     }
 }
 
+/// The most workgroups one dispatch with culling's tail estimate may have, so that its supertile
+/// records (one per `TAIL_SUPER` x `TAIL_SUPER` tiles of 16 x 16 pixels) fit in one storage-buffer
+/// binding of `max_storage_range` bytes (maxStorageBufferRange): `max_groups` capped along y, and
+/// along x too where one row of supertiles would not fit.
+fn tail_slice_groups(max_groups: [u32; 3], extent: [u32; 2], max_storage_range: u64) -> [u32; 3] {
+    let records = (max_storage_range / TAIL_RECORD_BYTES).max(1);
+    let side = TAIL_SUPER as u64;
+    let gx = (max_groups[0].min(extent[0].div_ceil(16)).max(1) as u64).min(records * side);
+    let across = gx.div_ceil(side);
+    let gy = (max_groups[1].max(1) as u64).min((records / across).max(1) * side);
+    [gx as u32, gy as u32, max_groups[2]]
+}
+
 /// Splits the region into dispatches of at most `max_groups` workgroups of `tile` x `tile` pixels per
 /// dimension.
 pub(crate) fn dispatch_slices(inputs: &FrameInputs<'_>, max_groups: [u32; 3], tile: u32) -> Vec<Slice> {
@@ -1319,6 +1390,9 @@ mod tests {
         assert!(e.contains("row_stride 15"), "{e}");
         let e = err(&FrameInputs { base_index: u32::MAX - 10, ..ok });
         assert!(e.contains("32-bit"), "{e}");
+        // Past maxTexelBufferElements (2^27 here), though within 32 bits.
+        let e = err(&FrameInputs { base_index: 1 << 27, output: OutputTarget::Buffer(out(1 << 27)), ..ok });
+        assert!(e.contains("maxTexelBufferElements"), "{e}");
         let e = err(&FrameInputs { gbuffer: GBufferInput::Buffers { position: v, normal: None }, ..ok });
         assert!(e.contains("needs a normal buffer"), "{e}");
         let images =
@@ -1329,6 +1403,13 @@ mod tests {
         let desc = LightingPassDesc { input: InputKind::Images, output: OutputKind::Image, ..desc };
         let frame = FrameInputs::images(0, &scene, [16, 8], images, vk::ImageView::null());
         check_bindings(&desc, &limits(), &frame).expect("images");
+        // A region no 2D image can hold (maxImageDimension2D is 16384 here).
+        let e = check_bindings(&desc, &limits(), &FrameInputs { origin: [16380, 0], ..frame })
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("maxImageDimension2D"), "{e}");
+        check_bindings(&desc, &limits(), &FrameInputs { origin: [16368, 0], ..frame })
+            .expect("the last column");
         let GBufferInput::Images { position, normal, material, .. } = images else { unreachable!() };
         let moved = GBufferInput::Images {
             position,
@@ -1358,5 +1439,27 @@ mod tests {
         assert!(s.iter().all(|s| s.groups[0] <= 4 && s.groups[1] <= 1));
         let covered: u64 = s.iter().map(|s| s.extent[0] as u64 * s.extent[1] as u64).sum();
         assert_eq!(covered, 1_800_000);
+    }
+
+    #[test]
+    fn tail_records_fit_one_storage_binding() {
+        let scene = Scene::default();
+        let r = BufferRange { buffer: vk::Buffer::null(), offset: 0, range: 16 };
+        let v = vk::BufferView::null();
+        // 11585^2 pixels fit 2^27 texels, but their 33124 supertile records (136.7 MB) do not fit the
+        // spec's minimum maxStorageBufferRange of 2^27 bytes in one dispatch; nor does a row of a very
+        // wide region under a small limit.
+        for (extent, range) in [([11585, 11585], 1u64 << 27), ([600_000, 40], 1 << 20), ([64, 64], 1 << 27)] {
+            let inputs = FrameInputs::buffers(0, &scene, extent, v, Some(v), r);
+            let groups = tail_slice_groups([65535; 3], extent, range);
+            let s = dispatch_slices(&inputs, groups, 16);
+            assert!(s.iter().all(|s| s.supertiles() * TAIL_RECORD_BYTES <= range), "{extent:?}: {groups:?}");
+            let covered: u64 = s.iter().map(|s| s.extent[0] as u64 * s.extent[1] as u64).sum();
+            assert_eq!(covered, extent[0] as u64 * extent[1] as u64, "{extent:?}");
+            // Uncapped, the first two would not fit: the cap is what makes them.
+            let uncapped = dispatch_slices(&inputs, [65535; 3], 16);
+            let fits = uncapped.iter().all(|s| s.supertiles() * TAIL_RECORD_BYTES <= range);
+            assert_eq!(fits, extent == [64, 64], "{extent:?}");
+        }
     }
 }
