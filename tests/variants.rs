@@ -6,7 +6,7 @@ mod common;
 
 use common::*;
 use glam::DVec3;
-use vkphong::model::Light;
+use vkphong::model::{Light, SpecularModel};
 use vkphong::shade::{cull_radius, max_contribution, BufferEncoding, LightData};
 use vkphong::{Precision, ShadeOptions, SpecularAccuracy};
 
@@ -103,6 +103,21 @@ fn every_gbuffer_encoding_is_within_its_bound() {
         };
         shade_and_check(&mut e, enc.name(), &g, &scene, &opts, tol);
     }
+}
+
+#[test]
+fn the_general_kernel_keeps_the_specular_model() {
+    let Some(mut e) = engine("general Blinn-Phong") else { return };
+    let g = vkphong::synthetic::gbuffer(96, 54);
+    let mut scene = vkphong::synthetic::scene(4, 1, 96.0 / 54.0);
+    scene.specular = SpecularModel::BlinnPhong;
+    let general = ShadeOptions { specialize: false, ..Default::default() };
+    let (a, _) = shade_and_check(&mut e, "general, Blinn-Phong", &g, &scene, &general, 1.0 / 65536.0);
+    // And it is Blinn-Phong, not something the tolerance lets through: Phong differs.
+    scene.specular = SpecularModel::Phong;
+    let (b, _) = shade_and_check(&mut e, "general, Phong", &g, &scene, &general, 1.0 / 65536.0);
+    let max = max_abs_difference(&a, &b, 3);
+    assert!(max > 1e-3, "Blinn-Phong and Phong images differ by only {max}");
 }
 
 #[test]
@@ -411,7 +426,6 @@ fn baked_scene() -> (vkphong::GBuffer, vkphong::Scene) {
 
 #[test]
 fn baked_lights_match_the_reference_and_follow_every_change_of_the_lights() {
-    use vkphong::model::SpecularModel;
     let Some(mut e) = engine("baked") else { return };
     let (g, scene) = baked_scene();
     let tol = 1.0 / 65536.0;
@@ -463,6 +477,8 @@ fn baked_lights_match_the_reference_and_follow_every_change_of_the_lights() {
     shade_and_check(&mut e, "baked, Blinn-Phong", &g, &blinn, &baked, tol);
     let general = ShadeOptions { specialize: false, ..baked };
     shade_and_check(&mut e, "baked, general kernel", &g, &scene, &general, tol);
+    // The general kernel keeps the scene's specular model (it once shaded every scene as Phong).
+    shade_and_check(&mut e, "baked, general kernel, Blinn-Phong", &g, &blinn, &general, tol);
     // The first scene again: its pipelines are still there and still right.
     let (c, _) = shade_and_check(&mut e, "baked, first lights again", &g, &scene, &baked, tol);
     assert_eq!(differ(&a, &c), 0.0);

@@ -744,7 +744,7 @@ impl LightingPass {
             };
             let mut specs = KernelSpec::for_plan(
                 &plan,
-                SceneTerms::general(),
+                SceneTerms::general(scene.specular),
                 self.desc.accuracy,
                 culled,
                 self.desc.compensated,
@@ -756,7 +756,8 @@ impl LightingPass {
             }
             return Ok((plan, specs));
         }
-        let terms = if self.desc.specialize { SceneTerms::of(scene) } else { SceneTerms::general() };
+        let terms =
+            if self.desc.specialize { SceneTerms::of(scene) } else { SceneTerms::general(scene.specular) };
         let plan = if culled {
             ChunkPlan::culled(c.point, c.directional, c.spot)
         } else {

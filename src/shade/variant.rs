@@ -502,11 +502,12 @@ impl SceneTerms {
         }
     }
 
-    /// The terms of the general kernel: everything on.
-    pub fn general() -> Self {
+    /// The terms of the general kernel for `model`: every term on. The specular model is the scene's
+    /// formula, not a term that can be left out, so it is the one choice the general kernel keeps.
+    pub fn general(model: SpecularModel) -> Self {
         SceneTerms {
             specular: true,
-            blinn: false,
+            blinn: model == SpecularModel::BlinnPhong,
             constant_attenuation: false,
             single_material: false,
             range: true,
@@ -874,6 +875,8 @@ mod tests {
         }
         s.lights.push(second);
         assert!(!SceneTerms::of(&s).same_attenuation);
-        assert!(!SceneTerms::general().same_attenuation);
+        assert!(!SceneTerms::general(SpecularModel::Phong).same_attenuation);
+        assert!(SceneTerms::general(SpecularModel::BlinnPhong).blinn);
+        assert!(!SceneTerms::general(SpecularModel::Phong).blinn);
     }
 }

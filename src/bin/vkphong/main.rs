@@ -424,7 +424,8 @@ fn cmd_shade(a: &ShadeArgs) -> Result<()> {
         Backend::Gpu => Some(Engine::new(&device_options(&a.device))?),
     };
     if a.explain {
-        let terms = if opts.specialize { SceneTerms::of(&scene) } else { SceneTerms::general() };
+        let terms =
+            if opts.specialize { SceneTerms::of(&scene) } else { SceneTerms::general(scene.specular) };
         let desc = Engine::desc_for(&opts, &scene);
         print!(
             "{}",
