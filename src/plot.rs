@@ -443,14 +443,20 @@ pub fn render_rgb(report: &Report) -> Result<Vec<u8>> {
     Ok(rgb)
 }
 
-/// Writes `tradeoff.svg` and `tradeoff.png` into `dir` (which must exist), each atomically.
-pub fn write_plots(report: &Report, dir: &Path) -> Result<()> {
+/// The plot of `report` as the bytes of an SVG file and of a PNG file.
+pub fn plot_files(report: &Report) -> Result<(String, Vec<u8>)> {
     let svg = render_svg(report)?;
-    crate::io::write_atomic(&dir.join("tradeoff.svg"), svg.as_bytes())?;
     let rgb = render_rgb(report)?;
     let rgba: Vec<u8> = rgb.chunks_exact(3).flat_map(|c| [c[0], c[1], c[2], 255]).collect();
     let png = crate::io::png::encode(SIZE.0, SIZE.1, &rgba)?;
-    crate::io::write_atomic(&dir.join("tradeoff.png"), &png)
+    Ok((svg, png))
+}
+
+/// Writes `tradeoff.svg` and `tradeoff.png` into `dir` (which must exist), both or neither.
+pub fn write_plots(report: &Report, dir: &Path) -> Result<()> {
+    let (svg, png) = plot_files(report)?;
+    let (svg_path, png_path) = (dir.join("tradeoff.svg"), dir.join("tradeoff.png"));
+    crate::io::write_all_atomic(&[(&svg_path, svg.as_bytes()), (&png_path, &png)])
 }
 
 #[cfg(test)]

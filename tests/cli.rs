@@ -620,6 +620,19 @@ fn bad_options_are_one_line_with_exit_1() {
     std::fs::write(&file, "x").expect("file");
     let sub = file.join("sub");
     expect_refused(&argv(&[&"tradeoff", &"--size", &"64x36", &"--out", &sub]), &["--out", "afile"], &[]);
+    // A tradeoff that fails after making its folders removes them again.
+    let bad = d.join("bad.json");
+    std::fs::write(&bad, "{").expect("bad scene");
+    let made = d.join("made");
+    let deep = made.join("a").join("b");
+    let args = argv(&[&"tradeoff", &"--gbuffer", &gp, &"--scene", &bad, &"--out", &deep]);
+    expect_refused(&args, &["bad.json", "truncated JSON"], &[&made]);
+    // Light counts past the scene limit are refused before the scene is built (not an out-of-memory
+    // abort), naming the options.
+    let huge = "100000000000";
+    expect_refused(&argv(&[&"bench", &"--size", &"16x16", &"--lights", &huge]), &["--lights", "65536"], &[]);
+    expect_refused(&argv(&[&"bench", &"--directional", &huge]), &["--directional", "65536"], &[]);
+    expect_refused(&argv(&[&"tradeoff", &"--lights", &huge, &"--out", &made]), &["--lights"], &[&made]);
 }
 
 #[test]

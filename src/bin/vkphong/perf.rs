@@ -111,6 +111,20 @@ pub(crate) struct TradeoffArgs {
     device: DeviceArgs,
 }
 
+/// Refuses a built-in scene of `points` point and `directional` directional lights (plus its ambient
+/// light) past the scene limit, naming the options, before anything is allocated for it.
+fn check_synthetic_lights(points: usize, directional: usize) -> Result<()> {
+    let total = points.saturating_add(directional).saturating_add(1);
+    if total > vkphong::model::MAX_LIGHTS {
+        bail!(
+            "--lights {points} with --directional {directional}: the built-in scene would have {total} lights \
+             (with its ambient light), above the limit of {}",
+            vkphong::model::MAX_LIGHTS
+        );
+    }
+    Ok(())
+}
+
 pub(crate) fn parse_size(s: &str) -> Result<[u32; 2]> {
     let (w, h) =
         s.split_once(['x', 'X']).with_context(|| format!("--size: expected WIDTHxHEIGHT, got {s:?}"))?;
@@ -501,6 +515,9 @@ pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
         .split(',')
         .map(|s| s.trim().parse::<usize>().with_context(|| format!("--lights: bad count {s:?}")))
         .collect::<Result<Vec<_>>>()?;
+    for &n in &lights {
+        check_synthetic_lights(n, a.directional)?;
+    }
     let mut engine = Engine::new(&device_options(&a.device))?;
     let runs: Vec<(Option<String>, ShadeOptions)> = if a.variant.is_empty() {
         vec![(None, a.kernel.options())]
@@ -717,11 +734,13 @@ fn progress_bar(done: usize, total: usize, what: &str) {
 }
 
 pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
-    // The output folder is made (or found unusable) before the long run, not after it.
-    if let Some(dir) = &a.out {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| anyhow::anyhow!("{}: --out: cannot create the folder: {e}", dir.display()))?;
-    }
+    // The output folder is made (or found unusable) before the long run, not after it; if the command
+    // then fails, the folders it made are removed again (they are still empty: the files are written
+    // together at the end, all or none).
+    let mut made = match &a.out {
+        Some(dir) => MadeFolders::create(dir)?,
+        None => MadeFolders::default(),
+    };
     let (g, scene, view_proj) = match (&a.gbuffer, &a.scene) {
         (Some(gp), Some(sp)) => {
             let (g, s) = load_inputs(gp, sp)?;
@@ -729,6 +748,7 @@ pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
         }
         _ => {
             let [w, h] = parse_size(&a.size)?;
+            check_synthetic_lights(a.lights, 1)?;
             let aspect = w as f64 / h as f64;
             if a.spread {
                 let g = vkphong::synthetic::scaled_gbuffer(w, h, 10.0);
@@ -751,11 +771,55 @@ pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
     );
     print!("{}", report.table());
     if let Some(dir) = &a.out {
-        io::write_atomic(&dir.join("tradeoff.csv"), report.csv().as_bytes())?;
-        io::write_atomic(&dir.join("tradeoff.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
-        println!("wrote {}/tradeoff.csv and tradeoff.json", dir.display());
-        vkphong::plot::write_plots(&report, dir)?;
-        println!("wrote {}/tradeoff.svg and tradeoff.png", dir.display());
+        let csv = report.csv();
+        let json = serde_json::to_string_pretty(&report)?;
+        let (svg, png) = vkphong::plot::plot_files(&report)?;
+        let names = ["tradeoff.csv", "tradeoff.json", "tradeoff.svg", "tradeoff.png"];
+        let paths = names.map(|n| dir.join(n));
+        io::write_all_atomic(&[
+            (&paths[0], csv.as_bytes()),
+            (&paths[1], json.as_bytes()),
+            (&paths[2], svg.as_bytes()),
+            (&paths[3], &png),
+        ])?;
+        println!("wrote {}/{{{}}}", dir.display(), names.join(","));
     }
+    made.keep();
     Ok(())
+}
+
+/// The folders `--out` made, deepest last, removed again on drop unless kept: a failed command leaves
+/// no folder it made behind.
+#[derive(Default)]
+struct MadeFolders(Vec<PathBuf>);
+
+impl MadeFolders {
+    fn create(dir: &std::path::Path) -> Result<Self> {
+        let mut missing: Vec<PathBuf> = dir
+            .ancestors()
+            .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
+            .map(|d| d.to_path_buf())
+            .collect();
+        missing.reverse();
+        let made = MadeFolders(missing);
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("{}: --out: cannot create the folder: {e}", dir.display()))?;
+        if !dir.is_dir() {
+            bail!("{}: --out: not a folder", dir.display());
+        }
+        Ok(made)
+    }
+
+    fn keep(&mut self) {
+        self.0.clear();
+    }
+}
+
+impl Drop for MadeFolders {
+    fn drop(&mut self) {
+        // remove_dir only removes empty folders, so nothing but what this command made can go.
+        for d in self.0.iter().rev() {
+            let _ = std::fs::remove_dir(d);
+        }
+    }
 }
