@@ -103,6 +103,17 @@ fn every_gbuffer_encoding_is_within_its_bound() {
         };
         shade_and_check(&mut e, enc.name(), &g, &scene, &opts, tol);
     }
+    // Normals of any length are valid (the kernel normalises them): ones too long or too short for
+    // f16 must not turn into background in the f16-normal encoding (they once did).
+    let mut scaled = g.clone();
+    for (i, n) in scaled.normal.iter_mut().enumerate() {
+        let k = [1e5f32, 1e-8, 1e30, 1e-30][i % 4];
+        *n = n.map(|v| v * k);
+    }
+    for (enc, tol) in [(BufferEncoding::F16Normal, 3e-3), (BufferEncoding::OctNormal, 1e-3)] {
+        let opts = ShadeOptions { encoding: enc, ..Default::default() };
+        shade_and_check(&mut e, &format!("{}, scaled normals", enc.name()), &scaled, &scene, &opts, tol);
+    }
 }
 
 #[test]

@@ -333,7 +333,7 @@ pub fn pack_frame(eye: DVec3, inv_view_proj: Option<DMat4>, full: (u32, u32), p:
 pub enum BufferEncoding {
     /// vec4 {P, material}, vec4 {N, 0}: 32 bytes per pixel, exact.
     F32,
-    /// vec4 {P, material}, 3 x f16 normal: 24 bytes per pixel.
+    /// vec4 {P, material}, 3 x f16 normal (normalised before rounding): 24 bytes per pixel.
     F16Normal,
     /// vec4 {P, material}, octahedral 2 x 16-bit snorm normal: 20 bytes per pixel.
     OctNormal,
@@ -571,6 +571,7 @@ fn encode_range(
                 match encoding {
                     BufferEncoding::F32 => put4(nd, [nv[0].to_bits(), nv[1].to_bits(), nv[2].to_bits(), 0]),
                     BufferEncoding::F16Normal => {
+                        let nv = f16_ready_normal(nv);
                         let h = |v: f32| f32_to_f16(v) as u32;
                         nd[0..4].copy_from_slice(&(h(nv[0]) | (h(nv[1]) << 16)).to_le_bytes());
                         nd[4..8].copy_from_slice(&h(nv[2]).to_le_bytes());
@@ -583,6 +584,20 @@ fn encode_range(
                 }
             }
         }
+    }
+}
+
+/// A normal as the f16-normal encoding stores it: a finite, non-zero normal is normalised first (in
+/// f64), since f16's range (6e-8 to 65504) would flush a short one to zero or a long one to infinity,
+/// which the kernel reads as background. Zero and non-finite normals are kept as they are, so they
+/// still mark background.
+fn f16_ready_normal(n: [f32; 3]) -> [f32; 3] {
+    let [x, y, z] = n.map(|v| v as f64);
+    let len = (x * x + y * y + z * z).sqrt();
+    if len > 0.0 && len.is_finite() {
+        [(x / len) as f32, (y / len) as f32, (z / len) as f32]
+    } else {
+        n
     }
 }
 
@@ -807,6 +822,24 @@ mod tests {
         assert!(f16_to_f32(f32_to_f16(f32::NAN)).is_nan());
         // Round to nearest even at 1 + 2^-11 (halfway between 1 and 1 + 2^-10).
         assert_eq!(f16_to_f32(f32_to_f16(1.0 + 1.0 / 2048.0)), 1.0);
+    }
+
+    #[test]
+    fn f16_normals_keep_their_direction_at_any_length() {
+        // Valid normals too long or too short for f16 are normalised first: they must not come back
+        // zero or infinite (the kernel's background). Zero and non-finite normals stay background.
+        let long_short =
+            [[0.0, 0.0, 1e5], [0.0, 0.0, 1e-8], [1e-30, 0.0, 0.0], [1e38, 1e38, 1e38], [1e-45, 0.0, 0.0]];
+        for n in long_short {
+            let back = f16_ready_normal(n).map(|v| f16_to_f32(f32_to_f16(v)) as f64);
+            let len = (back[0] * back[0] + back[1] * back[1] + back[2] * back[2]).sqrt();
+            assert!((len - 1.0).abs() < 1e-3, "{n:?} -> {back:?}");
+            let d = DVec3::from(n.map(|v| v as f64)).normalize();
+            assert!(DVec3::from(back).normalize().dot(d) > 0.99999, "{n:?} -> {back:?}");
+        }
+        assert_eq!(f16_ready_normal([0.0; 3]), [0.0; 3]);
+        assert!(f16_ready_normal([f32::NAN, 0.0, 1.0])[0].is_nan());
+        assert_eq!(f16_ready_normal([f32::INFINITY, 0.0, 1.0])[0], f32::INFINITY);
     }
 
     #[test]
