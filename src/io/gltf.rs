@@ -47,8 +47,9 @@
 //! **Lights.** Every node with a KHR_lights_punctual light places one instance in world space. Point
 //! and spot lights sit at the node's world origin and get [`Attenuation::INVERSE_SQUARE`], glTF's
 //! physical falloff. A directional light shines along the node's world -Z axis, and so does a spot;
-//! a spot's cone angles come from the file (glTF's defaults are 0 and pi/4), the outer one clamped to
-//! (0, pi/2] and the inner one to [0, outer - 1e-4]. Diffuse and specular intensity are both
+//! a spot's cone angles come from the file (glTF's defaults are 0 and pi/4). They must satisfy glTF's
+//! 0 <= inner < outer <= pi/2 (to within 1e-6, the rounding of an exporter; anything else is an error
+//! naming the angle), and the inner one is then kept at most outer - 1e-4. Diffuse and specular intensity are both
 //! color x intensity x [`GltfScene::light_scale`]. The `range` property becomes the light's range
 //! cutoff: beyond it the light contributes nothing (glTF lets implementations choose how a light fades
 //! before its range; vkphong keeps the inverse-square falloff up to it and cuts there).
@@ -97,6 +98,9 @@ pub const MAX_FILE_BYTES: u64 = 1 << 31;
 
 /// Smallest gap between a spot light's inner and outer cone angles, in radians.
 const MIN_CONE_GAP: f64 = 1e-4;
+/// How far a cone angle may lie outside glTF's range and still be clamped into it, in radians: the
+/// rounding of pi/2 or 0 by an exporter, not a different cone.
+const CONE_SLOP: f64 = 1e-6;
 
 /// How [`load`] maps glTF onto the Phong model.
 #[derive(Clone, Debug, PartialEq)]
@@ -1132,7 +1136,25 @@ impl<'a> Loader<'a> {
                             format!("cone angles must be finite, got {inner} and {outer}"),
                         ));
                     }
-                    let outer = outer.clamp(MIN_CONE_GAP, std::f64::consts::FRAC_PI_2);
+                    // glTF: 0 <= inner < outer <= pi/2. Beyond f32 rounding slop that is an error, not
+                    // something to guess at; within it, and for a gap too small for the falloff's
+                    // 1 / (cos inner - cos outer), the angles are clamped.
+                    let half_pi = std::f64::consts::FRAC_PI_2;
+                    if !(outer > 0.0 && outer <= half_pi + CONE_SLOP) {
+                        return Err(self.bad(
+                            field("spot.outerConeAngle"),
+                            format!("must be above 0 and at most pi/2 (glTF), got {outer}"),
+                        ));
+                    }
+                    if !(inner >= -CONE_SLOP && inner < outer) {
+                        return Err(self.bad(
+                            field("spot.innerConeAngle"),
+                            format!(
+                                "must be at least 0 and below outerConeAngle {outer} (glTF), got {inner}"
+                            ),
+                        ));
+                    }
+                    let outer = outer.clamp(MIN_CONE_GAP, half_pi);
                     let inner = inner.clamp(0.0, outer - MIN_CONE_GAP);
                     (
                         Light::Spot(SpotLight {
@@ -1533,7 +1555,7 @@ mod tests {
                 { "type": "directional", "intensity": 10.0, "color": [1.0, 0.5, 0.0] },
                 { "type": "point", "intensity": 100.0, "range": 3.0 },
                 { "type": "spot", "intensity": 1.0, "spot": {} },
-                { "type": "spot", "intensity": 1.0, "spot": { "innerConeAngle": 2.0, "outerConeAngle": 3.0 } },
+                { "type": "spot", "intensity": 1.0, "spot": { "innerConeAngle": 1.5707963, "outerConeAngle": 1.5707965 } },
             ]),
             json!([
                 { "extensions": { "KHR_lights_punctual": { "light": 0 } }, "rotation": [0.0, h, 0.0, h] },
@@ -1581,6 +1603,21 @@ mod tests {
             json!([{ "extensions": { "KHR_lights_punctual": { "light": 0 } } }]),
         );
         assert!(err(&bad).contains("lights[0].intensity"));
+        // Spot cones outside glTF's 0 <= inner < outer <= pi/2 are errors naming the angle.
+        for (spot, needle) in [
+            (json!({ "innerConeAngle": 0.5, "outerConeAngle": 0.2 }), "lights[0].spot.innerConeAngle"),
+            (json!({ "innerConeAngle": 0.3, "outerConeAngle": 0.3 }), "lights[0].spot.innerConeAngle"),
+            (json!({ "innerConeAngle": -0.1 }), "lights[0].spot.innerConeAngle"),
+            (json!({ "innerConeAngle": 2.0, "outerConeAngle": 3.0 }), "lights[0].spot.outerConeAngle"),
+            (json!({ "outerConeAngle": 0.0 }), "lights[0].spot.outerConeAngle"),
+        ] {
+            let bad = lights_doc(
+                json!([{ "type": "spot", "intensity": 1.0, "spot": spot }]),
+                json!([{ "extensions": { "KHR_lights_punctual": { "light": 0 } } }]),
+            );
+            let e = err(&bad);
+            assert!(e.contains(needle), "{spot}: {e}");
+        }
         let o = ImportOptions { exposure: Some(f64::NAN), ..Default::default() };
         assert!(parse(Path::new("t.gltf"), doc.to_string().as_bytes(), &o).is_err());
     }
