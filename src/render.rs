@@ -108,6 +108,18 @@ impl View {
         }
     }
 
+    /// Fits both depth planes to the bounding box `lo..hi` as seen from the current eye (after the
+    /// camera moved): the far plane just beyond the box, the near plane just before it, at most
+    /// 10^4 times nearer than the far one (the eye may be inside the box).
+    pub fn refit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
+        let center = (lo + hi) * 0.5;
+        let radius = ((hi - lo).length() * 0.5).max(1e-6);
+        let d = (center - self.eye()).length();
+        self.zfar = d + radius * 1.5;
+        self.znear = (d - radius * 1.5).max(self.zfar * 1e-4);
+        self
+    }
+
     /// Fits near and far planes to the bounding box (for cameras without a far plane).
     pub fn fit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
         let center = (lo + hi) * 0.5;
@@ -739,7 +751,15 @@ impl Renderer {
         let s = opts.samples.clamp(1, 8);
         let (w, h) = (opts.width.max(1), opts.height.max(1));
         let extent = vk::Extent2D { width: w * s, height: h * s };
-        crate::gbuffer::check_size(extent.width, extent.height, "render size")?;
+        let pixels = extent.width as u64 * extent.height as u64;
+        if pixels > crate::gbuffer::MAX_PIXELS {
+            return Err(Error::Limit {
+                what: "the render size (width x height x samples^2) in pixels".into(),
+                value: pixels,
+                limit: crate::gbuffer::MAX_PIXELS,
+                hint: " (8192 x 8192: the render path holds its whole G-buffer)".into(),
+            });
+        }
         let max_dim = self.device.info().limits.max_image_dimension;
         if extent.width > max_dim || extent.height > max_dim {
             return Err(Error::Limit {

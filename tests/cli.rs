@@ -610,8 +610,25 @@ fn bad_options_are_one_line_with_exit_1() {
             vec!["k.scene.json", "same file as the --scene input"],
         ),
     ];
+    // Limits name the option or key behind them.
+    let many = d.join("many.json");
+    let material = r#"{"ka": [0.1, 0.1, 0.1], "kd": [0.5, 0.5, 0.5], "ks": [0.2, 0.2, 0.2], "shininess": 8}"#;
+    let materials = vec![material; 513].join(",");
+    std::fs::write(&many, format!(r#"{{"eye": [0, 0, 5], "materials": [{materials}]}}"#)).expect("many");
+    let more = vec![
+        (
+            argv(&[&"shade", &"--gbuffer", &gp, &"--scene", &many, &"-o", &out, &"--precision", &"f64"]),
+            vec!["many.json", "materials", "--precision f64", "512"],
+        ),
+        (shade(&["--cull-epsilon", "0.01", "--precision", "f64"]), vec!["--cull-epsilon", "--precision f32"]),
+        (
+            argv(&[&"render", &"--width", &"100000", &"--height", &"1", &"-o", &out]),
+            vec!["--width 100000", "16384"],
+        ),
+        (argv(&[&"bench", &"--render", &"--size", &"16385x1"]), vec!["--size 16385x1", "16384"]),
+    ];
     std::fs::write(&overlay, "{}").expect("overlay");
-    for (args, needles) in cases {
+    for (args, needles) in cases.into_iter().chain(more) {
         expect_refused(&args, &needles, &[&out, &x, &d.join("g.png"), &k]);
     }
     assert_eq!(std::fs::read_to_string(&overlay).expect("overlay"), "{}");
@@ -761,6 +778,35 @@ fn render_writes_all_its_outputs_or_none() {
     for f in [&out, &dump, &d.join("g.scene.json")] {
         assert!(std::fs::metadata(f).is_ok_and(|m| m.len() > 0), "{} missing", f.display());
     }
+    // An override's `camera` moves the render's camera: the dump's eye is its position, the image
+    // changes, and the dump still validates.
+    let overlay = d.join("camera.json");
+    std::fs::write(
+        &overlay,
+        r#"{"camera": {"position": [4, 3, 5], "target": [0, 0.5, 0], "up": [0, 1, 0]}}"#,
+    )
+    .expect("overlay");
+    let moved_out = d.join("moved.png");
+    let moved_dump = d.join("moved.exr");
+    let mut args = render(&moved_dump);
+    args[2] = moved_out.clone().into();
+    args.extend(argv(&[&"--scene", &overlay]));
+    let o = run(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(d.join("moved.scene.json")).expect("dumped scene");
+    let eye: Vec<f64> = serde_json::from_str::<serde_json::Value>(&text).expect("json")["eye"]
+        .as_array()
+        .expect("eye")
+        .iter()
+        .map(|v| v.as_f64().expect("number"))
+        .collect();
+    assert!(
+        (eye[0] - 4.0).abs() < 1e-9 && (eye[1] - 3.0).abs() < 1e-9 && (eye[2] - 5.0).abs() < 1e-9,
+        "{eye:?}"
+    );
+    assert_ne!(std::fs::read(&moved_out).expect("moved"), std::fs::read(&out).expect("default"));
+    let o = run(&argv(&[&"validate", &"--gbuffer", &moved_dump, &"--scene", &d.join("moved.scene.json")]));
+    assert!(o.status.success(), "{}", stderr(&o));
 }
 
 #[test]

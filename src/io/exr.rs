@@ -821,7 +821,7 @@ fn write_rows<const N: usize>(
     rows: &mut dyn FnMut(u32) -> Result<Vec<[f32; N]>>,
 ) -> Result<()> {
     let tmp = super::temp_beside(path, "rows")?;
-    let result = write_rows_to(&tmp, width, height, names, rows)
+    let result = write_rows_to(&tmp, path, width, height, names, rows)
         .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| VkError::io(path, e)));
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
@@ -829,8 +829,10 @@ fn write_rows<const N: usize>(
     result
 }
 
+/// Writes the file `tmp`; I/O errors name `shown`, the output the user asked for.
 fn write_rows_to<const N: usize>(
     tmp: &Path,
+    shown: &Path,
     width: u32,
     height: u32,
     names: [&str; N],
@@ -844,7 +846,7 @@ fn write_rows_to<const N: usize>(
     let mut header = ::exr::meta::header::Header::new(Text::from("rows"), (w, height as usize), list)
         .with_encoding(Compression::RLE, ::exr::meta::BlockDescription::ScanLines, LineOrder::Increasing);
     header.own_attributes.layer_name = None;
-    let file = std::fs::File::create(tmp).map_err(|e| VkError::io(tmp, e))?;
+    let file = std::fs::File::create(tmp).map_err(|e| VkError::io(shown, e))?;
     let mut out = std::io::BufWriter::new(file);
     // The band in hand: its first row and its pixels. A failure of `rows` is kept here and ends the
     // write (exr's callbacks cannot return it).
@@ -895,11 +897,11 @@ fn write_rows_to<const N: usize>(
         return Err(e);
     }
     written.map_err(|e| match e {
-        ::exr::error::Error::Io(io) => VkError::io(tmp, io),
+        ::exr::error::Error::Io(io) => VkError::io(shown, io),
         other => VkError::Usage(format!("encoding EXR: {other}")),
     })?;
-    let file = out.into_inner().map_err(|e| VkError::io(tmp, e.into_error()))?;
-    file.sync_all().map_err(|e| VkError::io(tmp, e))
+    let file = out.into_inner().map_err(|e| VkError::io(shown, e.into_error()))?;
+    file.sync_all().map_err(|e| VkError::io(shown, e))
 }
 
 /// Reads an RGBA EXR written by [`write_rgba`] (for tests and round trips).

@@ -19,8 +19,9 @@
 //! cofactor matrix, so a singular scale still gives the flattened surface's normal) and then
 //! normalised. Where the world matrix mirrors (negative determinant) the triangles' winding is swapped,
 //! as glTF prescribes, so front faces stay counter-clockwise. `TRIANGLES`, `TRIANGLE_STRIP` and
-//! `TRIANGLE_FAN`, indexed or not, are supported (strips and fans become lists); points and lines are
-//! an error. Only `POSITION`, `NORMAL` and `indices` are read: texture coordinates, tangents, colours,
+//! `TRIANGLE_FAN`, indexed or not, are supported (strips and fans become lists; a `TRIANGLES` count
+//! that is not a multiple of 3 leaves its last one or two vertices out); points and lines, and a
+//! primitive with fewer than 3 vertices, are errors. Only `POSITION`, `NORMAL` and `indices` are read: texture coordinates, tangents, colours,
 //! skins and morph targets are ignored.
 //!
 //! **Normals.** The file's `NORMAL` is used when present; a primitive without it gets
@@ -730,6 +731,15 @@ impl<'a> Loader<'a> {
                     .get(&Semantic::Positions)
                     .ok_or_else(|| self.bad(&field, "has no POSITION attribute"))?;
                 let n = prim.indices().map_or(positions.count(), |a| a.count()) as u64;
+                // A primitive needs 3 vertices (or indices) for one triangle. (glTF also wants a
+                // multiple of 3 for TRIANGLES; a remainder is left out, as drivers do.)
+                let what = if prim.indices().is_some() { "indices" } else { "attributes.POSITION" };
+                if n < 3 {
+                    return Err(self.bad(
+                        format!("{field}.{what}"),
+                        format!("mode {mode:?} needs at least 3 vertices, got a count of {n}"),
+                    ));
+                }
                 vertices = vertices.saturating_add(positions.count() as u64);
                 triangles = triangles.saturating_add(match mode {
                     Mode::Triangles => n / 3,
@@ -1172,12 +1182,12 @@ impl<'a> Loader<'a> {
                     )
                 }
             };
-            placed.push((l, contribution));
+            placed.push((l, contribution, light.index()));
         }
         let scale = match exposure {
             Some(e) => e,
             None => {
-                let brightest = placed.iter().map(|(_, c)| *c).fold(0.0f64, f64::max);
+                let brightest = placed.iter().map(|(_, c, _)| *c).fold(0.0f64, f64::max);
                 if brightest > 0.0 && brightest.is_finite() {
                     1.0 / brightest
                 } else {
@@ -1185,9 +1195,27 @@ impl<'a> Loader<'a> {
                 }
             }
         };
+        // A colour the exposure scales past f32 is the exposure's doing: name it with the light.
+        for (l, _, index) in &placed {
+            let brightest = match l {
+                Light::Point(p) => p.diffuse.max_element(),
+                Light::Directional(d) => d.diffuse.max_element(),
+                Light::Spot(s) => s.diffuse.max_element(),
+                Light::Ambient(c) => c.max_element(),
+            } * scale;
+            if !(brightest <= f32::MAX as f64) {
+                return Err(self.bad(
+                    format!("extensions.KHR_lights_punctual.lights[{index}]"),
+                    format!(
+                        "color x intensity x exposure ({scale:e}) is {brightest:e}, beyond f32's 3.4e38; \
+                         lower the exposure (--exposure)"
+                    ),
+                ));
+            }
+        }
         let lights = placed
             .into_iter()
-            .map(|(mut l, _)| {
+            .map(|(mut l, _, _)| {
                 match &mut l {
                     Light::Point(p) => (p.diffuse, p.specular) = (p.diffuse * scale, p.specular * scale),
                     Light::Directional(d) => {
@@ -1412,6 +1440,15 @@ mod tests {
         assert_eq!(triangle_list(Mode::TriangleFan, &[0, 1, 2, 3]), vec![1, 2, 0, 2, 3, 0]);
         assert!(triangle_list(Mode::TriangleStrip, &[0, 1]).is_empty());
         assert!(triangle_list(Mode::TriangleFan, &[]).is_empty());
+        // A primitive too short for one triangle is an error naming it (not "no triangles" later).
+        for (mode, idx, needle) in [
+            (4, Some(&[0u16, 1][..]), "meshes[0].primitives[0].indices"),
+            (5, Some(&[0u16, 1][..]), "meshes[0].primitives[0].indices"),
+            (6, Some(&[2u16][..]), "meshes[0].primitives[0].indices"),
+        ] {
+            let e = err(&square(mode, idx, json!([{ "mesh": 0 }])));
+            assert!(e.contains(needle) && e.contains("at least 3 vertices"), "mode {mode}: {e}");
+        }
 
         // Indexed and non-indexed strips and fans of the unit square all face +Z, with generated normals.
         for (mode, idx) in [(5, None), (5, Some(&[0u16, 1, 2, 3][..])), (6, Some(&[0u16, 1, 3, 2][..]))] {
@@ -1618,6 +1655,14 @@ mod tests {
             let e = err(&bad);
             assert!(e.contains(needle), "{spot}: {e}");
         }
+        // An exposure that scales a light past f32 is named, with the light (not the scene's index).
+        let o = ImportOptions { exposure: Some(1e30), ..Default::default() };
+        let bright = lights_doc(
+            json!([{ "type": "point", "intensity": 1e10 }]),
+            json!([{ "extensions": { "KHR_lights_punctual": { "light": 0 } } }]),
+        );
+        let e = parse(Path::new("t.gltf"), bright.to_string().as_bytes(), &o).unwrap_err().to_string();
+        assert!(e.contains("KHR_lights_punctual.lights[0]") && e.contains("--exposure"), "{e}");
         let o = ImportOptions { exposure: Some(f64::NAN), ..Default::default() };
         assert!(parse(Path::new("t.gltf"), doc.to_string().as_bytes(), &o).is_err());
     }

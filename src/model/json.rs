@@ -249,7 +249,7 @@ pub fn parse_scene_value(value: &Value, file: &str) -> Result<Scene> {
         let arr = p.array(v, "lights")?;
         if arr.len() > super::MAX_LIGHTS {
             return Err(Error::Limit {
-                what: format!("{file}: the light count"),
+                what: format!("{file}: lights: the light count"),
                 value: arr.len() as u64,
                 limit: super::MAX_LIGHTS as u64,
                 hint: String::new(),
@@ -271,6 +271,9 @@ pub fn parse_scene_value(value: &Value, file: &str) -> Result<Scene> {
 pub struct SceneOverlay {
     /// Replaces the eye (and, for view-space lights, a camera at it).
     pub eye: Option<glam::DVec3>,
+    /// Replaces the camera's frame (camera-to-world, from `position`, `target` and `up`), and the eye
+    /// with its position. Not together with `eye`.
+    pub camera: Option<glam::DMat4>,
     /// Replaces the scene ambient intensity.
     pub ambient: Option<glam::DVec3>,
     /// Replaces the specular model.
@@ -301,12 +304,16 @@ pub fn parse_overlay(text: &str, file: &str) -> Result<SceneOverlay> {
     let value = parse_json(text, file)?;
     let p = Parser { file };
     let root = p.object(&value, "scene")?;
-    p.allowed(root, "", &["eye", "ambient", "specular", "materials", "lights", "lights_mode"])?;
+    p.allowed(root, "", &["eye", "camera", "ambient", "specular", "materials", "lights", "lights_mode"])?;
     let mut out = SceneOverlay {
         eye: p.vec3(root, "", "eye")?,
+        camera: root.get("camera").map(|v| p.camera(v)).transpose()?,
         ambient: p.vec3(root, "", "ambient")?,
         ..Default::default()
     };
+    if out.eye.is_some() && out.camera.is_some() {
+        return Err(p.err("camera", "an override gives \"eye\" or \"camera\", not both"));
+    }
     if let Some(s) = p.string(root, "", "specular")? {
         out.specular = Some(match s {
             "phong" => SpecularModel::Phong,
@@ -361,6 +368,10 @@ impl SceneOverlay {
     pub fn apply(&self, scene: &mut Scene, file: &str) -> Result<()> {
         if let Some(e) = self.eye {
             scene.eye = e;
+        }
+        if let Some(c) = self.camera {
+            scene.eye = c.w_axis.truncate();
+            scene.view_to_world = Some(c);
         }
         if let Some(a) = self.ambient {
             scene.ambient = a;
@@ -733,6 +744,28 @@ mod tests {
         assert!(e.contains("b.json: materials[0].name: no material named \"gold\""), "{e}");
         let e = parse_overlay(r#"{"lights_mode": "merge"}"#, "m.json").unwrap_err().to_string();
         assert!(e.contains("lights_mode"), "{e}");
+        // A camera override (the scene schema's `camera`) sets the frame and the eye.
+        let c = parse_overlay(
+            r#"{"camera": {"position": [0, 0, 5], "target": [0, 0, 0], "up": [0, 1, 0]}}"#,
+            "c.json",
+        )
+        .unwrap();
+        let mut moved = s.clone();
+        c.apply(&mut moved, "c.json").unwrap();
+        assert_eq!(moved.eye, glam::DVec3::new(0.0, 0.0, 5.0));
+        let frame = moved.view_to_world.expect("a camera frame");
+        assert!((frame.z_axis.truncate() - glam::DVec3::Z).length() < 1e-12, "looks along -Z");
+        let e = parse_overlay(
+            r#"{"eye": [0, 0, 5], "camera": {"position": [0, 0, 5], "target": [0, 0, 0], "up": [0, 1, 0]}}"#,
+            "c.json",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("c.json: camera") && e.contains("not both"), "{e}");
+        let e = parse_overlay(r#"{"camera": {"position": [1, 1, 1], "target": [1, 1, 1]}}"#, "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("camera.target"), "{e}");
     }
 
     #[test]
@@ -804,7 +837,10 @@ mod tests {
             r#"{{"eye": [0, 0, 0], "materials": [{{"name": "m", "kd": [1, 1, 1]}}], "lights": [{lights}]}}"#
         );
         for e in [err(&text), parse_overlay(&text, "bad.json").unwrap_err().to_string()] {
-            assert!(e.contains("bad.json: the light count is 65537, above the limit of 65536"), "{e}");
+            assert!(
+                e.contains("bad.json: lights: the light count is 65537, above the limit of 65536"),
+                "{e}"
+            );
         }
     }
 }

@@ -303,7 +303,7 @@ impl Scene {
         self.require_materials(file)?;
         if self.materials.len() > MAX_MATERIALS {
             return Err(Error::Limit {
-                what: format!("{file}: the material count"),
+                what: format!("{file}: materials: the material count"),
                 value: self.materials.len() as u64,
                 limit: MAX_MATERIALS as u64,
                 hint: String::new(),
@@ -324,7 +324,7 @@ impl Scene {
         }
         if self.lights.len() > MAX_LIGHTS {
             return Err(Error::Limit {
-                what: format!("{file}: the light count"),
+                what: format!("{file}: lights: the light count"),
                 value: self.lights.len() as u64,
                 limit: MAX_LIGHTS as u64,
                 hint: "; split the scene or cull lights on the host".into(),

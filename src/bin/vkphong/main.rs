@@ -211,12 +211,26 @@ impl KernelArgs {
         if self.cull_tail && self.cull_epsilon == 0.0 {
             bail!("--cull-tail: estimates what culling drops, so it needs --cull-epsilon E with E > 0");
         }
+        if self.cull_epsilon > 0.0 && self.precision != PrecisionArg::F32 {
+            bail!("--cull-epsilon: light culling is implemented for --precision f32 only");
+        }
         Ok(())
     }
 
-    /// Refuses `--material-data baked` for a scene whose table is too large to bake, naming the file.
+    /// Refuses `--material-data baked` for a scene whose table is too large to bake, and a table larger
+    /// than the precision's kernel holds, naming the file and the option.
     fn check_scene(&self, scene: &Scene, path: &Path) -> Result<()> {
-        check_baked_materials(self.material_data, scene, self.options().precision, path.display())
+        let precision = self.options().precision;
+        let limit = vkphong::shade::layout::max_materials(precision);
+        if scene.materials.len() > limit {
+            bail!(
+                "{}: materials: {} entries, above the limit of {limit} for --precision {}",
+                path.display(),
+                scene.materials.len(),
+                precision.name()
+            );
+        }
+        check_baked_materials(self.material_data, scene, precision, path.display())
     }
 
     /// `shade` and `validate` read positions from the G-buffer file, which carries no camera.

@@ -196,6 +196,16 @@ fn check_paths(a: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
+/// Names the options behind a render-size limit: the library's error names the size only.
+pub(crate) fn name_size_options(e: vkphong::Error, options: &str) -> anyhow::Error {
+    let size_limit = matches!(&e, vkphong::Error::Limit { what, .. } if what.contains("render size"));
+    if size_limit {
+        anyhow::Error::new(e).context(options.to_string())
+    } else {
+        e.into()
+    }
+}
+
 pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
     let format = crate::out_format(&a.output)?;
     if a.samples == 0 || a.samples > 8 {
@@ -219,9 +229,19 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
             String::from_utf8(bytes).map_err(|_| vkphong::Error::input(&file, "file", "not UTF-8 text"))?;
         let overlay = vkphong::model::parse_overlay(&text, &file)?;
         overlay.apply(&mut rs.scene, &file)?;
-        if let Some(eye) = overlay.eye {
-            let target = rs.view.eye() - rs.view.view_to_world.z_axis.truncate();
-            rs.view.view_to_world = glam::DMat4::look_at_rh(eye, target, glam::DVec3::Y).inverse();
+        // A new eye keeps the view direction; a new camera sets the frame. Either way the projection
+        // (field of view or orthographic size) stays, and the depth planes are fitted again.
+        let moved = match (overlay.eye, overlay.camera) {
+            (Some(eye), _) => {
+                let target = rs.view.eye() - rs.view.view_to_world.z_axis.truncate();
+                Some(glam::DMat4::look_at_rh(eye, target, glam::DVec3::Y).inverse())
+            }
+            (None, Some(camera)) => Some(camera),
+            (None, None) => None,
+        };
+        if let (Some(view_to_world), Some((lo, hi))) = (moved, rs.mesh.bounds()) {
+            rs.view.view_to_world = view_to_world;
+            rs.view = rs.view.refit_depth(lo, hi);
         }
     }
     // Checked here so that an error names the file (lights scaled by --exposure beyond f32, say).
@@ -261,7 +281,9 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         a.samples,
         device.info().name
     ));
-    let out = renderer.render(&rs, &opts)?;
+    let out = renderer.render(&rs, &opts).map_err(|e| {
+        name_size_options(e, &format!("--width {} --height {} --samples {}", a.width, a.height, a.samples))
+    })?;
     let t = out.timings;
     progress.stage("writing");
     let image = match format {
