@@ -1203,7 +1203,7 @@ impl<'a> Loader<'a> {
                 Light::Spot(s) => s.diffuse.max_element(),
                 Light::Ambient(c) => c.max_element(),
             } * scale;
-            if !(brightest <= f32::MAX as f64) {
+            if brightest.is_nan() || brightest > f32::MAX as f64 {
                 return Err(self.bad(
                     format!("extensions.KHR_lights_punctual.lights[{index}]"),
                     format!(
@@ -1585,6 +1585,7 @@ mod tests {
 
     #[test]
     fn lights_are_placed_and_scaled() {
+        use std::f64::consts::FRAC_PI_2;
         let h = std::f64::consts::FRAC_1_SQRT_2;
         // The square's bounds centre is (0.5, 0.5, 0).
         let doc = lights_doc(
@@ -1592,7 +1593,7 @@ mod tests {
                 { "type": "directional", "intensity": 10.0, "color": [1.0, 0.5, 0.0] },
                 { "type": "point", "intensity": 100.0, "range": 3.0 },
                 { "type": "spot", "intensity": 1.0, "spot": {} },
-                { "type": "spot", "intensity": 1.0, "spot": { "innerConeAngle": 1.5707963, "outerConeAngle": 1.5707965 } },
+                { "type": "spot", "intensity": 1.0, "spot": { "innerConeAngle": FRAC_PI_2 - 1e-5, "outerConeAngle": FRAC_PI_2 + 5e-7 } },
             ]),
             json!([
                 { "extensions": { "KHR_lights_punctual": { "light": 0 } }, "rotation": [0.0, h, 0.0, h] },
