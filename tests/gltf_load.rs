@@ -362,21 +362,24 @@ fn missing_external_buffer_names_the_uri() {
 
 #[test]
 fn lines_primitive_is_rejected_by_name() {
-    let bin = f32_bytes(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+    let bin = f32_bytes(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
     let uri = format!("data:application/octet-stream;base64,{}", base64(&bin));
     let path = tmp("lines.gltf");
     // Node 1 (mesh 1, LINES) is outside the scene, so this document loads ...
-    std::fs::write(&path, document(&uri, 24, 2, 1)).unwrap();
-    assert_eq!(load_default(&path).mesh.triangle_count(), 0);
+    std::fs::write(&path, document(&uri, 36, 3, 1)).unwrap();
+    assert_eq!(load_default(&path).mesh.triangle_count(), 1);
     // ... and with it in the scene it does not.
-    let doc = document(&uri, 24, 2, 1).replace(r#""nodes": [0] }"#, r#""nodes": [0, 1] }"#);
+    let doc = document(&uri, 36, 3, 1).replace(r#""nodes": [0] }"#, r#""nodes": [0, 1] }"#);
     std::fs::write(&path, doc).unwrap();
     expect_error(&path, &["meshes[1].primitives[0]", "mode Lines is not supported (triangles only)"]);
     for (mode, name) in [(0, "Points"), (2, "LineLoop"), (3, "LineStrip")] {
-        let doc = document(&uri, 24, 2, mode).replace(r#""nodes": [0] }"#, r#""nodes": [1] }"#);
+        let doc = document(&uri, 36, 3, mode).replace(r#""nodes": [0] }"#, r#""nodes": [1] }"#);
         std::fs::write(&path, doc).unwrap();
         expect_error(&path, &["meshes[1].primitives[0]", &format!("mode {name} is not supported")]);
     }
+    // A triangle primitive too short for one triangle is named too.
+    std::fs::write(&path, document(&uri, 24, 2, 4)).unwrap();
+    expect_error(&path, &["meshes[0].primitives[0].attributes.POSITION", "at least 3 vertices"]);
 }
 
 #[test]
