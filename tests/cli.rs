@@ -176,6 +176,24 @@ fn validate_passes_and_prints_json() {
         "0".as_ref(),
     ]);
     assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stdout));
+    // The f64 kernel is checked at its own precision (it was compared after rounding to f32, about
+    // 6e-8), so its documented bound of 1e-12 can be asked for.
+    let o = run(&argv(&[
+        &"validate",
+        &"--gbuffer",
+        &gp,
+        &"--scene",
+        &sp,
+        &"--precision",
+        &"f64",
+        &"--tolerance",
+        &"1e-12",
+        &"--json",
+    ]));
+    assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let max_rel = v["stats"]["max_rel"].as_f64().expect("max_rel");
+    assert!(max_rel < 1e-12, "f64 max rel {max_rel:e}");
 }
 
 /// One EXR layer to write: optional name, size and named f32 channels.

@@ -570,7 +570,12 @@ fn cmd_validate(a: &ValidateArgs) -> Result<bool> {
             g.check_materials_from_row(&scene, &label, y0)?;
             background += g.background_count();
             let out = engine.shade(&g, &scene, &opts)?;
-            acc.add(&out.pixels, &vkphong::reference::shade(&g, &scene)?);
+            let reference = vkphong::reference::shade(&g, &scene)?;
+            // The f64 kernel's own result, not its f32 rounding, so its 1e-12 bound can be checked.
+            match &out.pixels_f64 {
+                Some(p) => acc.add_f64(p, &reference),
+                None => acc.add(&out.pixels, &reference),
+            }
             (baked_lights, baked_materials) = (out.baked_lights, out.baked_materials);
             bands += 1;
             y0 += g.height;
