@@ -97,7 +97,8 @@ fn cases() -> Vec<Case> {
     let perp = DVec3::new(0.8, 0.0, 0.6); // r . perp = 0
     let phi = (2.0f64 * 2f64.powi(-24)).sqrt(); // cos(phi) = 1 - 2^-24
     let near = (r * phi.cos() + DVec3::new(0.0, 1.0, 0.0) * phi.sin()).normalize();
-    for alpha in [0.0, 1e-6, 1.0, 128.0, 1e4, 1e6] {
+    // (1e9 and 1e12: a base rounded above 1 made the fast power overflow to 3.4e38 there.)
+    for alpha in [0.0, 1e-6, 1.0, 128.0, 1e4, 1e6, 1e9, 1e12] {
         for (base, vdir) in [("0", perp), ("1", r), ("1-2^-24", near)] {
             let light = Light::Directional(vkphong::model::DirectionalLight {
                 direction: -l_dir,
@@ -119,6 +120,27 @@ fn cases() -> Vec<Case> {
                 expect,
             });
         }
+    }
+    // At each of 256 points the normal is the half vector (rounded to f32), so R.V and N.H are 1 to
+    // within rounding, and above 1 at some pixels, which (fast power) must not make x^alpha exceed 1.
+    let (eye, lp) = (DVec3::new(0.0, -4.0, 3.0), DVec3::new(0.0, 4.0, 3.0));
+    for (alpha, model) in
+        [(1e4, SpecularModel::Phong), (1e12, SpecularModel::Phong), (1e12, SpecularModel::BlinnPhong)]
+    {
+        let mut g = GBuffer::new(16, 16).expect("size");
+        for i in 0..256 {
+            let p = DVec3::new((i % 16) as f64 - 7.5, (i / 16) as f64 - 7.5, 0.0) * 0.01;
+            let h = ((lp - p).normalize() + (eye - p).normalize()).normalize();
+            g.position[i] = p.as_vec3().to_array();
+            g.normal[i] = h.as_vec3().to_array();
+        }
+        let what = if model == SpecularModel::Phong { "R.V" } else { "N.H" };
+        v.push(Case {
+            name: format!("shininess {alpha:e}, {what} = 1 (rounded)"),
+            g,
+            scene: scene1(mat(alpha), vec![point_at(lp, 1.0, Attenuation::NONE)], eye, model),
+            expect: Expect::Shininess(alpha),
+        });
     }
     // --- distance: a light straight above the point, every attenuation form --------------------------
     for d in [1e-6, 1e-3, 1e3, 1e6, 1e18] {
@@ -349,6 +371,7 @@ fn extremes_table() {
         (Precision::F32, SpecularAccuracy::Schlick, false),
         (Precision::F64, SpecularAccuracy::Accurate, false),
         (Precision::F16, SpecularAccuracy::Accurate, false),
+        (Precision::F16, SpecularAccuracy::Fast, false),
     ];
     let mut failures = Vec::new();
     println!("{:<44} {:<14} {:>11} {:>11} {:>5}", "case", "variant", "error", "bound", "ok");

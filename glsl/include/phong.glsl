@@ -100,8 +100,10 @@ greal specular_factor(Surface s, rvec3 L, real n_dot_l) {
     }
     greal p;
     if (SPECULAR_MODE == 0) {
-        // fast: the driver's pow, with 0^0 = 1 restored (lavapipe returns pow(0, 0) = 0).
-        greal x = max(greal(base), greal(0.0));
+        // fast: the driver's pow, with 0^0 = 1 restored (lavapipe returns pow(0, 0) = 0). The base is
+        // clamped to 1 too: R.V or N.H rounded above 1 (by 2^-11 in f16) would make x^alpha grow
+        // without bound at high shininess, to infinity, where the true power is at most 1.
+        greal x = clamp(greal(base), greal(0.0), greal(1.0));
 #if defined(PRECISION_F64)
         // GLSL has no f64 pow: the same evaluation as the accurate path, but from 1 - R.V.
         p = pow_1m(greal(1.0) - x, s.alpha, s.zero_pow);
