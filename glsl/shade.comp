@@ -53,6 +53,9 @@ layout(constant_id = 14) const int BAKED_MATERIALS = 0;  // entries baked (0: re
 // With baked materials whose shininess values are all integers below 2^14: x^alpha by repeated
 // squaring (mathx.glsl, integer_power_1m) instead of exp2(alpha log2 x).
 layout(constant_id = 15) const bool INTEGER_POWER = false;
+// Some point or spot light's colours arrive divided by its colour scale s (diffuse.w, a power of two;
+// layout::colour_scale): its attenuation is then s / den. Without, every s is 1 and is not read.
+layout(constant_id = 16) const bool COLOUR_SCALE = true;
 
 #define MAX_POINT 64
 #define MAX_DIR 16
@@ -78,9 +81,9 @@ layout(std140, set = 0, binding = 0) uniform Frame {
 
 struct PointLight {
     gvec4 position;    // xyz; w: squared range cutoff (+inf: none; culling: squared cull radius)
-    gvec4 diffuse;     // rgb
-    gvec4 specular;    // rgb
-    gvec4 attenuation; // a, b, c, 1/c
+    gvec4 diffuse;     // rgb, divided by the colour scale s; w: s (a power of two, layout::colour_scale)
+    gvec4 specular;    // rgb, divided by s
+    gvec4 attenuation; // a, b, c, s/c
     gvec4 position_lo; // xyz: light position - position.xyz, the rounding residual (0 in f64)
 };
 struct DirLight {
@@ -205,10 +208,14 @@ layout(std430, set = 0, binding = 8) buffer Out { vec4 out_pixels[]; };
 #endif
 
 // att_coef is the light's attenuation, or (SAME_ATTENUATION) the first light's: one read for all lights.
+// With COLOUR_SCALE its w, s / c, is the light's own (the colour scale s = diffuse.w differs between
+// lights).
 void point_light(PointLight l, gvec4 att_coef, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
-    point_geometry(l.position, l.position_lo, att_coef, s.P, L, att);
+    gvec4 coef = COLOUR_SCALE ? gvec4(att_coef.xyz, l.attenuation.w) : att_coef;
+    greal scale = COLOUR_SCALE ? l.diffuse.w : greal(1.0);
+    point_geometry(l.position, l.position_lo, coef, scale, s.P, L, att);
     // One colour read per light when specular == diffuse (scalar uniform reads cost ~5 instructions each).
     add_light(s, L, att, l.diffuse.xyz, SAME_COLORS ? l.diffuse.xyz : l.specular.xyz, acc);
 }
@@ -220,7 +227,9 @@ void dir_light(DirLight l, Surface s, inout Sums acc) {
 void spot_light(SpotLight l, gvec4 att_coef, Surface s, inout Sums acc) {
     rvec3 L;
     greal att;
-    point_geometry(l.light.position, l.light.position_lo, att_coef, s.P, L, att);
+    gvec4 coef = COLOUR_SCALE ? gvec4(att_coef.xyz, l.light.attenuation.w) : att_coef;
+    greal scale = COLOUR_SCALE ? l.light.diffuse.w : greal(1.0);
+    point_geometry(l.light.position, l.light.position_lo, coef, scale, s.P, L, att);
     att *= spot_falloff(L, l.axis, l.cone);
     add_light(s, L, att, l.light.diffuse.xyz, SAME_COLORS ? l.light.diffuse.xyz : l.light.specular.xyz, acc);
 }
@@ -270,7 +279,7 @@ void bin_light(PointLight l, vec3 ref) {
     vec3 L = q * inv;
     float dist = q2 * inv;
     float den = fma(fma(l.attenuation.x, dist, l.attenuation.y), dist, l.attenuation.z);
-    float att = q2 > 0.0 && q2 <= l.position_lo.w ? flush_att(min(1.0 / den, GREAL_MAX)) : 0.0;
+    float att = q2 > 0.0 && q2 <= l.position_lo.w ? flush_att(min(l.diffuse.w / den, GREAL_MAX)) : 0.0;
     vec3 w = att * l.diffuse.xyz;
     vec3 sp = att * (SAME_COLORS ? l.diffuse.xyz : l.specular.xyz);
     float lum = w.r + w.g + w.b + sp.r + sp.g + sp.b;

@@ -142,6 +142,25 @@ fn cases() -> Vec<Case> {
             expect: Expect::Shininess(alpha),
         });
     }
+    // Bright lights at tiny attenuation: att = 1/den is far below the flush limit (2^-60) but
+    // att x colour is about 1, so nothing may be flushed (a light was once dropped whole here).
+    for (name, att, color) in [
+        ("a, b = 1e30", Attenuation { a: 1e30, b: 1e30, c: 0.0 }, 1e30),
+        ("c = 1e20", Attenuation { a: 0.0, b: 0.0, c: 1e20 }, 1e20),
+        ("c = 1e38", Attenuation { a: 0.0, b: 0.0, c: 1e38 }, 3e38),
+    ] {
+        v.push(Case {
+            name: format!("colour {color:e}, attenuation {name}"),
+            g: one(o, z),
+            scene: scene1(
+                mat(16.0),
+                vec![point_at(DVec3::new(0.3, 0.0, 1.0), color, att)],
+                DVec3::new(0.0, 0.0, 4.0),
+                SpecularModel::Phong,
+            ),
+            expect: Expect::WellConditioned,
+        });
+    }
     // --- distance: a light straight above the point, every attenuation form --------------------------
     for d in [1e-6, 1e-3, 1e3, 1e6, 1e18] {
         for (name, att, color) in [
@@ -531,6 +550,34 @@ fn an_overflowing_tail_aggregate_is_dropped_not_nan() {
         }
     }
     assert_no_validation_messages(e.device());
+}
+
+#[test]
+fn bright_lights_at_tiny_attenuation_are_not_flushed_in_any_kernel() {
+    // att = 1/den far below the flush limit (2^-60), att x colour about 1: the general kernel computes
+    // 1/den even for constant attenuation, so it flushed the second light whole; culling too.
+    let Some(mut e) = engine("bright lights, tiny attenuation") else { return };
+    let mut g = GBuffer::new(8, 8).expect("g-buffer");
+    for (i, (p, n)) in g.position.iter_mut().zip(&mut g.normal).enumerate() {
+        *p = [(i % 8) as f32 * 0.1, (i / 8) as f32 * 0.1, 0.0];
+        *n = [0.0, 0.0, 1.0];
+    }
+    for att in [Attenuation { a: 1e30, b: 1e30, c: 0.0 }, Attenuation { a: 0.0, b: 0.0, c: 1e20 }] {
+        let color = if att.c > 0.0 { 1e20 } else { 1e30 };
+        let scene = scene1(
+            mat(16.0),
+            vec![point_at(DVec3::new(0.3, 0.2, 1.0), color, att)],
+            DVec3::new(0.0, 0.0, 4.0),
+            SpecularModel::Phong,
+        );
+        for (name, opts) in [
+            ("general", ShadeOptions { specialize: false, ..Default::default() }),
+            ("uniform", ShadeOptions { light_data: LightData::Uniform, ..Default::default() }),
+            ("culled", ShadeOptions { cull_epsilon: 1.0 / 1024.0, ..Default::default() }),
+        ] {
+            shade_and_check(&mut e, &format!("{name}, {att:?}"), &g, &scene, &opts, 1.0 / 65536.0);
+        }
+    }
 }
 
 fn run(e: &mut Engine, case: &Case, opts: &ShadeOptions) -> vkphong::Shaded {

@@ -156,10 +156,13 @@ gvec3 offset_from(gvec3 hi, gvec3 lo, gvec3 P) {
 #endif
 }
 
-// Unit vector from P towards a point light and the attenuation 1/(a d^2 + b d + c).
-// Returns L = 0 for a light exactly at P. The denominator is evaluated as (a d + b) d + c, which
-// never forms d^2 (it overflows only when the true denominator does, and then att = 0 is right).
-void point_geometry(gvec4 light_pos, gvec4 light_lo, gvec4 att_coef, gvec3 P, out rvec3 L, out greal att) {
+// Unit vector from P towards a point light and its attenuation, scaled by the light's colour scale
+// s (a power of two; its colours arrive divided by s, see layout::colour_scale): s/(a d^2 + b d + c),
+// or att_coef.w = s/c from the host. Returns L = 0 for a light exactly at P. The denominator is
+// evaluated as (a d + b) d + c, which never forms d^2 (it overflows only when the true denominator
+// does, and then att = 0 is right).
+void point_geometry(gvec4 light_pos, gvec4 light_lo, gvec4 att_coef, greal scale, gvec3 P, out rvec3 L,
+                    out greal att) {
     gvec3 lv = offset_from(light_pos.xyz, light_lo.xyz, P);
     greal d2 = dot(lv, lv);
     greal inv = d2 > greal(0.0) ? inversesqrt(d2) : greal(0.0);
@@ -172,9 +175,9 @@ void point_geometry(gvec4 light_pos, gvec4 light_lo, gvec4 att_coef, gvec3 P, ou
     if (ATTENUATION == 2) {
         greal d = d2 * inv;
         greal den = fma(fma(att_coef.x, d, att_coef.y), d, att_coef.z);
-        att = flush_att(min(greal(1.0) / den, GREAL_MAX));
+        att = flush_att(min(scale / den, GREAL_MAX));
     } else {
-        att = att_coef.w; // 1 / c, computed on the host: no distance needed
+        att = att_coef.w; // s / c, computed on the host: no distance needed
     }
     if (RANGE) {
         att = d2 <= light_pos.w ? att : greal(0.0); // glTF range cutoff (w = range^2)

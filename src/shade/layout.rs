@@ -151,6 +151,22 @@ pub struct PackedLights {
     pub spot_stride: u64,
 }
 
+/// The power of two s that a point or spot light's colours are divided by in the light blocks, and its
+/// attenuation multiplied by (the kernel computes att = s / den, and the host s / c; `diffuse.w` holds
+/// s): about its brightest colour component where that is at least 2, else 1. The products att x
+/// colour are unchanged (s is a power of two), but the kernel's flush of attenuations below 2^-60
+/// (FLUSH_LIMIT, which keeps denormals away) then drops at most 2^-60 x 2 per light however bright
+/// the light is: with the colour in the block, a light of colour 1e30 at att 1e-30 was dropped whole.
+pub fn colour_scale(diffuse: DVec3, specular: DVec3) -> f64 {
+    let m = diffuse.max_element().max(specular.max_element());
+    if m >= 2.0 && m.is_finite() {
+        // floor(log2 m) <= 127 for m below 2^128, so s is an f32 (and f64) power of two.
+        2f64.powi((m.log2().floor() as i32).min(127))
+    } else {
+        1.0
+    }
+}
+
 /// Packs every chunk's lights. `uniform_align` is minUniformBufferOffsetAlignment.
 pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align: u64) -> PackedLights {
     let lights = sort_lights(scene);
@@ -165,10 +181,11 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
         points.pad_to(ci * point_stride as usize);
         for l in &lights.points[chunk.points.clone()] {
             let a = l.attenuation;
+            let s = colour_scale(l.diffuse, l.specular);
             points.v3(l.position, range_squared(l.range));
-            points.v3(l.diffuse, 0.0);
-            points.v3(l.specular, 0.0);
-            points.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
+            points.v3(l.diffuse / s, s);
+            points.v3(l.specular / s, 0.0);
+            points.vec4([a.a, a.b, a.c, if a.c > 0.0 { s / a.c } else { 0.0 }]);
             points.v3(residual(l.position, p), 0.0);
         }
         dirs.pad_to(ci * dir_stride as usize);
@@ -180,10 +197,11 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
         spots.pad_to(ci * spot_stride as usize);
         for l in &lights.spots[chunk.spots.clone()] {
             let a = l.attenuation;
+            let s = colour_scale(l.diffuse, l.specular);
             spots.v3(l.position, range_squared(l.range));
-            spots.v3(l.diffuse, 0.0);
-            spots.v3(l.specular, 0.0);
-            spots.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
+            spots.v3(l.diffuse / s, s);
+            spots.v3(l.specular / s, 0.0);
+            spots.vec4([a.a, a.b, a.c, if a.c > 0.0 { s / a.c } else { 0.0 }]);
             spots.v3(residual(l.position, p), 0.0);
             let (ci_, co) = (l.inner_cone.cos(), l.outer_cone.cos());
             spots.v3(l.direction.normalize(), co);
@@ -277,10 +295,11 @@ pub fn pack_cull_lights(scene: &Scene, epsilon: f64) -> Vec<u8> {
         let r2 = if r.is_finite() { (r * r).min(f32::MAX as f64) } else { f64::INFINITY };
         // A range cutoff shrinks the cull sphere too (the kernel tests d^2 <= w per pixel with ranges).
         let r2 = r2.min(range_squared(l.range));
+        let s = colour_scale(l.diffuse, l.specular);
         w.v3(l.position, r2);
-        w.v3(l.diffuse, 0.0);
-        w.v3(l.specular, 0.0);
-        w.vec4([a.a, a.b, a.c, if a.c > 0.0 { 1.0 / a.c } else { 0.0 }]);
+        w.v3(l.diffuse / s, s);
+        w.v3(l.specular / s, 0.0);
+        w.vec4([a.a, a.b, a.c, if a.c > 0.0 { s / a.c } else { 0.0 }]);
         w.v3(residual(l.position, Precision::F32), range_squared(l.range));
     }
     w.pad_to(80);

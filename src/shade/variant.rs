@@ -457,6 +457,9 @@ pub struct SceneTerms {
     /// Every point and spot light has the same attenuation coefficients (glTF's lights, the scene
     /// JSON's default, a rig of identical lamps): the kernel reads them once per chunk, not per light.
     pub same_attenuation: bool,
+    /// Some point or spot light has a colour of 2 or more, which goes to the kernel divided by its
+    /// colour scale ([`crate::shade::layout::colour_scale`]): the kernel then reads each light's scale.
+    pub colour_scale: bool,
 }
 
 impl SceneTerms {
@@ -491,6 +494,11 @@ impl SceneTerms {
         });
         let first = attenuations.next();
         let same_attenuation = attenuations.all(|a| Some(a) == first);
+        let colour_scale = scene.lights.iter().any(|l| match l {
+            Light::Point(p) => super::layout::colour_scale(p.diffuse, p.specular) != 1.0,
+            Light::Spot(s) => super::layout::colour_scale(s.diffuse, s.specular) != 1.0,
+            _ => false,
+        });
         SceneTerms {
             specular: any_ks && any_is,
             blinn: scene.specular == SpecularModel::BlinnPhong,
@@ -499,6 +507,7 @@ impl SceneTerms {
             range,
             same_colors,
             same_attenuation,
+            colour_scale,
         }
     }
 
@@ -513,6 +522,7 @@ impl SceneTerms {
             range: true,
             same_colors: false,
             same_attenuation: false,
+            colour_scale: true,
         }
     }
 }
@@ -561,6 +571,7 @@ impl KernelSpec {
             .set_bool(13, self.terms.same_attenuation)
             .set(14, self.materials.as_ref().map_or(0, |m| m.count))
             .set_bool(15, self.materials.as_ref().is_some_and(|m| m.integer_power))
+            .set_bool(16, self.terms.colour_scale)
             .extend(self.baked.as_deref().unwrap_or(&[]))
             .extend(self.materials.as_ref().map_or(&[][..], |m| &m.constants[..]))
     }
@@ -660,6 +671,14 @@ pub fn explain(
         line(
             "attenuation coefficients: read once per chunk of unrolled lights (every point and spot light \
              has the same a, b, c; culling's per-tile loop reads each light's own)"
+                .into(),
+        );
+    }
+    if c.point + c.spot > 0 && terms.colour_scale {
+        line(
+            "colour scale: some light's colour is 2 or more, so each light's colours arrive divided by a \
+             power of two s and its attenuation is s/den (the flush of tiny attenuations then never drops \
+             a bright light)"
                 .into(),
         );
     }
