@@ -276,6 +276,27 @@ fn blender_pass_names_shade_like_the_plain_names() {
     assert_eq!(read.position, g.position);
     assert_eq!(read.normal, g.normal);
     assert!(read.material.iter().all(|&m| m == 1));
+    // A multi-part file whose named parts hold the plain channels (every part of a multi-part file
+    // has a name) reads as the plain file does; the same plain channel in two parts is refused.
+    let parts = d.join("parts.exr");
+    let all = plain_channels(&g, vec![1.0; 16]);
+    let (pos, rest): (Vec<_>, Vec<_>) = all.into_iter().partition(|(n, _)| n.starts_with("P."));
+    let (nrm, mat): (Vec<_>, Vec<_>) = rest.into_iter().partition(|(n, _)| n.starts_with("N."));
+    write_exr(
+        &parts,
+        vec![
+            (Some("geometry"), (4, 4), pos.clone()),
+            (Some("normals"), (4, 4), nrm),
+            (Some("material"), (4, 4), mat),
+        ],
+    );
+    let read = vkphong::io::exr::read_gbuffer(&parts).expect("read named parts");
+    assert_eq!((read.position, read.normal), (g.position.clone(), g.normal.clone()));
+    assert!(read.material.iter().all(|&m| m == 1));
+    let twice = d.join("twice.exr");
+    write_exr(&twice, vec![(Some("a"), (4, 4), pos.clone()), (Some("b"), (4, 4), pos)]);
+    let e = vkphong::io::exr::read_gbuffer(&twice).unwrap_err().to_string();
+    assert!(e.contains("twice.exr") && e.contains("P.X") && e.contains("two parts"), "{e}");
     let plain = d.join("plain.exr");
     write_exr(&plain, vec![(None, (4, 4), plain_channels(&g, vec![1.0; 16]))]);
     let sp = d.join("scene.json");

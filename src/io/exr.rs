@@ -53,6 +53,9 @@ fn samples_f32(s: &FlatSamples) -> Vec<f32> {
     }
 }
 
+/// vkphong's own channel names.
+const PLAIN_CHANNELS: [&str; 7] = ["P.X", "P.Y", "P.Z", "N.X", "N.Y", "N.Z", "M"];
+
 /// Every set of channel names a vector pass may have in this file, each with the Blender layer it
 /// belongs to ("" for plain names): the plain `P.X/Y/Z`, then `<layer>.Position.X/Y/Z` for every layer
 /// that has one of them, then the bare `Position.X/Y/Z` a single-layer Blender file may use.
@@ -421,6 +424,10 @@ impl GBufferFile {
         // size, the pixel its data window starts at, and where it is stored.
         let mut channels: HashMap<String, Source> = HashMap::new();
         let mut names = Vec::new();
+        // In a multi-part file every part has a name, and a part may hold vkphong's plain channels
+        // (`P.X` in a part named `geometry`): those are found under their plain names too, unless two
+        // parts hold the same one.
+        let mut plain_in: HashMap<String, String> = HashMap::new();
         for (layer, h) in meta.headers.iter().enumerate() {
             let origin = h.own_attributes.layer_position;
             let prefix = h.own_attributes.layer_name.as_ref().map(|t| t.to_string());
@@ -441,6 +448,24 @@ impl GBufferFile {
                     origin,
                     sampling,
                 };
+                let plain = ch.name.to_string();
+                if let Some(part) =
+                    prefix.as_ref().filter(|p| !p.is_empty() && PLAIN_CHANNELS.contains(&plain.as_str()))
+                {
+                    if let Some(other) = plain_in.insert(plain.clone(), part.clone()) {
+                        return Err(bad(
+                            path,
+                            &plain,
+                            format!(
+                                "is in two parts, {other:?} and {part:?}: the file must hold one G-buffer"
+                            ),
+                        ));
+                    }
+                    if !channels.contains_key(&plain) {
+                        names.push(plain.clone());
+                        channels.insert(plain, source.clone());
+                    }
+                }
                 channels.insert(name, source);
             }
         }
