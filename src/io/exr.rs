@@ -461,9 +461,9 @@ impl GBufferFile {
                             ),
                         ));
                     }
-                    if !channels.contains_key(&plain) {
-                        names.push(plain.clone());
-                        channels.insert(plain, source.clone());
+                    if let std::collections::hash_map::Entry::Vacant(e) = channels.entry(plain.clone()) {
+                        names.push(plain);
+                        e.insert(source.clone());
                     }
                 }
                 channels.insert(name, source);

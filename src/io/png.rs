@@ -86,7 +86,7 @@ mod tests {
     #[test]
     fn linear_levels_round_to_nearest() {
         // Just below 0.5/255 in f32: 0.49999997 levels, which f32 arithmetic rounded up to 1.
-        let below = 0.001_960_784_196_853_637_7f32;
+        let below = 0.001_960_784_2_f32;
         assert!((below as f64) * 255.0 < 0.5);
         assert_eq!(
             to_rgba8(&[[below, 0.5 / 255.0 + 1e-6, 1.0, 1.0]], Encoding::Linear),
