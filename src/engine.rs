@@ -156,8 +156,8 @@ pub fn cull_tail_pays(points: usize, coverage: f64) -> bool {
     pays_past(CULL_TAIL_FLOOR_LIGHTS, points, coverage)
 }
 
-/// Estimates the share of (pixel, point light) pairs within the lights' cull radii for `epsilon`, on a
-/// sample of at most 1024 covered pixels.
+/// Estimates the share of (pixel, point light) pairs within the lights' cull radii for `epsilon`, on
+/// every k-th pixel, at most 1024 pixels (the covered ones among them count).
 pub fn cull_coverage(g: &GBuffer, scene: &Scene, epsilon: f64) -> f64 {
     let r = scene.resolved();
     let radii: Vec<(glam::DVec3, f64)> = r
@@ -177,7 +177,7 @@ pub fn cull_coverage(g: &GBuffer, scene: &Scene, epsilon: f64) -> f64 {
     // Only the pixels every channel holds (a G-buffer of inconsistent channels is refused by
     // `Engine::shade`; here it is sampled as far as it goes).
     let n = g.len().min(g.position.len()).min(g.normal.len());
-    let step = (n / 1024).max(1);
+    let step = n.div_ceil(1024).max(1);
     let (mut kept, mut total) = (0u64, 0u64);
     for i in (0..n).step_by(step) {
         if crate::gbuffer::is_background(g.position[i], g.normal[i]) {
@@ -652,6 +652,27 @@ fn sub_gbuffer(g: &GBuffer, b: &Band) -> GBuffer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cull_coverage_samples_at_most_1024_pixels() {
+        // 1000 pixels under a light, 1001 far from it: the whole image would give exactly 1000/2001.
+        let mut g = GBuffer::new(2001, 1).expect("size");
+        for (i, (p, n)) in g.position.iter_mut().zip(&mut g.normal).enumerate() {
+            *n = [0.0, 0.0, 1.0];
+            *p = if i < 1000 { [0.0; 3] } else { [1000.0, 0.0, 0.0] };
+        }
+        let mut s = Scene { materials: vec![crate::model::Material::default()], ..Scene::default() };
+        s.lights.push(crate::model::Light::Point(crate::model::PointLight {
+            range: None,
+            position: glam::DVec3::new(0.0, 0.0, 1.0),
+            diffuse: glam::DVec3::ONE,
+            specular: glam::DVec3::ONE,
+            attenuation: crate::model::Attenuation::INVERSE_SQUARE,
+            space: crate::model::Space::World,
+        }));
+        let c = cull_coverage(&g, &s, 1e-3);
+        assert!((c - 500.0 / 1001.0).abs() < 1e-12, "{c}: every second pixel, 1001 of them");
+    }
 
     #[test]
     fn bands_cover_the_image() {

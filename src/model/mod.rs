@@ -273,12 +273,12 @@ impl Scene {
                     p.space = Space::World;
                 }
                 Light::Directional(d) if d.space == Space::View => {
-                    d.direction = m.transform_vector3(d.direction);
+                    d.direction = unit_direction(m.transform_vector3(d.direction));
                     d.space = Space::World;
                 }
                 Light::Spot(s) if s.space == Space::View => {
                     s.position = m.transform_point3(s.position);
-                    s.direction = m.transform_vector3(s.direction);
+                    s.direction = unit_direction(m.transform_vector3(s.direction));
                     s.space = Space::World;
                 }
                 _ => {}
@@ -376,7 +376,37 @@ impl Scene {
                 return Err(Error::input(file, "camera", "the camera transform is not finite"));
             }
         }
+        // A view-space light is shaded where the camera (or the eye) moves it: that world position and
+        // direction must obey the same rules as a world-space light's.
+        let resolved = self.resolved();
+        for (i, (l, r)) in self.lights.iter().zip(&resolved.lights).enumerate() {
+            let moved = |name: &str| format!("lights[{i}].{name} (in world space, moved with the viewer)");
+            match (l, r) {
+                (Light::Point(p), Light::Point(w)) if p.space == Space::View => {
+                    check_coord(file, &moved("position"), w.position)?;
+                }
+                (Light::Directional(d), Light::Directional(w)) if d.space == Space::View => {
+                    check_direction(file, &moved("direction"), w.direction)?;
+                }
+                (Light::Spot(s), Light::Spot(w)) if s.space == Space::View => {
+                    check_coord(file, &moved("position"), w.position)?;
+                    check_direction(file, &moved("direction"), w.direction)?;
+                }
+                _ => {}
+            }
+        }
         Ok(())
+    }
+}
+
+/// `v` scaled to unit length without overflow (a camera transform with a large scale may make a
+/// view-space direction long); a zero or non-finite `v` is returned as it is, for validation to refuse.
+fn unit_direction(v: DVec3) -> DVec3 {
+    let k = v.abs().max_element();
+    if k > 0.0 && k.is_finite() {
+        (v / k).normalize()
+    } else {
+        v
     }
 }
 
@@ -477,6 +507,48 @@ fn check_attenuation(file: &str, field: &str, a: Attenuation) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn view_space_lights_are_checked_where_the_viewer_moves_them() {
+        let mut s = Scene { materials: vec![Material::default()], ..Scene::default() };
+        s.lights.push(Light::Point(PointLight {
+            space: Space::View,
+            position: DVec3::ZERO,
+            ..point_light()
+        }));
+        s.view_to_world = Some(DMat4::from_translation(DVec3::new(1e18, 0.0, 0.0)));
+        s.validate("v.json").expect("within 2^62");
+        // 1e20 is past the coordinate limit in world space, though (0, 0, 0) in view space is not.
+        s.view_to_world = Some(DMat4::from_translation(DVec3::new(1e20, 0.0, 0.0)));
+        let e = s.validate("v.json").unwrap_err().to_string();
+        assert!(e.contains("v.json: lights[0].position (in world space, moved with the viewer)"), "{e}");
+        // A huge scale: a view-space point light at (1, 1, 1) lands at 1e300 (refused); a direction
+        // is resolved to unit length without overflow (1e300^2 made it NaN).
+        s.view_to_world = Some(DMat4::from_scale(DVec3::splat(1e300)));
+        s.lights[0] = Light::Point(PointLight { space: Space::View, position: DVec3::ONE, ..point_light() });
+        let e = s.validate("v.json").unwrap_err().to_string();
+        assert!(e.contains("lights[0].position (in world space"), "{e}");
+        s.lights[0] = Light::Directional(DirectionalLight {
+            direction: DVec3::new(1.0, 1.0, 1.0),
+            diffuse: DVec3::ONE,
+            specular: DVec3::ONE,
+            space: Space::View,
+        });
+        s.validate("v.json").expect("a direction has no size");
+        let Light::Directional(d) = &s.resolved().lights[0] else { unreachable!() };
+        assert!((d.direction - DVec3::splat(1.0 / 3f64.sqrt())).length() < 1e-15, "{}", d.direction);
+    }
+
+    fn point_light() -> PointLight {
+        PointLight {
+            range: None,
+            position: DVec3::new(1.0, 2.0, 3.0),
+            diffuse: DVec3::ONE,
+            specular: DVec3::ONE,
+            attenuation: Attenuation::NONE,
+            space: Space::World,
+        }
+    }
 
     fn point(att: Attenuation) -> Light {
         Light::Point(PointLight {
