@@ -206,6 +206,35 @@ impl Default for RenderOptions {
     }
 }
 
+impl RenderOptions {
+    /// The size of the render targets, width and height times samples, or the limit it passes: at
+    /// most [`crate::gbuffer::MAX_PIXELS`] pixels (the render path holds its whole G-buffer) and
+    /// `max_image_dimension` (the device's maxImageDimension2D) per side. [`Renderer::render`] checks
+    /// this first; call it beforehand to attach the error to your own options.
+    pub fn target_extent(&self, max_image_dimension: u32) -> Result<[u32; 2]> {
+        let s = self.samples.clamp(1, 8);
+        let extent = [self.width.max(1) * s, self.height.max(1) * s];
+        let pixels = extent[0] as u64 * extent[1] as u64;
+        if pixels > crate::gbuffer::MAX_PIXELS {
+            return Err(Error::Limit {
+                what: "the render size (width x height x samples^2) in pixels".into(),
+                value: pixels,
+                limit: crate::gbuffer::MAX_PIXELS,
+                hint: " (8192 x 8192: the render path holds its whole G-buffer)".into(),
+            });
+        }
+        if extent[0] > max_image_dimension || extent[1] > max_image_dimension {
+            return Err(Error::Limit {
+                what: "the render size (width or height x samples)".into(),
+                value: extent[0].max(extent[1]) as u64,
+                limit: max_image_dimension as u64,
+                hint: " (maxImageDimension2D)".into(),
+            });
+        }
+        Ok(extent)
+    }
+}
+
 /// Times of one render, in milliseconds.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct RenderTimings {
@@ -750,25 +779,8 @@ impl Renderer {
         let t_setup = Instant::now();
         let s = opts.samples.clamp(1, 8);
         let (w, h) = (opts.width.max(1), opts.height.max(1));
-        let extent = vk::Extent2D { width: w * s, height: h * s };
-        let pixels = extent.width as u64 * extent.height as u64;
-        if pixels > crate::gbuffer::MAX_PIXELS {
-            return Err(Error::Limit {
-                what: "the render size (width x height x samples^2) in pixels".into(),
-                value: pixels,
-                limit: crate::gbuffer::MAX_PIXELS,
-                hint: " (8192 x 8192: the render path holds its whole G-buffer)".into(),
-            });
-        }
-        let max_dim = self.device.info().limits.max_image_dimension;
-        if extent.width > max_dim || extent.height > max_dim {
-            return Err(Error::Limit {
-                what: "the render size (width or height x samples)".into(),
-                value: extent.width.max(extent.height) as u64,
-                limit: max_dim as u64,
-                hint: " (maxImageDimension2D)".into(),
-            });
-        }
+        let [ew, eh] = opts.target_extent(self.device.info().limits.max_image_dimension)?;
+        let extent = vk::Extent2D { width: ew, height: eh };
         if rs.mesh.indices.is_empty() {
             return Err(Error::input("<scene>", "mesh", "the scene has no triangles"));
         }

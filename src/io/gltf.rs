@@ -21,8 +21,8 @@
 //! as glTF prescribes, so front faces stay counter-clockwise. `TRIANGLES`, `TRIANGLE_STRIP` and
 //! `TRIANGLE_FAN`, indexed or not, are supported (strips and fans become lists; a `TRIANGLES` count
 //! that is not a multiple of 3 leaves its last one or two vertices out); points and lines, and a
-//! primitive with fewer than 3 vertices, are errors. Only `POSITION`, `NORMAL` and `indices` are read: texture coordinates, tangents, colours,
-//! skins and morph targets are ignored.
+//! primitive with fewer than 3 vertices, are errors. Only `POSITION`, `NORMAL` and `indices` are read:
+//! texture coordinates, tangents, colours, skins and morph targets are ignored.
 //!
 //! **Normals.** The file's `NORMAL` is used when present; a primitive without it gets
 //! [`mesh::vertex_normals`] of its own positions and triangles, in model space before the transform,
@@ -50,8 +50,8 @@
 //! physical falloff. A directional light shines along the node's world -Z axis, and so does a spot;
 //! a spot's cone angles come from the file (glTF's defaults are 0 and pi/4). They must satisfy glTF's
 //! 0 <= inner < outer <= pi/2 (to within 1e-6, the rounding of an exporter; anything else is an error
-//! naming the angle), and the inner one is then kept at most outer - 1e-4. Diffuse and specular intensity are both
-//! color x intensity x [`GltfScene::light_scale`]. The `range` property becomes the light's range
+//! naming the angle), and the inner one is then kept at most outer - 1e-4. Diffuse and specular
+//! intensity are both color x intensity x [`GltfScene::light_scale`]. The `range` property becomes the light's range
 //! cutoff: beyond it the light contributes nothing (glTF lets implementations choose how a light fades
 //! before its range; vkphong keeps the inverse-square falloff up to it and cuts there).
 //!
@@ -1196,37 +1196,39 @@ impl<'a> Loader<'a> {
             }
         };
         // A colour the exposure scales past f32 is the exposure's doing: name it with the light.
-        for (l, _, index) in &placed {
-            let brightest = match l {
-                Light::Point(p) => p.diffuse.max_element(),
-                Light::Directional(d) => d.diffuse.max_element(),
-                Light::Spot(s) => s.diffuse.max_element(),
-                Light::Ambient(c) => c.max_element(),
-            } * scale;
-            if brightest.is_nan() || brightest > f32::MAX as f64 {
-                return Err(self.bad(
-                    format!("extensions.KHR_lights_punctual.lights[{index}]"),
-                    format!(
-                        "color x intensity x exposure ({scale:e}) is {brightest:e}, beyond f32's 3.4e38; \
-                         lower the exposure (--exposure)"
-                    ),
-                ));
-            }
-        }
         let lights = placed
             .into_iter()
-            .map(|(mut l, _, _)| {
-                match &mut l {
-                    Light::Point(p) => (p.diffuse, p.specular) = (p.diffuse * scale, p.specular * scale),
-                    Light::Directional(d) => {
-                        (d.diffuse, d.specular) = (d.diffuse * scale, d.specular * scale)
+            .map(|(mut l, _, index)| {
+                let brightest = match &mut l {
+                    Light::Point(p) => {
+                        (p.diffuse, p.specular) = (p.diffuse * scale, p.specular * scale);
+                        p.diffuse.max_element().max(p.specular.max_element())
                     }
-                    Light::Spot(s) => (s.diffuse, s.specular) = (s.diffuse * scale, s.specular * scale),
-                    Light::Ambient(c) => *c *= scale,
+                    Light::Directional(d) => {
+                        (d.diffuse, d.specular) = (d.diffuse * scale, d.specular * scale);
+                        d.diffuse.max_element().max(d.specular.max_element())
+                    }
+                    Light::Spot(s) => {
+                        (s.diffuse, s.specular) = (s.diffuse * scale, s.specular * scale);
+                        s.diffuse.max_element().max(s.specular.max_element())
+                    }
+                    Light::Ambient(c) => {
+                        *c *= scale;
+                        c.max_element()
+                    }
+                };
+                if brightest.is_nan() || brightest > f32::MAX as f64 {
+                    return Err(self.bad(
+                        format!("extensions.KHR_lights_punctual.lights[{index}]"),
+                        format!(
+                            "color x intensity x exposure ({scale:e}) is {brightest:e}, beyond f32's 3.4e38; \
+                             lower the exposure (--exposure)"
+                        ),
+                    ));
                 }
-                l
+                Ok(l)
             })
-            .collect();
+            .collect::<Result<Vec<_>>>()?;
         Ok((lights, scale))
     }
 

@@ -87,6 +87,15 @@ impl Writer {
     fn new(p: Precision) -> Self {
         Writer { f64: p == Precision::F64, bytes: Vec::new() }
     }
+
+    /// A point or spot light's diffuse, specular and attenuation vec4s: the colours divided by the
+    /// light's [`colour_scale`] s (in diffuse.w) and a, b, c, s/c.
+    fn colours_and_attenuation(&mut self, diffuse: DVec3, specular: DVec3, a: crate::model::Attenuation) {
+        let s = colour_scale(diffuse, specular);
+        self.v3(diffuse / s, s);
+        self.v3(specular / s, 0.0);
+        self.vec4([a.a, a.b, a.c, if a.c > 0.0 { s / a.c } else { 0.0 }]);
+    }
     fn vec4(&mut self, v: [f64; 4]) {
         for x in v {
             if self.f64 {
@@ -180,12 +189,8 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
     for (ci, chunk) in plan.chunks.iter().enumerate() {
         points.pad_to(ci * point_stride as usize);
         for l in &lights.points[chunk.points.clone()] {
-            let a = l.attenuation;
-            let s = colour_scale(l.diffuse, l.specular);
             points.v3(l.position, range_squared(l.range));
-            points.v3(l.diffuse / s, s);
-            points.v3(l.specular / s, 0.0);
-            points.vec4([a.a, a.b, a.c, if a.c > 0.0 { s / a.c } else { 0.0 }]);
+            points.colours_and_attenuation(l.diffuse, l.specular, l.attenuation);
             points.v3(residual(l.position, p), 0.0);
         }
         dirs.pad_to(ci * dir_stride as usize);
@@ -196,12 +201,8 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
         }
         spots.pad_to(ci * spot_stride as usize);
         for l in &lights.spots[chunk.spots.clone()] {
-            let a = l.attenuation;
-            let s = colour_scale(l.diffuse, l.specular);
             spots.v3(l.position, range_squared(l.range));
-            spots.v3(l.diffuse / s, s);
-            spots.v3(l.specular / s, 0.0);
-            spots.vec4([a.a, a.b, a.c, if a.c > 0.0 { s / a.c } else { 0.0 }]);
+            spots.colours_and_attenuation(l.diffuse, l.specular, l.attenuation);
             spots.v3(residual(l.position, p), 0.0);
             let (ci_, co) = (l.inner_cone.cos(), l.outer_cone.cos());
             spots.v3(l.direction.normalize(), co);
@@ -295,11 +296,8 @@ pub fn pack_cull_lights(scene: &Scene, epsilon: f64) -> Vec<u8> {
         let r2 = if r.is_finite() { (r * r).min(f32::MAX as f64) } else { f64::INFINITY };
         // A range cutoff shrinks the cull sphere too (the kernel tests d^2 <= w per pixel with ranges).
         let r2 = r2.min(range_squared(l.range));
-        let s = colour_scale(l.diffuse, l.specular);
         w.v3(l.position, r2);
-        w.v3(l.diffuse / s, s);
-        w.v3(l.specular / s, 0.0);
-        w.vec4([a.a, a.b, a.c, if a.c > 0.0 { s / a.c } else { 0.0 }]);
+        w.colours_and_attenuation(l.diffuse, l.specular, a);
         w.v3(residual(l.position, Precision::F32), range_squared(l.range));
     }
     w.pad_to(80);

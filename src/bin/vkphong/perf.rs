@@ -281,10 +281,9 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
         material_data: a.kernel.material_data.into(),
         ..Default::default()
     };
-    // Creates the targets, compiles the pipelines and warms up.
-    let first = renderer
-        .render(&rs, &opts)
-        .map_err(|e| crate::render::name_size_options(e, &format!("--render --size {w}x{h}")))?;
+    opts.target_extent(device.info().limits.max_image_dimension)
+        .with_context(|| format!("--render --size {w}x{h}"))?;
+    let first = renderer.render(&rs, &opts)?; // creates targets, compiles pipelines, warms up
     let mut rows = Vec::new();
     for _ in 0..a.repeat.max(1) {
         rows.push(renderer.render(&rs, &opts)?.timings);

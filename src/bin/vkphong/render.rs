@@ -196,16 +196,6 @@ fn check_paths(a: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
-/// Names the options behind a render-size limit: the library's error names the size only.
-pub(crate) fn name_size_options(e: vkphong::Error, options: &str) -> anyhow::Error {
-    let size_limit = matches!(&e, vkphong::Error::Limit { what, .. } if what.contains("render size"));
-    if size_limit {
-        anyhow::Error::new(e).context(options.to_string())
-    } else {
-        e.into()
-    }
-}
-
 pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
     let format = crate::out_format(&a.output)?;
     if a.samples == 0 || a.samples > 8 {
@@ -281,9 +271,10 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         a.samples,
         device.info().name
     ));
-    let out = renderer.render(&rs, &opts).map_err(|e| {
-        name_size_options(e, &format!("--width {} --height {} --samples {}", a.width, a.height, a.samples))
-    })?;
+    // The size limits, checked before the render so that the error names the options.
+    opts.target_extent(device.info().limits.max_image_dimension)
+        .with_context(|| format!("--width {} --height {} --samples {}", a.width, a.height, a.samples))?;
+    let out = renderer.render(&rs, &opts)?;
     let t = out.timings;
     progress.stage("writing");
     let image = match format {
