@@ -93,8 +93,8 @@ struct DirLight {
 };
 struct SpotLight {
     PointLight light;
-    gvec4 axis;        // xyz: unit direction the spot points along; w: cos(outer angle)
-    gvec4 cone;        // x: cos(inner angle), y: 1 / (cos inner - cos outer)
+    gvec4 axis;        // xyz: unit direction the spot points along; w: 1 - cos(outer angle)
+    gvec4 cone;        // x: 1 - cos(inner angle), y: 1 / (cos inner - cos outer) (see spot_falloff)
 };
 struct Material {
     gvec4 ambient;     // ka * ia, rgb
@@ -215,7 +215,8 @@ void point_light(PointLight l, gvec4 att_coef, Surface s, inout Sums acc) {
     greal att;
     gvec4 coef = COLOUR_SCALE ? gvec4(att_coef.xyz, l.attenuation.w) : att_coef;
     greal scale = COLOUR_SCALE ? l.diffuse.w : greal(1.0);
-    point_geometry(l.position, l.position_lo, coef, scale, s.P, L, att);
+    gvec3 Lg;
+    point_geometry(l.position, l.position_lo, coef, scale, s.P, L, Lg, att);
     // One colour read per light when specular == diffuse (scalar uniform reads cost ~5 instructions each).
     add_light(s, L, att, l.diffuse.xyz, SAME_COLORS ? l.diffuse.xyz : l.specular.xyz, acc);
 }
@@ -229,18 +230,28 @@ void spot_light(SpotLight l, gvec4 att_coef, Surface s, inout Sums acc) {
     greal att;
     gvec4 coef = COLOUR_SCALE ? gvec4(att_coef.xyz, l.light.attenuation.w) : att_coef;
     greal scale = COLOUR_SCALE ? l.light.diffuse.w : greal(1.0);
-    point_geometry(l.light.position, l.light.position_lo, coef, scale, s.P, L, att);
-    att *= spot_falloff(L, l.axis, l.cone);
+    gvec3 Lg;
+    point_geometry(l.light.position, l.light.position_lo, coef, scale, s.P, L, Lg, att);
+    att *= spot_falloff(Lg, l.axis, l.cone);
     add_light(s, L, att, l.light.diffuse.xyz, SAME_COLORS ? l.light.diffuse.xyz : l.light.specular.xyz, acc);
 }
 
-// Background: non-finite or out-of-range position, zero or non-finite normal. NaN fails every
-// comparison, so each test below is false for NaN.
-bool is_surface(vec3 P_raw, vec3 N_raw, bool coded_valid) {
-    bool p_ok = all(lessThanEqual(abs(P_raw), vec3(COORD_LIMIT)));
-    bool n_finite = all(lessThanEqual(abs(N_raw), vec3(3.4028234663852886e38)));
-    bool n_nonzero = any(notEqual(N_raw, vec3(0.0)));
-    return coded_valid && p_ok && n_finite && n_nonzero;
+// The largest |v_i| as its bit pattern. The bits of |x| order as unsigned integers the way |x| does,
+// with inf above every finite value and NaN above inf, so integer max needs no NaN handling.
+uint abs_bits_max(vec3 v) {
+    uvec3 b = floatBitsToUint(v) & 0x7fffffffu;
+    return max(max(b.x, b.y), b.z);
+}
+
+// Background: a position with some |P_i| > 2^62 (COORD_LIMIT) or not finite, a normal that is zero or
+// not finite -- the rule of gbuffer::is_background. Tested on the bits (abs_bits_max): the position is
+// fine when its key is <= COORD_LIMIT_BITS, the normal when its key k has 0 < k <= 0x7f7fffff (the
+// largest finite f32), i.e. when k - 1 (wrapping) <= 0x7f7ffffe. The position's key is shifted onto that
+// bound, so one comparison decides both. (llvmpipe packs the result of every vector comparison before
+// a boolean and/or: written as four float tests, this cost 41 more instructions per invocation.)
+bool is_surface(vec3 P_raw, uint n_key, bool coded_valid) {
+    uint key = max(abs_bits_max(P_raw) + (0x7f7ffffeu - COORD_LIMIT_BITS), n_key - 1u);
+    return coded_valid && key <= 0x7f7ffffeu;
 }
 
 #if defined(CULL)
@@ -373,14 +384,20 @@ void main() {
     bool coded_valid;
     load_texel(local, P_raw, N_raw, material, coded_valid);
 
-    bool valid = is_surface(P_raw, N_raw, coded_valid);
+    uint n_key = abs_bits_max(N_raw);
+    bool valid = is_surface(P_raw, n_key, coded_valid);
     vec3 P32 = valid ? P_raw : vec3(0.0);
     vec3 N32 = valid ? N_raw : vec3(0.0, 0.0, 1.0);
+    n_key = valid ? n_key : 0x3f800000u; // |N32|'s largest component, as bits: finite and nonzero
     uint m = SINGLE_MATERIAL ? 0u : min(material, pc.material_max);
 
     Surface s;
     s.P = gvec3(P32);
+#if defined(PRECISION_F64)
     s.N = rvec3(safe_normalize(gvec3(N32)));
+#else
+    s.N = rvec3(unit_normal_f32(N32, n_key));
+#endif
     s.V = rvec3(normalize0(offset_from(frame.eye.xyz, gvec3(frame.eye_lo.xyz), s.P)));
     real n_dot_v = dot(s.N, s.V);
     s.t_min = dot(s.V, s.V) > real(0.0) ? real(0.0) : real(1.0);
@@ -471,6 +488,9 @@ void main() {
     uint n = min(tile_count, CULL_CAPACITY);
     for (uint k = 0u; k < n; ++k) {
         PointLight l = cull_lights[tile_list[k]];
+        // position.w is the cull sphere (shrunk to the range); the per-pixel range cutoff is the range
+        // itself (position_lo.w): a kept light still lights the tile's pixels beyond its cull radius.
+        l.position.w = l.position_lo.w;
         point_light(l, l.attenuation, s, acc);
     }
 #if defined(CULL_TAIL)
@@ -580,7 +600,7 @@ void main() {
         uint material;
         bool coded_valid;
         load_texel(min(gid, pc.extent - 1u), P_raw, N_raw, material, coded_valid);
-        bool covered = inside && is_surface(P_raw, N_raw, coded_valid);
+        bool covered = inside && is_surface(P_raw, abs_bits_max(N_raw), coded_valid);
         lo = covered ? min(lo, P_raw) : lo;
         hi = covered ? max(hi, P_raw) : hi;
         any_covered = any_covered || covered;

@@ -4,7 +4,8 @@
 //! none of its shortcuts (no reflected view vector, no cancellation-free rewrite of 1 - R.V, no flushing);
 //! it only shares the documented conventions for degenerate input:
 //! * a background pixel ([`crate::gbuffer::is_background`]) is (0, 0, 0) with coverage 0;
-//! * normalize(0) = 0: a light exactly at P contributes nothing, an eye exactly at P gives V = 0;
+//! * normalize(0) = 0: a light at P contributes nothing, an eye at P gives V = 0, where "at P" means
+//!   closer than [`crate::model::COINCIDENT`] (2^-63, where f32's squared distance becomes a denormal);
 //! * specular only where N.L > 0, and x^0 = 1 (including 0^0);
 //! * Blinn-Phong with L + V = 0 has H = 0.
 
@@ -18,6 +19,17 @@ use crate::model::{Light, Material, Scene, SpecularModel};
 fn normalize0(v: DVec3) -> DVec3 {
     let len = v.length();
     if len > 0.0 {
+        v / len
+    } else {
+        DVec3::ZERO
+    }
+}
+
+/// The unit vector along `v`, an offset between two points, or 0 where they coincide (closer than
+/// [`crate::model::COINCIDENT`]).
+fn toward(v: DVec3) -> DVec3 {
+    let len = v.length();
+    if len >= crate::model::COINCIDENT {
         v / len
     } else {
         DVec3::ZERO
@@ -67,17 +79,17 @@ fn light_term(s: &Surface<'_>, l: DVec3, att: f64, id: DVec3, is: DVec3) -> DVec
 }
 
 /// The distance from `p` to a light at `position`, or `None` where the light does not reach `p`: it
-/// lies exactly at `p` (L = 0: no diffuse, and no specular since N.L = 0) or beyond its range cutoff.
+/// lies at `p` (closer than [`crate::model::COINCIDENT`]: L = 0, so no diffuse, and no specular since
+/// N.L = 0) or beyond its range cutoff.
 fn reach(position: DVec3, range: Option<f64>, p: DVec3) -> Option<f64> {
     let d = (position - p).length();
-    (d > 0.0 && !range.is_some_and(|r| d > r)).then_some(d)
+    (d >= crate::model::COINCIDENT && !range.is_some_and(|r| d > r)).then_some(d)
 }
 
 /// Shades one surface point. `scene` must already be resolved to world space ([`Scene::resolved`]).
 /// Returns linear RGB.
 pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -> DVec3 {
-    let s =
-        Surface { model: scene.specular, m: material, n: normalize0(n_raw), v: normalize0(scene.eye - p) };
+    let s = Surface { model: scene.specular, m: material, n: normalize0(n_raw), v: toward(scene.eye - p) };
     let mut color = material.ka * scene.ambient_intensity();
     for light in &scene.lights {
         match light {
@@ -87,13 +99,13 @@ pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -
                 color += light_term(&s, (pl.position - p) / d, att, pl.diffuse, pl.specular);
             }
             Light::Directional(dl) => {
-                let l = -dl.direction.normalize();
+                let l = -crate::model::unit_direction(dl.direction);
                 color += light_term(&s, l, 1.0, dl.diffuse, dl.specular);
             }
             Light::Spot(sl) => {
                 let Some(d) = reach(sl.position, sl.range, p) else { continue };
                 let l = (sl.position - p) / d;
-                let cos_angle = (-l).dot(sl.direction.normalize());
+                let cos_angle = (-l).dot(crate::model::unit_direction(sl.direction));
                 let att = sl.attenuation.at(d) * sl.falloff(cos_angle);
                 color += light_term(&s, l, att, sl.diffuse, sl.specular);
             }
@@ -309,6 +321,51 @@ mod tests {
         s.eye = DVec3::new(-100.0, 0.0, 0.001);
         let c = shade_point(&s, DVec3::ZERO, DVec3::Z, &s.materials[0]);
         assert!((c - s.materials[0].ks).abs().max_element() < 1e-15, "{c}");
+    }
+
+    #[test]
+    fn directions_of_any_length_light_alike() {
+        // Only the direction counts: [1e200, 0, -1e200] once squared to inf and lit nothing.
+        let at = |k: f64| {
+            let light = Light::Directional(DirectionalLight {
+                direction: DVec3::new(-1.0, 0.0, -1.0) * k,
+                diffuse: DVec3::ONE,
+                specular: DVec3::ONE,
+                space: Space::World,
+            });
+            let s = scene_with(light, 8.0);
+            shade_point(&s, DVec3::ZERO, DVec3::Z, &s.materials[0])
+        };
+        let unit = at(1.0);
+        assert!(unit.max_element() > 0.3, "{unit}");
+        for k in [1e-300, 1e-30, 1e200, 1e300] {
+            assert!((at(k) - unit).abs().max_element() < 1e-15, "x {k:e}: {} vs {unit}", at(k));
+        }
+    }
+
+    #[test]
+    fn lights_and_eyes_closer_than_coincident_are_at_the_point() {
+        let lit = |h: f64, specular: f64| {
+            Light::Point(PointLight {
+                range: None,
+                position: DVec3::new(0.0, 0.0, h),
+                diffuse: DVec3::ONE,
+                specular: DVec3::splat(specular),
+                attenuation: Attenuation::NONE,
+                space: Space::World,
+            })
+        };
+        let light_at = |h: f64| lit(h, 0.0);
+        let m = material(8.0);
+        // Just beyond 2^-63 the light is straight above (N.L = 1); just inside it lies at P.
+        let s = scene_with(light_at(2.0 * crate::model::COINCIDENT), 8.0);
+        assert!((shade_point(&s, DVec3::ZERO, DVec3::Z, &m) - m.kd).abs().max_element() < 1e-15);
+        let s = scene_with(light_at(0.5 * crate::model::COINCIDENT), 8.0);
+        assert_eq!(shade_point(&s, DVec3::ZERO, DVec3::Z, &m), DVec3::ZERO);
+        // An eye inside 2^-63 gives V = 0, so R.V = 0: no highlight, only the diffuse term.
+        let mut s = scene_with(lit(1.0, 1.0), 8.0);
+        s.eye = DVec3::new(0.0, 0.0, 0.5 * crate::model::COINCIDENT);
+        assert!((shade_point(&s, DVec3::ZERO, DVec3::Z, &m) - m.kd).abs().max_element() < 1e-15);
     }
 
     #[test]

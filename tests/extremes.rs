@@ -217,6 +217,85 @@ fn cases() -> Vec<Case> {
             expect: Expect::WellConditioned,
         });
     }
+    // --- a light or the eye at the point: closer than 2^-63 (model::COINCIDENT) it lies at P -----------
+    // (Between 2^-75 and 2^-63 the kernel once normalised by a denormal d^2 and got N.L > 1; below it
+    // dropped the light that the reference lit.)
+    for h in [2e-19, 1e-21, 7e-23, 3e-23, 1e-25] {
+        v.push(Case {
+            name: format!("light at {h:e} above, no attenuation"),
+            g: one(o, z),
+            scene: scene1(
+                mat(8.0),
+                vec![point_at(DVec3::new(0.0, 0.0, h), 1.0, Attenuation::NONE)],
+                DVec3::new(1.0, 0.0, 3.0),
+                SpecularModel::Phong,
+            ),
+            expect: Expect::WellConditioned,
+        });
+        v.push(Case {
+            name: format!("eye at {h:e} above"),
+            g: one(o, z),
+            scene: scene1(
+                mat(8.0),
+                vec![point_at(DVec3::new(0.3, 0.0, 1.0), 1.0, Attenuation::NONE)],
+                DVec3::new(0.0, 0.0, h),
+                SpecularModel::Phong,
+            ),
+            expect: Expect::WellConditioned,
+        });
+    }
+    // --- directions of any length: only their direction counts ---------------------------------------
+    // ([1e200, 0, -1e200] once overflowed to a zero direction in both the kernels and the reference.)
+    for k in [1e-300, 1e-30, 1e200, 1e300] {
+        v.push(Case {
+            name: format!("directional light, direction x {k:e}"),
+            g: one(o, z),
+            scene: scene1(
+                mat(8.0),
+                vec![Light::Directional(vkphong::model::DirectionalLight {
+                    direction: DVec3::new(1.0, 0.0, -1.0) * k,
+                    diffuse: DVec3::splat(0.7),
+                    specular: DVec3::ONE,
+                    space: Space::World,
+                })],
+                DVec3::new(-1.0, 0.0, 3.0),
+                SpecularModel::Phong,
+            ),
+            expect: Expect::WellConditioned,
+        });
+    }
+    // --- spot cones, narrow and with narrow blends: 32 pixels across the cone --------------------------
+    // (The falloff once took cos - cos_outer in f32, which cancels near the axis: an outer angle of 0.1
+    // gave 2.3e-5, a blend from 0.29 to 0.3 6.2e-5.)
+    for (inner, outer) in [(0.0, 0.02), (0.0, 0.1), (0.29, 0.3), (0.2, 0.3), (0.0, 1.2)] {
+        let mut g = GBuffer::new(32, 1).expect("gbuffer");
+        for (i, (p, n)) in g.position.iter_mut().zip(&mut g.normal).enumerate() {
+            let angle = outer * 1.2 * i as f64 / 31.0; // to 20% beyond the outer cone
+            *p = [angle.tan() as f32, 0.0, 0.0];
+            *n = [0.0, 0.0, 1.0];
+        }
+        v.push(Case {
+            name: format!("spot cone {inner} to {outer} rad"),
+            g,
+            scene: scene1(
+                mat(8.0),
+                vec![Light::Spot(vkphong::model::SpotLight {
+                    position: DVec3::new(0.0, 0.0, 1.0),
+                    direction: DVec3::new(0.0, 0.0, -1.0),
+                    diffuse: DVec3::splat(0.8),
+                    specular: DVec3::splat(0.8),
+                    attenuation: Attenuation::NONE,
+                    inner_cone: inner,
+                    outer_cone: outer,
+                    range: None,
+                    space: Space::World,
+                })],
+                DVec3::new(0.3, 0.0, 2.0),
+                SpecularModel::Phong,
+            ),
+            expect: Expect::WellConditioned,
+        });
+    }
     // --- normals of extreme length, and zero ----------------------------------------------------------
     for len in [1e-30, 1e-20, 1.0, 1e20, 1e30] {
         let n = DVec3::new(0.2, -0.3, 1.0).normalize() * len;
@@ -498,6 +577,61 @@ fn culling_and_its_tail_estimate_stay_finite_and_bounded_at_the_extremes() {
     }
     assert_no_validation_messages(e.device());
     assert!(failures.is_empty(), "{} failure(s):\n{}", failures.len(), failures.join("\n"));
+}
+
+fn white_light(position: DVec3, range: Option<f64>) -> Light {
+    Light::Point(PointLight {
+        range,
+        position,
+        diffuse: DVec3::splat(0.25),
+        specular: DVec3::ZERO,
+        attenuation: Attenuation::INVERSE_SQUARE,
+        space: Space::World,
+    })
+}
+
+#[test]
+fn culling_keeps_its_bound_with_ranges_and_rounded_light_positions() {
+    let Some(mut e) = engine("extremes_cull_bound") else { return };
+    let white = Material { name: None, ka: DVec3::ZERO, kd: DVec3::ONE, ks: DVec3::ZERO, shininess: 1.0 };
+    let cull = |eps: f64| ShadeOptions { cull_epsilon: eps, cull_always: true, ..Default::default() };
+    // 1. A light at x = 1e6 + 0.031, which f32 rounds to 1e6 (the residual carries the rest), 0.969
+    // from the pixel; E puts its cull radius at 0.98. The tiles test the rounded position, 1.0 away:
+    // the radius must grow by the residual, or the light is culled where it adds more than E.
+    let eps = 0.25 / (0.98f64 * 0.98);
+    let g = one_pixel([1_000_001.0, 0.0, 0.0], [-1.0, 0.0, 0.0]);
+    let scene = scene1(
+        white.clone(),
+        vec![white_light(DVec3::new(1_000_000.031, 0.0, 0.0), None)],
+        DVec3::new(1_000_010.0, 0.0, 0.0),
+        SpecularModel::Phong,
+    );
+    let out = e.shade(&g, &scene, &cull(eps)).expect("shade");
+    let reference = vkphong::reference::shade(&g, &scene).expect("reference");
+    let err = (out.pixels[0][0] as f64 - reference[0][0]).abs();
+    println!("rounded light position: error {err:.3e} (reference {:.4}, E {eps:.4})", reference[0][0]);
+    assert!(err <= eps + 2f64.powi(-16), "error {err} past E = {eps}: the light was culled");
+    // 2. Twenty lights just above a 3-unit strip that one tile covers, all kept for it (E = 0.25: cull
+    // radius about 1): a range of 1e6 changes nothing. The per-pixel cutoff once used the cull radius
+    // as the range and dropped the kept lights at the strip's ends.
+    let mut g = GBuffer::new(16, 16).expect("gbuffer");
+    for (i, p) in g.position.iter_mut().enumerate() {
+        *p = [-1.5 + 3.0 * (i % 16) as f32 / 15.0, 0.01 * (i / 16) as f32, 0.0];
+    }
+    g.normal.iter_mut().for_each(|n| *n = [0.0, 0.0, 1.0]);
+    let lights =
+        |range| (0..20).map(move |k| white_light(DVec3::new(0.0, 0.0, 0.3 + 0.001 * k as f64), range));
+    let plain =
+        scene1(white.clone(), lights(None).collect(), DVec3::new(0.0, 0.0, 10.0), SpecularModel::Phong);
+    let ranged = Scene { lights: lights(Some(1e6)).collect(), ..plain.clone() };
+    let reference = vkphong::reference::shade(&g, &ranged).expect("reference");
+    for (name, s) in [("no range", &plain), ("range 1e6", &ranged)] {
+        let out = e.shade(&g, s, &cull(0.25)).expect("shade");
+        let stats = vkphong::metrics::compare(&out.pixels, &reference);
+        println!("strip, {name}: max rel {:.3e}", stats.max_rel);
+        assert!(stats.passes(2f64.powi(-16)), "{name}: {stats:?}");
+    }
+    assert_no_validation_messages(e.device());
 }
 
 #[test]

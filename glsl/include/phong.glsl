@@ -42,21 +42,22 @@ void accumulate(inout avec3 sum, inout avec3 comp, avec3 v) {
     }
 }
 
-// Length-safe normalisation: scales by a power of two near 1/max|v_i| first (exact, integer ops only),
-// so lengths from 1e-38 to 3e38 neither underflow nor overflow. Returns 0 for the zero vector.
-vec3 safe_normalize_f32(vec3 v) {
-    float m = max(max(abs(v.x), abs(v.y)), abs(v.z));
-    int e = clamp(int(floatBitsToUint(m) >> 23), 1, 253);
+// Length-safe normalisation of a finite, nonzero v (the G-buffer normal, once the background test has
+// passed), given m_bits, the bit pattern of max|v_i| (abs_bits_max in shade.comp). It scales by a power
+// of two near 1/max|v_i| first (exact, integer ops only), so lengths from 1e-38 to 3e38 neither
+// underflow nor overflow. Having the maximum as bits from the background test saves the float max and
+// the zero test.
+vec3 unit_normal_f32(vec3 v, uint m_bits) {
+    int e = clamp(int(m_bits >> 23), 1, 253);
     vec3 u = v * uintBitsToFloat(uint(254 - e) << 23); // v * 2^(127 - e): max |u_i| in [1, 4)
-    float l2 = dot(u, u);
-    return m > 0.0 ? u * inversesqrt(l2) : vec3(0.0);
+    return u * inversesqrt(dot(u, u));
 }
 
 // Normalisation for vectors whose squared length cannot overflow (differences of coordinates within
-// +-2^62). Returns 0 when the squared length is 0 (the points coincide to within ~1e-19).
+// +-2^62). Returns 0 when the squared length is below COINCIDENT_D2 (the points coincide).
 vec3 normalize0_f32(vec3 v) {
     float l2 = dot(v, v);
-    return l2 > 0.0 ? v * inversesqrt(l2) : vec3(0.0);
+    return l2 >= COINCIDENT_D2 ? v * inversesqrt(l2) : vec3(0.0);
 }
 
 #if defined(PRECISION_F64)
@@ -68,13 +69,12 @@ dvec3 safe_normalize_f64(dvec3 v) {
 }
 dvec3 normalize0_f64(dvec3 v) {
     double l2 = dot(v, v);
-    return l2 > 0.0LF ? v * inversesqrt(l2) : dvec3(0.0LF);
+    return l2 >= double(COINCIDENT_D2) ? v * inversesqrt(l2) : dvec3(0.0LF);
 }
 #define safe_normalize safe_normalize_f64
 #define normalize0 normalize0_f64
 #define pow_1m pow_1m_f64
 #else
-#define safe_normalize safe_normalize_f32
 #define normalize0 normalize0_f32
 #define pow_1m pow_1m_f32
 #endif
@@ -158,20 +158,18 @@ gvec3 offset_from(gvec3 hi, gvec3 lo, gvec3 P) {
 
 // Unit vector from P towards a point light and its attenuation, scaled by the light's colour scale
 // s (a power of two; its colours arrive divided by s, see layout::colour_scale): s/(a d^2 + b d + c),
-// or att_coef.w = s/c from the host. Returns L = 0 for a light exactly at P. The denominator is
-// evaluated as (a d + b) d + c, which never forms d^2 (it overflows only when the true denominator
-// does, and then att = 0 is right).
+// or att_coef.w = s/c from the host. Returns L = 0 for a light at P (closer than 2^-63:
+// COINCIDENT_D2). The denominator is evaluated as (a d + b) d + c, which never forms d^2 (it overflows
+// only when the true denominator does, and then att = 0 is right). Lg is L in greal (f32 in the f16
+// variant), for the spot cone.
 void point_geometry(gvec4 light_pos, gvec4 light_lo, gvec4 att_coef, greal scale, gvec3 P, out rvec3 L,
-                    out greal att) {
+                    out gvec3 Lg, out greal att) {
     gvec3 lv = offset_from(light_pos.xyz, light_lo.xyz, P);
     greal d2 = dot(lv, lv);
-    greal inv = d2 > greal(0.0) ? inversesqrt(d2) : greal(0.0);
-#if defined(PRECISION_F16)
+    greal inv = d2 >= greal(COINCIDENT_D2) ? inversesqrt(d2) : greal(0.0);
+    Lg = lv * inv;
     // f16: the unit direction is formed in f32 and only then rounded, so d^2 never meets f16's range.
-    L = rvec3(lv * inv);
-#else
-    L = lv * inv;
-#endif
+    L = rvec3(Lg);
     if (ATTENUATION == 2) {
         greal d = d2 * inv;
         greal den = fma(fma(att_coef.x, d, att_coef.y), d, att_coef.z);
@@ -197,9 +195,14 @@ void add_light(Surface s, rvec3 L, greal att, gvec3 id, gvec3 is, inout Sums acc
 }
 
 // Smooth cone falloff of a spot light: 0 outside the outer cone, 1 inside the inner cone, smoothstep
-// between (in cos angle). axis is the unit direction the spot points along.
-greal spot_falloff(rvec3 L, gvec4 axis_outer, gvec4 cone) {
-    greal c = -dot(gvec3(L), axis_outer.xyz); // cos of the angle between the spot axis and P - light
-    greal x = clamp((c - axis_outer.w) * cone.y, greal(0.0), greal(1.0));
+// between (in cos angle). axis_outer.xyz is the unit direction the spot points along. The cosines are
+// carried as complements, t = 1 - cos: for the angle between the axis and P - light it is
+// |L + axis|^2 / 2 (L and the axis unit vectors), which does not cancel near the axis as 1 - cos does;
+// the host gives t_outer (axis_outer.w) and 1 / (t_outer - t_inner) (cone.y), from 2 sin^2(angle / 2)
+// in f64. Then x = (cos - cos_outer) / (cos_inner - cos_outer) = (t_outer - t) / (t_outer - t_inner).
+greal spot_falloff(gvec3 L, gvec4 axis_outer, gvec4 cone) {
+    gvec3 u = L + axis_outer.xyz;
+    greal t = greal(0.5) * dot(u, u);
+    greal x = clamp((axis_outer.w - t) * cone.y, greal(0.0), greal(1.0));
     return x * x * (greal(3.0) - greal(2.0) * x);
 }

@@ -49,6 +49,12 @@
 // such coordinates stay below 2^63, so |d|^2 <= 3 * 2^126 never overflows f32. Pixels outside it are
 // background; the host rejects scenes outside it.
 #define COORD_LIMIT 4.611686018427388e18
+#define COORD_LIMIT_BITS 0x5e800000u // floatBitsToUint(COORD_LIMIT): biased exponent 62 + 127
+
+// A light or the eye whose squared distance from P is below 2^-126 (f32's smallest normal number;
+// distance 2^-63) lies at P, as in the reference (model::COINCIDENT). Below it f32's d^2 is a denormal
+// with too few bits to normalise the offset by.
+#define COINCIDENT_D2 1.1754943508222875e-38
 
 // Attenuation below this is flushed to zero (denormal guard, see phong.glsl): 2^-60 in f32 and f16,
 // 2^-400 in f64 (whose own denormals start at 2^-1022).

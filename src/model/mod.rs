@@ -19,6 +19,11 @@ pub use json::{
 /// (see `docs/numerics.md`).
 pub const COORD_LIMIT: f64 = 4.611_686_018_427_388e18;
 
+/// Distance below which a light or the eye lies at the shaded point (2^-63): there L = 0 (the light
+/// adds nothing) or V = 0. It is where f32's squared distance becomes a denormal, with too few bits to
+/// normalise the offset by; the kernels and the reference share the convention (`docs/numerics.md`).
+pub const COINCIDENT: f64 = 1.084_202_172_485_504_4e-19;
+
 /// Most lights a scene may hold. Larger scenes are refused up front; up to this many are shaded in
 /// chunks of [`crate::shade::MAX_POINT_PER_CHUNK`] point lights per dispatch.
 pub const MAX_LIGHTS: usize = 65_536;
@@ -358,9 +363,16 @@ impl Scene {
                         && s.inner_cone < s.outer_cone
                         && s.outer_cone <= std::f64::consts::FRAC_PI_2;
                     if !ok {
+                        // Name the angle at fault: the outer one when it alone breaks a bound (not
+                        // finite, or past pi/2), else the inner one.
+                        let inner_ok = s.inner_cone.is_finite() && s.inner_cone >= 0.0;
+                        let outer_bad =
+                            !(s.outer_cone.is_finite() && s.outer_cone <= std::f64::consts::FRAC_PI_2);
+                        let field =
+                            if inner_ok && outer_bad { "outer_cone_angle" } else { "inner_cone_angle" };
                         return Err(Error::input(
                             file,
-                            f("inner_cone_angle"),
+                            f(field),
                             format!(
                                 "cone angles must satisfy 0 <= inner < outer <= pi/2, got inner {} and outer {}",
                                 s.inner_cone, s.outer_cone
@@ -400,8 +412,9 @@ impl Scene {
 }
 
 /// `v` scaled to unit length without overflow (a camera transform with a large scale may make a
-/// view-space direction long); a zero or non-finite `v` is returned as it is, for validation to refuse.
-fn unit_direction(v: DVec3) -> DVec3 {
+/// view-space direction long, and a scene may give a direction as [1e200, 0, -1e200]); a zero or
+/// non-finite `v` is returned as it is, for validation to refuse.
+pub(crate) fn unit_direction(v: DVec3) -> DVec3 {
     let k = v.abs().max_element();
     if k > 0.0 && k.is_finite() {
         (v / k).normalize()
@@ -461,7 +474,9 @@ fn check_direction(file: &str, field: &str, v: DVec3) -> Result<()> {
     if !v.is_finite() {
         return Err(Error::input(file, field, format!("must be finite, got {}", vec3(v))));
     }
-    if v.length_squared() == 0.0 || v.abs().max_element() < 1e-30 {
+    // Any other length is fine: directions are made unit length in f64 without overflow or
+    // underflow (`unit_direction`) before they reach a kernel or the reference.
+    if v.abs().max_element() == 0.0 {
         return Err(Error::input(file, field, "a direction must not have zero length"));
     }
     Ok(())
@@ -647,5 +662,28 @@ mod tests {
         assert_eq!(s.falloff(0.5f64.cos()), 0.0);
         let mid = s.falloff(0.3f64.cos());
         assert!(mid > 0.0 && mid < 1.0);
+        // A bad cone names the angle at fault.
+        for (inner, outer, field) in
+            [(0.0, 1.6, "outer_cone_angle"), (0.5, 0.3, "inner_cone_angle"), (-0.1, 0.3, "inner_cone_angle")]
+        {
+            let scene = Scene {
+                materials: vec![Material::default()],
+                lights: vec![Light::Spot(SpotLight { inner_cone: inner, outer_cone: outer, ..s.clone() })],
+                ..Default::default()
+            };
+            let e = scene.validate("s.json").unwrap_err().to_string();
+            assert!(e.contains(&format!("lights[0].{field}")), "{inner} {outer}: {e}");
+        }
+    }
+
+    #[test]
+    fn directions_need_only_be_nonzero_and_come_out_unit_length() {
+        for k in [1e-300, 1e-30, 1.0, 1e200, 1e300] {
+            let d = DVec3::new(1.0, 0.0, -1.0) * k;
+            assert!(check_direction("s.json", "direction", d).is_ok(), "{k:e}");
+            let u = unit_direction(d);
+            assert!((u.length() - 1.0).abs() < 1e-15 && (u.x - u.z.abs()).abs() < 1e-15, "{k:e}: {u}");
+        }
+        assert!(check_direction("s.json", "direction", DVec3::ZERO).is_err());
     }
 }

@@ -94,7 +94,10 @@ impl Writer {
         let s = colour_scale(diffuse, specular);
         self.v3(diffuse / s, s);
         self.v3(specular / s, 0.0);
-        self.vec4([a.a, a.b, a.c, if a.c > 0.0 { s / a.c } else { 0.0 }]);
+        // s / c, held to the largest value of the kernel's type, as the kernels hold s / den: at
+        // c = 1.2e-38 it passes f32, and inf would make an unlit pixel's 0 x att NaN.
+        let top = if self.f64 { f64::MAX } else { f32::MAX as f64 };
+        self.vec4([a.a, a.b, a.c, if a.c > 0.0 { (s / a.c).min(top) } else { 0.0 }]);
     }
     fn vec4(&mut self, v: [f64; 4]) {
         for x in v {
@@ -176,7 +179,9 @@ pub fn colour_scale(diffuse: DVec3, specular: DVec3) -> f64 {
     }
 }
 
-/// Packs every chunk's lights. `uniform_align` is minUniformBufferOffsetAlignment.
+/// Packs every chunk's lights. `uniform_align` is minUniformBufferOffsetAlignment. `plan` is the
+/// scene's ([`ChunkPlan::new`] of its light counts); a chunk's range past the scene's lights packs
+/// only the lights that exist.
 pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align: u64) -> PackedLights {
     let lights = sort_lights(scene);
     let point_stride = align_up(point_block_bytes(p) as u64, uniform_align);
@@ -188,25 +193,27 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
     let mut spots = Writer::new(p);
     for (ci, chunk) in plan.chunks.iter().enumerate() {
         points.pad_to(ci * point_stride as usize);
-        for l in &lights.points[chunk.points.clone()] {
+        for l in lights.points.get(chunk.points.clone()).unwrap_or_default() {
             points.v3(l.position, range_squared(l.range));
             points.colours_and_attenuation(l.diffuse, l.specular, l.attenuation);
             points.v3(residual(l.position, p), 0.0);
         }
         dirs.pad_to(ci * dir_stride as usize);
-        for l in &lights.dirs[chunk.dirs.clone()] {
-            dirs.v3(-l.direction.normalize(), 0.0);
+        for l in lights.dirs.get(chunk.dirs.clone()).unwrap_or_default() {
+            dirs.v3(-crate::model::unit_direction(l.direction), 0.0);
             dirs.v3(l.diffuse, 0.0);
             dirs.v3(l.specular, 0.0);
         }
         spots.pad_to(ci * spot_stride as usize);
-        for l in &lights.spots[chunk.spots.clone()] {
+        for l in lights.spots.get(chunk.spots.clone()).unwrap_or_default() {
             spots.v3(l.position, range_squared(l.range));
             spots.colours_and_attenuation(l.diffuse, l.specular, l.attenuation);
             spots.v3(residual(l.position, p), 0.0);
-            let (ci_, co) = (l.inner_cone.cos(), l.outer_cone.cos());
-            spots.v3(l.direction.normalize(), co);
-            spots.vec4([ci_, 1.0 / (ci_ - co), 0.0, 0.0]);
+            // The cone as complements t = 1 - cos = 2 sin^2(angle / 2), exact near 0 (spot_falloff).
+            let t = |angle: f64| 2.0 * (0.5 * angle).sin().powi(2);
+            let (ti, to) = (t(l.inner_cone), t(l.outer_cone));
+            spots.v3(crate::model::unit_direction(l.direction), to);
+            spots.vec4([ti, 1.0 / (to - ti), 0.0, 0.0]);
         }
     }
     // Every dispatch binds a whole block, so the last chunk's block is complete.
@@ -292,13 +299,16 @@ pub fn pack_cull_lights(scene: &Scene, epsilon: f64) -> Vec<u8> {
     for l in &lights.points {
         let a = l.attenuation;
         let coef = super::variant::max_contribution(scene, l.diffuse, l.specular);
-        let r = super::variant::cull_radius(a, coef, epsilon);
+        // The tiles test the f32 position without its residual, which moves the light by up to half
+        // an ulp of its coordinates: the radius grows by that much.
+        let lo = residual(l.position, Precision::F32);
+        let r = super::variant::cull_radius(a, coef, epsilon) + lo.length();
         let r2 = if r.is_finite() { (r * r).min(f32::MAX as f64) } else { f64::INFINITY };
         // A range cutoff shrinks the cull sphere too (the kernel tests d^2 <= w per pixel with ranges).
         let r2 = r2.min(range_squared(l.range));
         w.v3(l.position, r2);
         w.colours_and_attenuation(l.diffuse, l.specular, a);
-        w.v3(residual(l.position, Precision::F32), range_squared(l.range));
+        w.v3(lo, range_squared(l.range));
     }
     w.pad_to(80);
     w.bytes
