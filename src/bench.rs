@@ -296,7 +296,45 @@ impl Simple {
 }
 
 impl SimpleKernels {
+    /// The comparison kernels shade the whole G-buffer in one dispatch, with whole-buffer bindings:
+    /// `--size` must fit the device's workgroup count, storage range and texel-buffer limits (the
+    /// engine's own kernel splits into bands instead).
+    fn check_limits(device: &Device, g: &GBuffer) -> Result<()> {
+        let l = &device.info().limits;
+        let groups = [g.width.div_ceil(8), g.height.div_ceil(8)];
+        let checks = [
+            (
+                "workgroups along x",
+                groups[0] as u64,
+                l.max_workgroups[0] as u64,
+                "maxComputeWorkGroupCount[0]",
+            ),
+            (
+                "workgroups along y",
+                groups[1] as u64,
+                l.max_workgroups[1] as u64,
+                "maxComputeWorkGroupCount[1]",
+            ),
+            ("bytes of one buffer", g.len() as u64 * 16, l.max_storage_range, "maxStorageBufferRange"),
+            ("texels of one view", g.len() as u64, l.max_texel_elements, "maxTexelBufferElements"),
+        ];
+        for (what, value, limit, name) in checks {
+            if value > limit {
+                return Err(Error::Limit {
+                    what: format!("--size for --baseline or --roofline: {what} (one dispatch)"),
+                    value,
+                    limit,
+                    hint: format!(
+                        " ({name}; without --baseline and --roofline any --size is shaded in bands)"
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
     fn new(device: &Arc<Device>, g: &GBuffer) -> Result<Self> {
+        Self::check_limits(device, g)?;
         let s = vk::DescriptorType::STORAGE_BUFFER;
         let u = vk::DescriptorType::UNIFORM_BUFFER;
         let baseline = Simple::new(device, "baseline", &[(0, u), (1, s), (4, s), (5, s), (6, s), (8, s)])?;
@@ -420,7 +458,7 @@ impl SimpleKernels {
                 bytemuck::bytes_of(&push),
             )
         };
-        // SAFETY: the synthetic sizes stay within the workgroup limits.
+        // SAFETY: `check_limits` held the G-buffer to the device's workgroup counts.
         unsafe { d.cmd_dispatch(cmd, ew.div_ceil(8), eh.div_ceil(8), 1) };
         if let Some(ts) = &self.timestamps {
             ts.write(cmd, 1);
@@ -442,9 +480,13 @@ impl SimpleKernels {
         for l in &scene.lights {
             let (pos, kind, d, s, a) = match l {
                 Light::Point(p) => (p.position, 0.0, p.diffuse, p.specular, p.attenuation),
-                Light::Directional(dl) => {
-                    (-dl.direction.normalize(), 1.0, dl.diffuse, dl.specular, crate::model::Attenuation::NONE)
-                }
+                Light::Directional(dl) => (
+                    -crate::model::unit_direction(dl.direction),
+                    1.0,
+                    dl.diffuse,
+                    dl.specular,
+                    crate::model::Attenuation::NONE,
+                ),
                 _ => continue,
             };
             data.extend([pos.x, pos.y, pos.z, kind].map(|v| v as f32));

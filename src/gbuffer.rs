@@ -96,7 +96,8 @@ impl GBuffer {
         let count = scene.materials.len() as u32;
         for (i, &m) in self.material.iter().enumerate() {
             if m >= count && !is_background(self.position[i], self.normal[i]) {
-                let (x, y) = (i as u32 % self.width.max(1), first_row + i as u32 / self.width.max(1));
+                let w = self.width.max(1) as usize;
+                let (x, y) = (i % w, first_row as u64 + (i / w) as u64);
                 return Err(Error::input(
                     file,
                     "M",

@@ -30,6 +30,30 @@ pub struct Mesh {
 }
 
 impl Mesh {
+    /// Checks what the rasteriser relies on: every index names a vertex (an index past the vertex
+    /// buffer would make the GPU read out of bounds) and the counts fit in the u32 indices and the
+    /// draw. `what` names the mesh in the error (a file, or `<scene>`).
+    pub fn check(&self, what: &str) -> crate::Result<()> {
+        if self.vertices.len() > u32::MAX as usize || self.indices.len() > u32::MAX as usize {
+            return Err(crate::Error::Limit {
+                what: format!("{what}: mesh vertices or indices"),
+                value: self.vertices.len().max(self.indices.len()) as u64,
+                limit: u32::MAX as u64,
+                hint: String::new(),
+            });
+        }
+        if let Some((k, &i)) =
+            self.indices.iter().enumerate().find(|(_, &i)| i as usize >= self.vertices.len())
+        {
+            return Err(crate::Error::input(
+                what,
+                format!("mesh.indices[{k}]"),
+                format!("index {i} is past the last of the mesh's {} vertices", self.vertices.len()),
+            ));
+        }
+        Ok(())
+    }
+
     /// Number of whole triangles (`indices.len() / 3`).
     pub fn triangle_count(&self) -> usize {
         self.indices.len() / 3
@@ -231,6 +255,16 @@ pub fn plane(center: [f32; 3], half_size: f32, material: u32) -> Mesh {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn indices_past_the_vertices_are_refused() {
+        let v = Vertex { position: [0.0; 3], normal: [0.0, 0.0, 1.0], material: 0 };
+        let ok = Mesh { vertices: vec![v; 3], indices: vec![0, 1, 2] };
+        assert!(ok.check("<scene>").is_ok());
+        let bad = Mesh { vertices: vec![v; 3], indices: vec![0, 1, 999_999] };
+        let e = bad.check("<scene>").unwrap_err().to_string();
+        assert!(e.contains("mesh.indices[2]") && e.contains("999999"), "{e}");
+    }
 
     fn dist(a: [f32; 3], b: [f32; 3]) -> f64 {
         (to_f64(a) - to_f64(b)).length()

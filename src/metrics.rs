@@ -33,7 +33,8 @@ pub struct ErrorStats {
     /// Number of non-finite values in the test image (all four channels).
     pub non_finite: u64,
     /// Pixels whose coverage differs, and background pixels (coverage 0 in the reference) whose value
-    /// is not exactly 0: the output of a background pixel is 0 with coverage 0.
+    /// is not exactly 0: the output of a background pixel is 0 with coverage 0. Pixels that only one
+    /// of the two images has (they differ in length) count here too.
     pub coverage_mismatch: u64,
 }
 
@@ -96,7 +97,10 @@ impl ErrorAccumulator {
     /// Adds a band of an f64 test image and its reference.
     pub fn add_f64(&mut self, test: &[[f64; 4]], reference: &[[f64; 4]]) {
         let s = &mut self.stats;
-        s.pixels += test.len().min(reference.len()) as u64;
+        // Pixels one image has and the other lacks (a truncated or empty test image) count as
+        // coverage mismatches, so such a comparison never passes.
+        s.pixels += test.len().max(reference.len()) as u64;
+        s.coverage_mismatch += test.len().abs_diff(reference.len()) as u64;
         for (t, r) in test.iter().zip(reference) {
             s.non_finite += t.iter().filter(|v| !v.is_finite()).count() as u64;
             let covered = r[3] > 0.0;
@@ -177,6 +181,15 @@ impl ErrorStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn images_of_different_lengths_never_pass() {
+        let reference = vec![[0.5, 0.5, 0.5, 1.0]; 4];
+        assert!(!compare(&[], &reference).passes(1.0));
+        let short = compare(&[[0.5, 0.5, 0.5, 1.0]; 3], &reference);
+        assert_eq!((short.pixels, short.coverage_mismatch), (4, 1));
+        assert!(compare(&[[0.5, 0.5, 0.5, 1.0]; 4], &reference).passes(0.0));
+    }
 
     #[test]
     fn bands_accumulate_to_the_whole_image() {

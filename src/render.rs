@@ -212,9 +212,10 @@ impl RenderOptions {
     /// `max_image_dimension` (the device's maxImageDimension2D) per side. [`Renderer::render`] checks
     /// this first; call it beforehand to attach the error to your own options.
     pub fn target_extent(&self, max_image_dimension: u32) -> Result<[u32; 2]> {
-        let s = self.samples.clamp(1, 8);
-        let extent = [self.width.max(1) * s, self.height.max(1) * s];
-        let pixels = extent[0] as u64 * extent[1] as u64;
+        let s = self.samples.clamp(1, 8) as u64;
+        // In u64: width and height are any u32, so their products with the samples can pass u32.
+        let wide = [self.width.max(1) as u64 * s, self.height.max(1) as u64 * s];
+        let pixels = wide[0].saturating_mul(wide[1]);
         if pixels > crate::gbuffer::MAX_PIXELS {
             return Err(Error::Limit {
                 what: "the render size (width x height x samples^2) in pixels".into(),
@@ -223,15 +224,16 @@ impl RenderOptions {
                 hint: " (8192 x 8192: the render path holds its whole G-buffer)".into(),
             });
         }
-        if extent[0] > max_image_dimension || extent[1] > max_image_dimension {
+        if wide[0] > max_image_dimension as u64 || wide[1] > max_image_dimension as u64 {
             return Err(Error::Limit {
                 what: "the render size (width or height x samples)".into(),
-                value: extent[0].max(extent[1]) as u64,
+                value: wide[0].max(wide[1]),
                 limit: max_image_dimension as u64,
                 hint: " (maxImageDimension2D)".into(),
             });
         }
-        Ok(extent)
+        // Both sides are at most max_image_dimension, a u32.
+        Ok([wide[0] as u32, wide[1] as u32])
     }
 }
 
@@ -712,6 +714,16 @@ impl Renderer {
             // The vertex G-buffer: rows of GOURAUD_ROW vertices, padded with background texels.
             let w = GOURAUD_ROW.min(n.max(1));
             let h = n.max(1).div_ceil(w);
+            let texels = w as u64 * h as u64;
+            let limit = d.info().limits.max_texel_elements;
+            if texels > limit {
+                return Err(Error::Limit {
+                    what: "the mesh's vertices for --shading gouraud (one texel each)".into(),
+                    value: texels,
+                    limit,
+                    hint: " (maxTexelBufferElements)".into(),
+                });
+            }
             let mut g = GBuffer::new(w, h)?;
             for (i, v) in mesh.vertices.iter().enumerate() {
                 g.position[i] = v.position;
@@ -784,6 +796,7 @@ impl Renderer {
         if rs.mesh.indices.is_empty() {
             return Err(Error::input("<scene>", "mesh", "the scene has no triangles"));
         }
+        rs.mesh.check("<scene>")?;
         let scene = Self::scene_for_view(rs);
         scene.validate("<scene>")?;
         let bake_materials = opts.material_data.bakes(scene.materials.len(), opts.precision)?;
@@ -1175,7 +1188,7 @@ fn read_gbuffer(bufs: &[Buffer; 3], extent: vk::Extent2D) -> Result<GBuffer> {
 }
 
 /// Averages `s` x `s` blocks of a `w` x `h` image (linear values and coverage).
-pub fn box_filter(px: &[[f32; 4]], w: u32, h: u32, s: u32) -> Vec<[f32; 4]> {
+pub(crate) fn box_filter(px: &[[f32; 4]], w: u32, h: u32, s: u32) -> Vec<[f32; 4]> {
     if s <= 1 {
         return px.to_vec();
     }
@@ -1310,6 +1323,18 @@ impl WithAxis for glam::Vec3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn target_extent_does_not_wrap() {
+        // 2^31 + 1 times 2 samples wrapped to 2 in u32.
+        for (width, samples) in [(2_147_483_649u32, 2u32), (2_147_483_648, 2), (u32::MAX, 8)] {
+            let o = RenderOptions { width, height: 720, samples, ..Default::default() };
+            assert!(matches!(o.target_extent(16384), Err(Error::Limit { .. })), "{width} x {samples}");
+        }
+        let o = RenderOptions { width: 1000, height: 500, samples: 2, ..Default::default() };
+        assert_eq!(o.target_extent(16384).expect("fits"), [2000, 1000]);
+        assert!(o.target_extent(1999).is_err());
+    }
 
     #[test]
     fn box_filter_averages_blocks() {

@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use crate::bench::median;
 use crate::engine::{Engine, ShadeOptions};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::gbuffer::GBuffer;
 use crate::gpu::EnabledFeatures;
 use crate::metrics::{self, ErrorStats};
@@ -135,6 +135,9 @@ pub fn run(
     repeat: usize,
     progress: &mut dyn FnMut(usize, usize, &str),
 ) -> Result<Report> {
+    if variants.is_empty() {
+        return Err(Error::Usage("tradeoff: no variants to compare".into()));
+    }
     let reference = crate::reference::shade(g, scene)?;
     let repeat = repeat.max(1);
     let total = variants.len() * (repeat + 1);

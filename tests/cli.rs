@@ -665,6 +665,11 @@ fn bad_options_are_one_line_with_exit_1() {
             vec!["--width 100000", "16384"],
         ),
         (argv(&[&"bench", &"--render", &"--size", &"16385x1"]), vec!["--size 16385x1", "16384"]),
+        (argv(&[&"bench", &"--device", &""]), vec!["--device", "index or a name substring"]),
+        // The render bench has its own scene and kernel: options it would ignore are refused.
+        (argv(&[&"bench", &"--render", &"--lights", &"200"]), vec!["--render", "--lights"]),
+        (argv(&[&"bench", &"--render", &"--precision", &"f64"]), vec!["--render", "--precision"]),
+        (argv(&[&"bench", &"--render", &"--cull-epsilon", &"1"]), vec!["--render", "--cull-epsilon"]),
     ];
     std::fs::write(&overlay, "{}").expect("overlay");
     for (args, needles) in cases.into_iter().chain(more) {
@@ -846,6 +851,38 @@ fn render_writes_all_its_outputs_or_none() {
     assert_ne!(std::fs::read(&moved_out).expect("moved"), std::fs::read(&out).expect("default"));
     let o = run(&argv(&[&"validate", &"--gbuffer", &moved_dump, &"--scene", &d.join("moved.scene.json")]));
     assert!(o.status.success(), "{}", stderr(&o));
+    // An `eye` moves the camera and keeps its orientation: moved by +1 in x, every pixel that sees the
+    // floor (y = 0) sees the floor point 1 further in x. (It used to aim at the old eye's target.)
+    let eye_of = |scene: &Path| -> Vec<f64> {
+        let text = std::fs::read_to_string(scene).expect("dumped scene");
+        serde_json::from_str::<serde_json::Value>(&text).expect("json")["eye"]
+            .as_array()
+            .expect("eye")
+            .iter()
+            .map(|v| v.as_f64().expect("number"))
+            .collect()
+    };
+    let e0 = eye_of(&d.join("g.scene.json"));
+    let eye_overlay = d.join("eye.json");
+    std::fs::write(&eye_overlay, format!(r#"{{"eye": [{}, {}, {}]}}"#, e0[0] + 1.0, e0[1], e0[2]))
+        .expect("eye");
+    let eye_dump = d.join("eyed.exr");
+    let mut args = render(&eye_dump);
+    args[2] = d.join("eyed.png").into();
+    args.extend(argv(&[&"--scene", &eye_overlay]));
+    let o = run(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before = vkphong::io::exr::read_gbuffer(&dump).expect("default dump");
+    let after = vkphong::io::exr::read_gbuffer(&eye_dump).expect("eye dump");
+    let covered = |g: &vkphong::GBuffer, i: usize| g.normal[i] != [0.0; 3] && g.position[i][1].abs() < 1e-4;
+    let floor: Vec<([f32; 3], [f32; 3])> = (0..before.len())
+        .filter(|&i| covered(&before, i) && covered(&after, i))
+        .map(|i| (before.position[i], after.position[i]))
+        .collect();
+    assert!(floor.len() >= 10, "{} floor pixels", floor.len());
+    for (a, b) in floor {
+        assert!((b[0] - a[0] - 1.0).abs() < 1e-3 && (b[2] - a[2]).abs() < 1e-3, "{a:?} -> {b:?}");
+    }
 }
 
 #[test]
@@ -878,6 +915,11 @@ fn devices_lists_lavapipe() {
     assert!(o.status.success(), "{}", stderr(&o));
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.starts_with("0: "), "{s}");
+    // VKPHONG_VALIDATION=1 (set by bin()) puts the listing under the validation layer too.
+    let o = bin().arg("devices").env("VK_LOADER_DEBUG", "layer").output().expect("run vkphong");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let log = format!("{}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
+    assert!(log.contains("Insert instance layer \"VK_LAYER_KHRONOS_validation\""), "{log}");
 }
 
 #[test]
@@ -911,6 +953,22 @@ fn bench_and_tradeoff_run_and_report() {
         }
         assert!(r["pipelines_ms"].as_f64().is_some_and(|x| x >= 0.0), "pipelines_ms in {r}");
     }
+    // The depth-oct encoding rebuilds positions with the synthetic G-buffer's own camera.
+    let o = bin()
+        .args([
+            "bench",
+            "--size",
+            "64x36",
+            "--lights",
+            "2",
+            "--repeat",
+            "1",
+            "--gbuffer-encoding",
+            "depth-oct",
+        ])
+        .output()
+        .expect("run vkphong");
+    assert!(o.status.success(), "bench depth-oct failed: {}", stderr(&o));
     // tradeoff on a small input, writing its files.
     let dir = tmp("tradeoff");
     let o = bin()

@@ -428,3 +428,31 @@ fn a_bad_camera_fails_only_where_it_is_chosen() {
     let covered = px.chunks(4).filter(|p| p[3] == 255).count();
     assert!(covered > 50, "camera 1 sees the triangle: {covered} covered pixels");
 }
+
+#[test]
+fn outputs_never_overwrite_the_buffers_a_gltf_refers_to() {
+    // A glTF whose (odd, but valid) external buffer is called mesh.png: `-o mesh.png` would replace
+    // the mesh data with the image. Its buffers and images are inputs, so both outputs are refused.
+    let d = tmp("external");
+    let positions: Vec<u8> =
+        [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+    for (uri, args) in [
+        ("mesh.png", vec!["-o", "mesh.png"]),
+        ("mesh.exr", vec!["-o", "out.png", "--dump-gbuffer", "mesh.exr"]),
+    ] {
+        std::fs::write(d.join(uri), &positions).expect("buffer");
+        let doc = format!(
+            r#"{{"asset": {{"version": "2.0"}}, "scene": 0, "scenes": [{{"nodes": [0]}}],
+                "nodes": [{{"mesh": 0}}], "meshes": [{{"primitives": [{{"attributes": {{"POSITION": 0}}}}]}}],
+                "accessors": [{{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
+                                "min": [0, 0, 0], "max": [1, 1, 0]}}],
+                "bufferViews": [{{"buffer": 0, "byteLength": 36}}],
+                "buffers": [{{"byteLength": 36, "uri": "{uri}"}}]}}"#
+        );
+        std::fs::write(d.join("scene.gltf"), doc).expect("gltf");
+        let o = bin().current_dir(&d).arg("render").arg("scene.gltf").args(&args).output().expect("run");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(uri) && err.contains("refers to"), "{uri}: {err}");
+        assert_eq!(std::fs::read(d.join(uri)).expect("buffer"), positions, "{uri} was overwritten");
+    }
+}

@@ -43,6 +43,8 @@ impl Commands {
 
     /// Resets the command buffer and begins one-time recording.
     pub fn begin(&mut self) -> Result<vk::CommandBuffer> {
+        // A failed wait that left work pending makes the device refuse this (the buffer may be pending).
+        self.device.check_usable()?;
         // SAFETY: the previous submission was waited on (submit_and_wait), so the buffer is not pending.
         unsafe { self.device.raw().reset_command_buffer(self.cmd, vk::CommandBufferResetFlags::empty()) }
             .vk_context("vkResetCommandBuffer")?;
@@ -63,6 +65,9 @@ impl Commands {
 
 impl Drop for Commands {
     fn drop(&mut self) {
+        if self.device.check_usable().is_err() {
+            return; // a submission may still be pending (see Device::check_usable): leak the pool
+        }
         // SAFETY: submissions are always waited on, so nothing is pending; destroying the pool frees
         // its command buffer.
         unsafe { self.device.raw().destroy_command_pool(self.pool, None) };

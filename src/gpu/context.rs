@@ -253,6 +253,9 @@ struct Messenger {
 /// Parts that exist only when vkphong created the instance and device itself.
 struct Owned {
     queue: Mutex<vk::Queue>,
+    /// A wait for submitted work failed and so did the wait for the whole device: that work may still
+    /// be pending, so nothing more is submitted and its fence is never destroyed.
+    failed: std::sync::atomic::AtomicBool,
     messenger: Option<Messenger>,
     _entry: ash::Entry,
 }
@@ -402,12 +405,58 @@ fn has_device_extension(instance: &ash::Instance, pd: vk::PhysicalDevice, name: 
     exts.iter().any(|e| e.extension_name_as_c_str() == Ok(name))
 }
 
+/// A debug messenger that records validation warnings and errors in `log` (and the process-wide
+/// count, [`validation_message_count`]). The caller destroys it before the instance.
+fn create_messenger(
+    entry: &ash::Entry,
+    instance: &ash::Instance,
+    log: &Arc<ValidationLog>,
+) -> Result<Messenger> {
+    let loader = ash::ext::debug_utils::Instance::new(entry, instance);
+    let info = vk::DebugUtilsMessengerCreateInfoEXT::default()
+        .message_severity(
+            vk::DebugUtilsMessageSeverityFlagsEXT::WARNING | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+        )
+        .message_type(
+            vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
+                | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
+                | vk::DebugUtilsMessageTypeFlagsEXT::PERFORMANCE,
+        )
+        .pfn_user_callback(Some(debug_callback))
+        .user_data(Arc::as_ptr(log) as *mut c_void);
+    // SAFETY: the callback is a plain function, and every caller keeps `log` (the user data)
+    // alive until it has destroyed the messenger.
+    let raw = unsafe { loader.create_debug_utils_messenger(&info, None) }
+        .vk_context("vkCreateDebugUtilsMessengerEXT")?;
+    Ok(Messenger { loader, raw })
+}
+
 /// Lists the Vulkan devices vkphong can use (API 1.2 or later, with a compute queue).
 pub fn list_devices() -> Result<Vec<DeviceInfo>> {
+    // With VKPHONG_VALIDATION=1 the listing runs under the validation layer too, and its messages are
+    // counted like every device's.
+    let validation = env_flag("VKPHONG_VALIDATION");
     let entry = load_entry()?;
-    let instance = create_instance(&entry, false, false)?.0;
+    let (instance, debug_utils_ext) = create_instance(&entry, validation, false)?;
+    let log = Arc::new(ValidationLog::default());
+    let messenger = if validation && debug_utils_ext {
+        match create_messenger(&entry, &instance, &log) {
+            Ok(m) => Some(m),
+            Err(e) => {
+                // SAFETY: no objects were created from this instance.
+                unsafe { instance.destroy_instance(None) };
+                return Err(e);
+            }
+        }
+    } else {
+        None
+    };
     let result = enumerate(&instance);
-    // SAFETY: no objects were created from this instance.
+    if let Some(m) = messenger {
+        // SAFETY: created above from this instance, not yet destroyed.
+        unsafe { m.loader.destroy_debug_utils_messenger(m.raw, None) };
+    }
+    // SAFETY: the messenger, the only object created from this instance, is destroyed.
     unsafe { instance.destroy_instance(None) };
     Ok(result?.into_iter().map(|(_, info, _)| info).collect())
 }
@@ -545,25 +594,7 @@ impl Device {
     ) -> Result<Arc<Device>> {
         let log = validation.then(|| Arc::new(ValidationLog::default()));
         let messenger = match (&log, debug_utils_ext) {
-            (Some(log), true) => {
-                let loader = ash::ext::debug_utils::Instance::new(&entry, &instance);
-                let info = vk::DebugUtilsMessengerCreateInfoEXT::default()
-                    .message_severity(
-                        vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
-                            | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
-                    )
-                    .message_type(
-                        vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
-                            | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
-                            | vk::DebugUtilsMessageTypeFlagsEXT::PERFORMANCE,
-                    )
-                    .pfn_user_callback(Some(debug_callback))
-                    .user_data(Arc::as_ptr(log) as *mut c_void);
-                // SAFETY: the callback and user data stay valid until the messenger is destroyed in Drop.
-                let raw = unsafe { loader.create_debug_utils_messenger(&info, None) }
-                    .vk_context("vkCreateDebugUtilsMessengerEXT")?;
-                Some(Messenger { loader, raw })
-            }
+            (Some(log), true) => Some(create_messenger(&entry, &instance, log)?),
             _ => None,
         };
         let destroy_messenger = |m: &Option<Messenger>| {
@@ -650,7 +681,12 @@ impl Device {
             allocator: ManuallyDrop::new(Arc::new(Mutex::new(allocator))),
             raw,
             debug_utils,
-            owned: Some(Owned { queue: Mutex::new(queue), messenger, _entry: entry }),
+            owned: Some(Owned {
+                queue: Mutex::new(queue),
+                failed: std::sync::atomic::AtomicBool::new(false),
+                messenger,
+                _entry: entry,
+            }),
             instance,
             physical: pd,
             queue_family: family,
@@ -812,6 +848,7 @@ impl Device {
     /// Submits `cmd` on vkphong's own queue and waits for it (self-contained path only).
     /// Crate-internal: `cmd` must be a recorded primary command buffer of this device.
     pub(crate) fn submit_and_wait(&self, cmd: vk::CommandBuffer, what: &str) -> Result<()> {
+        self.check_usable()?;
         let owned = self.owned.as_ref().ok_or_else(|| {
             Error::Usage("a host device: vkphong does not submit to the host's queues".into())
         })?;
@@ -821,6 +858,7 @@ impl Device {
         self.set_name(fence, format_args!("vkphong fence ({what})"));
         let cmds = [cmd];
         let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
+        let mut submitted = false;
         let result = (|| {
             let queue =
                 owned.queue.lock().map_err(|_| Error::Usage("the queue mutex was poisoned".into()))?;
@@ -828,14 +866,46 @@ impl Device {
             // externally synchronised by the mutex.
             unsafe { self.raw.queue_submit(*queue, &submit, fence) }
                 .vk_context(&format!("vkQueueSubmit ({what})"))?;
+            submitted = true;
             drop(queue);
             // SAFETY: the fence was just submitted.
             unsafe { self.raw.wait_for_fences(&[fence], true, u64::MAX) }
                 .vk_context(&format!("waiting for {what}"))
         })();
-        // SAFETY: the fence is signalled (or the submit failed); no pending use remains.
-        unsafe { self.raw.destroy_fence(fence, None) };
+        // A failed wait (out of memory, say) does not mean the work is done: wait for the whole device
+        // before anything it uses is freed. Only if that fails too, other than by losing the device
+        // (after which nothing is pending), may the work still run: then the fence is leaked and the
+        // device refuses further submissions.
+        let still_pending = result.is_err() && submitted && {
+            let idle = match owned.queue.lock() {
+                // SAFETY: the mutex holds vkphong's only queue of this device, so every queue is
+                // externally synchronised.
+                Ok(_queue) => unsafe { self.raw.device_wait_idle() },
+                Err(_) => Err(vk::Result::ERROR_UNKNOWN),
+            };
+            matches!(idle, Err(r) if r != vk::Result::ERROR_DEVICE_LOST)
+        };
+        if still_pending {
+            owned.failed.store(true, std::sync::atomic::Ordering::SeqCst);
+        } else {
+            // SAFETY: the fence is signalled, or was never submitted, or the device is idle or lost:
+            // no pending use remains.
+            unsafe { self.raw.destroy_fence(fence, None) };
+        }
         result
+    }
+
+    /// Refuses to go on after a wait for submitted work failed with that work possibly still
+    /// pending (see `submit_and_wait`): recording into or freeing what it uses would be undefined.
+    pub(crate) fn check_usable(&self) -> Result<()> {
+        if self.owned.as_ref().is_some_and(|o| o.failed.load(std::sync::atomic::Ordering::SeqCst)) {
+            return Err(Error::Usage(
+                "an earlier wait for this device's work failed and the work may still be running; \
+                 create a new device"
+                    .into(),
+            ));
+        }
+        Ok(())
     }
 
     /// Waits until vkphong's own device is idle. On a host's device (see [`Device::from_host`]) it

@@ -278,7 +278,9 @@ impl PipelineCache {
         let header_ok = initial.len() >= 32 && {
             let u32_at =
                 |o: usize| u32::from_le_bytes([initial[o], initial[o + 1], initial[o + 2], initial[o + 3]]);
-            u32_at(4) == 1
+            u32_at(0) >= 32
+                && u32_at(0) as usize <= initial.len()
+                && u32_at(4) == 1
                 && u32_at(8) == props.vendor_id
                 && u32_at(12) == props.device_id
                 && initial[16..32] == props.pipeline_cache_uuid
@@ -287,7 +289,9 @@ impl PipelineCache {
             initial.clear();
         }
         let info = vk::PipelineCacheCreateInfo::default().initial_data(&initial);
-        // SAFETY: the initial data was checked against this device's cache header.
+        // SAFETY: the initial data is a whole file that `save` wrote from vkGetPipelineCacheData (each
+        // write goes to a temporary file of its own, then is renamed into place), and its header was
+        // checked against this device.
         let raw =
             unsafe { device.raw().create_pipeline_cache(&info, None) }.vk_context("vkCreatePipelineCache")?;
         device.set_name(raw, "vkphong pipeline cache");

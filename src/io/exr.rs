@@ -676,10 +676,21 @@ fn read_planes(
     Ok(planes)
 }
 
+/// The checks [`GBufferFile::open`] makes of a hostile file before exr decodes it (declared bytes
+/// against the file's size, chunk coordinates against their slots), for the RGBA readers.
+fn check_hostile_rgba(path: &Path) -> Result<()> {
+    let handle = std::fs::File::open(path).map_err(|e| VkError::io(path, e))?;
+    let file_bytes = handle.metadata().map_err(|e| VkError::io(path, e))?.len();
+    let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
+    check_declared_bytes(path, file_bytes, &meta.headers)?;
+    check_chunk_coordinates(path, &handle, &meta)
+}
+
 /// Reads rows `y0 .. y0 + rows` of an RGBA EXR (as [`write_rgba_rows`] writes it: channels R, G, B,
 /// A in its first part), decoding only the chunks that hold them. Returns the image's width and
 /// height and the rows' pixels.
 pub fn read_rgba_rows(path: &Path, y0: u32, rows: u32) -> Result<(u32, u32, Vec<[f32; 4]>)> {
+    check_hostile_rgba(path)?;
     let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
     let h = meta.headers.first().ok_or_else(|| bad(path, "file", "no image part"))?;
     let (w, height) = (h.layer_size.0, h.layer_size.1);
@@ -747,6 +758,7 @@ fn read_line(
 
 /// Encodes a G-buffer as EXR bytes in vkphong's channel layout (`P.*`, `N.*`, `M`).
 pub fn encode_gbuffer(g: &GBuffer) -> Result<Vec<u8>> {
+    g.check_layout("<gbuffer>")?;
     let n = g.len();
     let comp = |v: &[[f32; 3]], k: usize| FlatSamples::F32((0..n).map(|i| v[i][k]).collect());
     let list = SmallVec::from_vec(vec![
@@ -931,6 +943,7 @@ fn write_rows_to<const N: usize>(
 
 /// Reads an RGBA EXR written by [`write_rgba`] (for tests and round trips).
 pub fn read_rgba(path: &Path) -> Result<(u32, u32, Vec<[f32; 4]>)> {
+    check_hostile_rgba(path)?;
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -958,6 +971,12 @@ pub fn read_rgba(path: &Path) -> Result<(u32, u32, Vec<[f32; 4]>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_gbuffer_whose_planes_do_not_match_its_size_is_not_encoded() {
+        let g = GBuffer { width: 2, height: 2, ..Default::default() };
+        assert!(encode_gbuffer(&g).is_err());
+    }
 
     /// Writes `bytes` to a file of this test process and returns its path.
     fn file(name: &str, bytes: &[u8]) -> std::path::PathBuf {

@@ -30,7 +30,8 @@
 //! are replaced by the generated normal of that vertex.
 //!
 //! **Materials.** pbrMetallicRoughness becomes Phong, component-wise, with baseColorFactor's RGB
-//! (alpha is ignored) clamped to [0, 1], metallic clamped to [0, 1] and roughness to [0.01, 1]:
+//! (alpha is ignored), metallic and roughness in glTF's [0, 1] (values outside are errors that name
+//! the field; rounding up to 1e-6 past it is clamped), and roughness raised to at least 0.01:
 //! - kd = baseColor x (1 - metallic);
 //! - F0 = 0.04 x specularFactor x specularColorFactor from KHR_materials_specular (F0 = 0.04 without
 //!   it), each component at most 1;
@@ -225,6 +226,34 @@ pub fn load(path: &Path, options: &ImportOptions) -> Result<GltfScene> {
     parse(path, &bytes, options)
 }
 
+/// The external files a glTF file refers to (buffers and images given by relative URIs), resolved
+/// against its folder: inputs too, so a command refuses to write over them. Best effort: a file that
+/// cannot be read or parsed lists none ([`load`] reports what is wrong with it).
+pub fn external_files(path: &Path) -> Vec<std::path::PathBuf> {
+    let Ok(bytes) = super::read_limited(path, MAX_FILE_BYTES) else { return Vec::new() };
+    let file = path.display().to_string();
+    let json = if bytes.starts_with(b"glTF") {
+        match split_glb(&file, &bytes) {
+            Ok((json, _)) => json,
+            Err(_) => return Vec::new(),
+        }
+    } else {
+        &bytes[..]
+    };
+    let json = json.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(json);
+    let Ok(root) = ::gltf::json::deserialize::from_slice::<::gltf::json::Root>(json) else {
+        return Vec::new();
+    };
+    let uris = root.buffers.iter().filter_map(|b| b.uri.as_deref());
+    let uris = uris.chain(root.images.iter().filter_map(|i| i.uri.as_deref()));
+    let dir = path.parent().unwrap_or(Path::new("."));
+    uris.filter(|u| !u.starts_with("data:") && !has_scheme(u))
+        .filter_map(percent_decode)
+        .filter(|d| !Path::new(d).is_absolute())
+        .map(|d| dir.join(d))
+        .collect()
+}
+
 /// [`load`] on the file's bytes; `path` names the file and locates external buffers.
 fn parse(path: &Path, bytes: &[u8], options: &ImportOptions) -> Result<GltfScene> {
     if let Some(e) = options.exposure {
@@ -369,10 +398,39 @@ fn validation_error(file: &str, problems: &[(::gltf::json::Path, ValidationError
                 }
                 _ => "",
             };
-            Error::input(file, path.to_string(), format!("{}{hint}{more}", error.to_string().to_lowercase()))
+            let field = gltf_spelling(&path.to_string());
+            let hint = if field.ends_with(".type") && field.contains("KHR_lights_punctual.lights[") {
+                " (a light's type is \"point\", \"directional\" or \"spot\")"
+            } else {
+                hint
+            };
+            Error::input(file, &field, format!("{}{hint}{more}", error.to_string().to_lowercase()))
         }
         None => Error::input(file, "file", "the glTF document is invalid"),
     }
+}
+
+/// A validation path as the file spells it: the gltf crate names extensions in camel case
+/// (`khrLightsPunctual`), the file as `KHR_lights_punctual`.
+fn gltf_spelling(path: &str) -> String {
+    path.split('.')
+        .map(|seg| match seg.strip_prefix("khr") {
+            Some(rest) if rest.starts_with(|c: char| c.is_ascii_uppercase()) => {
+                let mut out = String::from("KHR");
+                for c in rest.chars() {
+                    if c.is_ascii_uppercase() {
+                        out.push('_');
+                        out.push(c.to_ascii_lowercase());
+                    } else {
+                        out.push(c);
+                    }
+                }
+                out
+            }
+            _ => seg.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join(".")
 }
 
 /// Reads every buffer's bytes: the GLB binary chunk, base64 `data:` URIs or files relative to `path`.
@@ -1029,18 +1087,23 @@ impl<'a> Loader<'a> {
         for m in self.doc.materials() {
             let i = m.index().unwrap_or(0);
             let field = |name: &str| format!("materials[{i}].{name}");
-            let finite = |name: &str, v: &[f32]| {
-                if v.iter().all(|c| c.is_finite()) {
+            // The glTF ranges: factors in [0, 1] (up to 1e-6 beyond, for exporters' rounding, which
+            // the clamps below absorb), the specular colour any finite value >= 0.
+            let within = |name: &str, v: &[f32], hi: f64| {
+                if v.iter().all(|&c| c.is_finite() && c as f64 >= -1e-6 && c as f64 <= hi + 1e-6) {
                     Ok(())
                 } else {
-                    Err(self.bad(field(name), format!("must be finite, got {v:?}")))
+                    let range = if hi.is_finite() { format!("0 to {hi}") } else { "finite and >= 0".into() };
+                    Err(self.bad(field(name), format!("must be {range}, got {v:?}")))
                 }
             };
+            let finite = |name: &str, v: &[f32]| within(name, v, f64::INFINITY);
+            let unit = |name: &str, v: &[f32]| within(name, v, 1.0);
             let pbr = m.pbr_metallic_roughness();
             let bc = pbr.base_color_factor();
-            finite("pbrMetallicRoughness.baseColorFactor", &bc)?;
-            finite("pbrMetallicRoughness.metallicFactor", &[pbr.metallic_factor()])?;
-            finite("pbrMetallicRoughness.roughnessFactor", &[pbr.roughness_factor()])?;
+            unit("pbrMetallicRoughness.baseColorFactor", &bc)?;
+            unit("pbrMetallicRoughness.metallicFactor", &[pbr.metallic_factor()])?;
+            unit("pbrMetallicRoughness.roughnessFactor", &[pbr.roughness_factor()])?;
             let base = DVec3::new(bc[0] as f64, bc[1] as f64, bc[2] as f64).clamp(DVec3::ZERO, DVec3::ONE);
             let metallic = (pbr.metallic_factor() as f64).clamp(0.0, 1.0);
             let r = (pbr.roughness_factor() as f64).clamp(0.01, 1.0);
@@ -1048,7 +1111,7 @@ impl<'a> Loader<'a> {
                 Some(s) => {
                     let color = s.specular_color_factor();
                     finite("extensions.KHR_materials_specular.specularColorFactor", &color)?;
-                    finite("extensions.KHR_materials_specular.specularFactor", &[s.specular_factor()])?;
+                    unit("extensions.KHR_materials_specular.specularFactor", &[s.specular_factor()])?;
                     let color = DVec3::from(color.map(f64::from)).max(DVec3::ZERO);
                     (0.04 * color * (s.specular_factor() as f64).max(0.0)).min(DVec3::ONE)
                 }
@@ -1537,9 +1600,28 @@ mod tests {
                 "pbrMetallicRoughness": { "baseColorFactor": [0.5, 0.25, 1.0, 1.0], "metallicFactor": 0.5, "roughnessFactor": 0.5 },
                 "extensions": { "KHR_materials_specular": { "specularFactor": 0.5, "specularColorFactor": [1.0, 0.5, 2.0] } }
             },
-            { "pbrMetallicRoughness": { "baseColorFactor": [2.0, -1.0, 0.5, 1.0], "roughnessFactor": 0.0 } },
+            { "pbrMetallicRoughness": { "baseColorFactor": [1.0000001, -1e-7, 0.5, 1.0], "roughnessFactor": 0.0 } },
             {}
         ]);
+        // Factors outside glTF's [0, 1] (beyond exporters' rounding) are refused, naming the field.
+        for (key, bad) in [
+            ("baseColorFactor", json!([2.0, 0.5, 0.5, 1.0])),
+            ("baseColorFactor", json!([0.5, -1.0, 0.5, 1.0])),
+            ("roughnessFactor", json!(2.0)),
+            ("metallicFactor", json!(-0.5)),
+        ] {
+            let mut d = doc.clone();
+            d["materials"][0]["pbrMetallicRoughness"][key] = bad;
+            let e = run(&d).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("materials[0].pbrMetallicRoughness.{key}")) && e.contains("0 to 1"),
+                "{e}"
+            );
+        }
+        let mut d = doc.clone();
+        d["materials"][1]["extensions"]["KHR_materials_specular"]["specularFactor"] = json!(-2.0);
+        let e = run(&d).unwrap_err().to_string();
+        assert!(e.contains("materials[1].extensions.KHR_materials_specular.specularFactor"), "{e}");
         let s = run(&doc).unwrap();
         assert_eq!(s.materials.len(), 5);
         assert!(s.mesh.vertices.iter().all(|v| v.material == 1));
@@ -1559,7 +1641,8 @@ mod tests {
         assert!(close(m.ks, f0 * 0.5 + base * 0.5), "{}", m.ks);
         assert!((m.shininess - 30.0).abs() < 1e-6, "2 / 0.5^4 - 2 = 30, got {}", m.shininess);
 
-        // Out-of-range factors are clamped; roughness 0 gives the largest exponent; metallic defaults to 1.
+        // Rounding just past [0, 1] is clamped; roughness 0 gives the largest exponent; metallic
+        // defaults to 1.
         let m = &s.materials[2];
         assert!(close(m.ks, DVec3::new(1.0, 0.0, 0.5)) && m.kd == DVec3::ZERO);
         assert_eq!(m.shininess, 10_000.0);
@@ -1884,6 +1967,7 @@ mod tests {
         // References the gltf crate's accessors would unwrap: caught by validation.
         let e = with(&|d| d["nodes"][0]["extensions"] = json!({ "KHR_lights_punctual": { "light": 0 } }));
         assert!(e.contains("nodes[0].extensions") && e.contains("light: index out of bounds"), "{e}");
+        assert!(e.contains("KHR_lights_punctual") && !e.contains("khrLightsPunctual"), "{e}");
         let e = with(&|d| d["meshes"][0]["primitives"][0]["material"] = json!(5));
         assert!(e.contains("meshes[0].primitives[0].material") && e.contains("index out of bounds"), "{e}");
         let e = with(&|d| d["meshes"][0]["primitives"][0]["mode"] = json!(9));

@@ -70,15 +70,19 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
     Ok(())
 }
 
-/// The temporary file an atomic write of `path` goes through: `.<name>.tmp-<pid>-<tag>` in the same
-/// folder, so the final rename stays within one file system. Refuses a `path` that is a folder.
+/// The temporary file an atomic write of `path` goes through: `.<name>.tmp-<pid>-<n>-<tag>` in the
+/// same folder, so the final rename stays within one file system; `n` counts the calls in this
+/// process, so two threads writing the same target (two engines saving the pipeline cache) never
+/// share a temporary file. Refuses a `path` that is a folder.
 pub(crate) fn temp_beside(path: &Path, tag: &str) -> Result<std::path::PathBuf> {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     if std::fs::metadata(path).is_ok_and(|m| m.is_dir()) {
         return Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory")));
     }
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-    Ok(dir.join(format!(".{name}.tmp-{}-{tag}", std::process::id())))
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    Ok(dir.join(format!(".{name}.tmp-{}-{n}-{tag}", std::process::id())))
 }
 
 /// Whether `a` and `b` name the same existing file (through links too: same device and inode).

@@ -44,6 +44,13 @@ pub fn to_rgba8(pixels: &[[f32; 4]], encoding: Encoding) -> Vec<u8> {
 
 /// Encodes RGBA8 as PNG bytes.
 pub fn encode(width: u32, height: u32, rgba: &[u8]) -> Result<Vec<u8>> {
+    let want = width as u64 * height as u64 * 4;
+    if rgba.len() as u64 != want {
+        return Err(Error::Usage(format!(
+            "encoding PNG: {} bytes of RGBA8 for a {width}x{height} image, which needs {want}",
+            rgba.len()
+        )));
+    }
     let mut out = Vec::new();
     image::codecs::png::PngEncoder::new(&mut out)
         .write_image(rgba, width, height, image::ExtendedColorType::Rgba8)
@@ -68,6 +75,13 @@ pub fn read(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_pixel_count_that_does_not_match_the_size_is_an_error() {
+        assert!(encode(2, 2, &[0; 12]).is_err());
+        assert!(encode(2, 2, &[0; 16]).is_ok());
+        assert!(write(Path::new("/nonexistent/never.png"), 2, 2, &[[0.0; 4]; 3], Encoding::Srgb).is_err());
+    }
 
     #[test]
     fn alpha_is_the_coverage_and_colour_is_straight() {

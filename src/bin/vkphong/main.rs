@@ -113,8 +113,17 @@ enum GbufEncodingArg {
 #[derive(Args, Clone)]
 pub(crate) struct DeviceArgs {
     /// Device index or name substring (see `vkphong devices`); overrides VKPHONG_DEVICE.
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = device_selector)]
     pub(crate) device: Option<String>,
+}
+
+/// A `--device` value: an empty one would match every device's name, so it is refused.
+fn device_selector(s: &str) -> std::result::Result<String, String> {
+    if s.trim().is_empty() {
+        Err("give a device index or a name substring (`vkphong devices` lists them)".into())
+    } else {
+        Ok(s.to_string())
+    }
 }
 
 #[derive(Args, Clone)]

@@ -16,9 +16,9 @@ use crate::{device_options, load_inputs, DeviceArgs, KernelArgs};
 
 #[derive(Args)]
 pub(crate) struct BenchArgs {
-    /// G-buffer size, WIDTHxHEIGHT.
-    #[arg(long, default_value = "1920x1080")]
-    size: String,
+    /// G-buffer size, WIDTHxHEIGHT [default: 1920x1080; with --render 1280x720].
+    #[arg(long)]
+    size: Option<String>,
     /// Point-light counts, comma separated (each row adds the directional lights).
     #[arg(long, default_value = "1,8,64,256")]
     lights: String,
@@ -58,7 +58,13 @@ pub(crate) struct BenchArgs {
     /// Time the render path instead: a built-in mesh of about 100k triangles (a finely tessellated sphere
     /// on a plane) with 8 point lights at 1280x720 (`--size` overrides), G-buffer raster pass plus
     /// lighting, with the breakdown.
-    #[arg(long, conflicts_with_all = ["sweep", "variant", "baseline", "roofline"])]
+    #[arg(
+        long,
+        conflicts_with_all = [
+            "sweep", "variant", "baseline", "roofline", "lights", "directional", "precision",
+            "specular_accuracy", "gbuffer_encoding", "general", "cull_epsilon", "cull_tail",
+        ]
+    )]
     render: bool,
     /// Print every figure as JSON (one document).
     #[arg(long)]
@@ -269,7 +275,10 @@ fn render_bench_scene() -> vkphong::render::RenderScene {
 }
 
 fn bench_render(a: &BenchArgs) -> Result<()> {
-    let [w, h] = if a.size == "1920x1080" { [1280, 720] } else { parse_size(&a.size)? };
+    let [w, h] = match &a.size {
+        Some(size) => parse_size(size)?,
+        None => [1280, 720],
+    };
     let device = vkphong::gpu::Device::new(&device_options(&a.device))?;
     let mut renderer = vkphong::render::Renderer::new(&device)?;
     let rs = render_bench_scene();
@@ -502,7 +511,7 @@ pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
     if a.render {
         return bench_render(a);
     }
-    let size = parse_size(&a.size)?;
+    let size = parse_size(a.size.as_deref().unwrap_or("1920x1080"))?;
     match a.sweep {
         Some(Sweep::Shininess) => return sweep_shininess(a, size),
         Some(Sweep::Specialisation) => return sweep_specialisation(a, size),
@@ -522,7 +531,12 @@ pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
     }
     let mut engine = Engine::new(&device_options(&a.device))?;
     let runs: Vec<(Option<String>, ShadeOptions)> = if a.variant.is_empty() {
-        vec![(None, a.kernel.options())]
+        let mut options = a.kernel.options();
+        if options.encoding == vkphong::BufferEncoding::DepthOct {
+            // Positions come back from depth with the synthetic G-buffer's own camera.
+            options.view_proj = Some(vkphong::synthetic::view_proj(size[0], size[1], 1.0));
+        }
+        vec![(None, options)]
     } else {
         choose_variants(&engine, size, &a.variant)?.into_iter().map(|v| (Some(v.name), v.options)).collect()
     };

@@ -169,8 +169,14 @@ fn gbuffer_scene_path(g: &Path) -> PathBuf {
 /// Refuses outputs that would replace an input or each other, before any work is done.
 fn check_paths(a: &RenderArgs) -> Result<()> {
     let mut inputs: Vec<(&str, &Path)> = Vec::new();
+    let external = a.input.as_deref().map(vkphong::io::gltf::external_files).unwrap_or_default();
+    let labels: Vec<String> =
+        external.iter().map(|e| format!("{}, which the glTF input refers to", e.display())).collect();
     if let Some(i) = &a.input {
         inputs.push(("the glTF input", i));
+    }
+    for (e, label) in external.iter().zip(&labels) {
+        inputs.push((label, e));
     }
     if let Some(sp) = &a.scene {
         inputs.push(("the --scene input", sp));
@@ -223,8 +229,10 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         // (field of view or orthographic size) stays, and the depth planes are fitted again.
         let moved = match (overlay.eye, overlay.camera) {
             (Some(eye), _) => {
-                let target = rs.view.eye() - rs.view.view_to_world.z_axis.truncate();
-                Some(glam::DMat4::look_at_rh(eye, target, glam::DVec3::Y).inverse())
+                // The same orientation (view direction and roll) at the new position.
+                let mut view_to_world = rs.view.view_to_world;
+                view_to_world.w_axis = eye.extend(1.0);
+                Some(view_to_world)
             }
             (None, Some(camera)) => Some(camera),
             (None, None) => None,
