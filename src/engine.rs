@@ -413,6 +413,8 @@ impl Engine {
     /// Shades `g` under `scene` and returns the image. Large G-buffers are shaded in bands; any light
     /// count up to [`crate::model::MAX_LIGHTS`] is shaded in chunks.
     pub fn shade(&mut self, g: &GBuffer, scene: &Scene, opts: &ShadeOptions) -> Result<Shaded> {
+        // Before anything is written into buffers that earlier, possibly still pending, work uses.
+        self.device.check_usable()?;
         let t_total = Instant::now();
         g.check_layout("<gbuffer>")?;
         scene.validate("<scene>")?;

@@ -105,8 +105,7 @@ pub fn shade_point(scene: &Scene, p: DVec3, n_raw: DVec3, material: &Material) -
             Light::Spot(sl) => {
                 let Some(d) = reach(sl.position, sl.range, p) else { continue };
                 let l = (sl.position - p) / d;
-                let cos_angle = (-l).dot(crate::model::unit_direction(sl.direction));
-                let att = sl.attenuation.at(d) * sl.falloff(cos_angle);
+                let att = sl.attenuation.at(d) * sl.falloff_towards(l);
                 color += light_term(&s, l, att, sl.diffuse, sl.specular);
             }
             Light::Ambient(_) => {} // part of ia

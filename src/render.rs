@@ -788,6 +788,7 @@ impl Renderer {
     /// Renders `rs`. The first call with a new size or shading mode also creates render targets and
     /// compiles pipelines (`timings.setup_ms`).
     pub fn render(&mut self, rs: &RenderScene, opts: &RenderOptions) -> Result<Rendered> {
+        self.device.check_usable()?;
         let t_setup = Instant::now();
         let s = opts.samples.clamp(1, 8);
         let (w, h) = (opts.width.max(1), opts.height.max(1));

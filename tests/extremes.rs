@@ -296,6 +296,41 @@ fn cases() -> Vec<Case> {
             expect: Expect::WellConditioned,
         });
     }
+    // Oblique axes: f32's rounding of each component of L (about 6e-8 rad of direction) is what is
+    // left, against the cone's width.
+    for outer in [0.02, 0.1] {
+        let axis = DVec3::new(1.0, 2.0, -3.0).normalize();
+        let spot = DVec3::new(0.3, -0.2, 1.0);
+        let u = axis.cross(DVec3::X).normalize();
+        let mut g = GBuffer::new(32, 1).expect("gbuffer");
+        for (i, (p, n)) in g.position.iter_mut().zip(&mut g.normal).enumerate() {
+            let angle = outer * 1.2 * i as f64 / 31.0;
+            let d = axis * angle.cos() + u * angle.sin();
+            *p = (spot + d * 1.5).as_vec3().to_array();
+            *n = (-axis).as_vec3().to_array();
+        }
+        v.push(Case {
+            name: format!("spot cone 0 to {outer} rad, oblique axis"),
+            g,
+            scene: scene1(
+                mat(8.0),
+                vec![Light::Spot(vkphong::model::SpotLight {
+                    position: spot,
+                    direction: axis,
+                    diffuse: DVec3::splat(0.8),
+                    specular: DVec3::splat(0.8),
+                    attenuation: Attenuation::NONE,
+                    inner_cone: 0.0,
+                    outer_cone: outer,
+                    range: None,
+                    space: Space::World,
+                })],
+                spot - axis * 0.5 + u * 0.2,
+                SpecularModel::Phong,
+            ),
+            expect: Expect::WellConditioned,
+        });
+    }
     // --- normals of extreme length, and zero ----------------------------------------------------------
     for len in [1e-30, 1e-20, 1.0, 1e20, 1e30] {
         let n = DVec3::new(0.2, -0.3, 1.0).normalize() * len;

@@ -133,6 +133,9 @@ impl Timestamps {
 
 impl Drop for Timestamps {
     fn drop(&mut self) {
+        if self.device.check_usable().is_err() {
+            return; // a failed wait left work pending that may use it (Device::check_usable): leak it
+        }
         // SAFETY: no submission using the pool is pending.
         unsafe { self.device.raw().destroy_query_pool(self.pool, None) };
     }

@@ -930,6 +930,11 @@ impl Device {
 
 impl Drop for Device {
     fn drop(&mut self) {
+        if self.check_usable().is_err() {
+            // A failed wait left work pending, and the objects it may use were leaked: so is the
+            // device (destroying it with them alive is invalid).
+            return;
+        }
         if self.owned.is_some() {
             // SAFETY: vkphong created this device; every object built on it holds an Arc<Device>, so
             // none is left, and no other thread can submit to its queue.

@@ -142,6 +142,9 @@ impl Buffer {
 
 impl Drop for Buffer {
     fn drop(&mut self) {
+        if self.device.check_usable().is_err() {
+            return; // a failed wait left work pending that may use it (Device::check_usable): leak it
+        }
         // SAFETY: the owner guarantees the GPU no longer uses the buffer (work is waited on before
         // resources are dropped).
         unsafe { self.device.raw().destroy_buffer(self.raw, None) };
@@ -267,6 +270,9 @@ impl Image {
 
 impl Drop for Image {
     fn drop(&mut self) {
+        if self.device.check_usable().is_err() {
+            return; // a failed wait left work pending that may use it (Device::check_usable): leak it
+        }
         if self.view != vk::ImageView::null() {
             // SAFETY: the GPU no longer uses the view (the owner waited for its work).
             unsafe { self.device.raw().destroy_image_view(self.view, None) };
@@ -315,6 +321,9 @@ impl TexelView {
 
 impl Drop for TexelView {
     fn drop(&mut self) {
+        if self.device.check_usable().is_err() {
+            return; // a failed wait left work pending that may use it (Device::check_usable): leak it
+        }
         // SAFETY: the owner guarantees no pending command buffer uses the view.
         unsafe { self.device.raw().destroy_buffer_view(self.raw, None) };
     }

@@ -71,6 +71,9 @@ macro_rules! owned_handle {
 
         impl Drop for $name {
             fn drop(&mut self) {
+                if self.device.check_usable().is_err() {
+                    return; // a failed wait left work pending that may use it: leak it
+                }
                 // SAFETY: the handle was created on this device and is destroyed once, here; its owner
                 // keeps the drop rule in the type's docs.
                 unsafe { self.device.raw().$destroy(self.raw, None) };
@@ -376,6 +379,9 @@ impl ComputePipeline {
 
 impl Drop for ComputePipeline {
     fn drop(&mut self) {
+        if self.device.check_usable().is_err() {
+            return; // a failed wait left work pending that may use it (Device::check_usable): leak it
+        }
         // SAFETY: the owner guarantees no command buffer using the pipeline is pending.
         unsafe { self.device.raw().destroy_pipeline(self.raw, None) };
     }

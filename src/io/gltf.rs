@@ -1158,7 +1158,10 @@ impl<'a> Loader<'a> {
             }
             let radiant = DVec3::from(color.map(f64::from)) * intensity;
             let position = world.transform_point3(DVec3::ZERO);
-            let axis = world.transform_vector3(DVec3::NEG_Z).normalize_or_zero();
+            // Unit length without overflow or underflow (a chain of node scales can reach 1e180 or
+            // 1e-180); only a truly collapsed axis is zero.
+            let axis = crate::model::unit_direction(world.transform_vector3(DVec3::NEG_Z));
+            let axis = if axis.is_finite() { axis } else { DVec3::ZERO };
             if axis == DVec3::ZERO && !matches!(light.kind(), Kind::Point) {
                 return Err(self.bad(
                     format!("nodes[{node}]"),

@@ -154,12 +154,31 @@ pub struct SpotLight {
 }
 
 impl SpotLight {
-    /// The cone falloff for cos(theta) = `cos_angle`, in f64.
+    /// The cone falloff for cos(theta) = `cos_angle`, in f64: the smoothstep of
+    /// (cos - cos_outer) / (cos_inner - cos_outer). Near the axis, cos - cos_outer cancels (f64's
+    /// 1e-16 against 1 - cos_outer = 5e-9 at an outer angle of 1e-4); [`SpotLight::falloff_towards`]
+    /// takes the direction instead and keeps its accuracy there.
     pub fn falloff(&self, cos_angle: f64) -> f64 {
         let (ci, co) = (self.inner_cone.cos(), self.outer_cone.cos());
-        let x = ((cos_angle - co) / (ci - co)).clamp(0.0, 1.0);
-        x * x * (3.0 - 2.0 * x)
+        smoothstep((cos_angle - co) / (ci - co))
     }
+
+    /// The cone falloff at a point whose unit direction towards the light is `to_light`: the same
+    /// smoothstep, with every cosine written as its complement 1 - cos, which is |to_light + axis|^2 / 2
+    /// for the point (the axis unit) and 2 sin^2(angle / 2) for the cones, so that narrow cones stay
+    /// accurate: (cos - cos_o) / (cos_i - cos_o) = (t_o - t) / (t_o - t_i).
+    pub fn falloff_towards(&self, to_light: DVec3) -> f64 {
+        let t = (to_light + unit_direction(self.direction)).length_squared() / 2.0;
+        let complement = |angle: f64| 2.0 * (angle / 2.0).sin().powi(2);
+        let (ti, to) = (complement(self.inner_cone), complement(self.outer_cone));
+        smoothstep((to - t) / (to - ti))
+    }
+}
+
+/// x^2 (3 - 2x) of x clamped to [0, 1] (NaN counts as 0).
+fn smoothstep(x: f64) -> f64 {
+    let x = if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
+    x * x * (3.0 - 2.0 * x)
 }
 
 /// A light source.
@@ -662,6 +681,18 @@ mod tests {
         assert_eq!(s.falloff(0.5f64.cos()), 0.0);
         let mid = s.falloff(0.3f64.cos());
         assert!(mid > 0.0 && mid < 1.0);
+        // The complement form agrees, and stays accurate for a cone of 1e-9 rad, where
+        // cos(1e-9) rounds to 1 and cos - cos_outer is 0 / 0.
+        let toward = |angle: f64| DVec3::new(-angle.sin(), 0.0, angle.cos()); // axis is -Z
+        for a in [0.0, 0.1, 0.25, 0.3, 0.35, 0.5] {
+            assert!((s.falloff_towards(toward(a)) - s.falloff(a.cos())).abs() < 1e-12, "{a}");
+        }
+        let narrow = SpotLight { inner_cone: 0.0, outer_cone: 1e-9, ..s.clone() };
+        assert_eq!(narrow.falloff_towards(toward(0.0)), 1.0);
+        let half = narrow.falloff_towards(toward(0.5e-9));
+        // Half-way in angle is x = 1 - (1/2)^2 = 0.75 in complements: smoothstep 0.84375.
+        assert!((half - 0.84375).abs() < 1e-9, "{half}");
+        assert_eq!(narrow.falloff_towards(toward(2e-9)), 0.0);
         // A bad cone names the angle at fault.
         for (inner, outer, field) in
             [(0.0, 1.6, "outer_cone_angle"), (0.5, 0.3, "inner_cone_angle"), (-0.1, 0.3, "inner_cone_angle")]

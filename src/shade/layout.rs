@@ -143,6 +143,12 @@ pub fn sort_lights(scene: &Scene) -> SortedLights<'_> {
 }
 
 /// The squared range cutoff stored in position.w (+inf without a range).
+/// The part of `range` that `items` has (a plan made for another scene may name more).
+fn clamped<'a, T>(items: &'a [T], range: &std::ops::Range<usize>) -> &'a [T] {
+    let end = range.end.min(items.len());
+    &items[range.start.min(end)..end]
+}
+
 fn range_squared(range: Option<f64>) -> f64 {
     range.map_or(f64::INFINITY, |r| r * r)
 }
@@ -193,19 +199,19 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
     let mut spots = Writer::new(p);
     for (ci, chunk) in plan.chunks.iter().enumerate() {
         points.pad_to(ci * point_stride as usize);
-        for l in lights.points.get(chunk.points.clone()).unwrap_or_default() {
+        for l in clamped(&lights.points, &chunk.points) {
             points.v3(l.position, range_squared(l.range));
             points.colours_and_attenuation(l.diffuse, l.specular, l.attenuation);
             points.v3(residual(l.position, p), 0.0);
         }
         dirs.pad_to(ci * dir_stride as usize);
-        for l in lights.dirs.get(chunk.dirs.clone()).unwrap_or_default() {
+        for l in clamped(&lights.dirs, &chunk.dirs) {
             dirs.v3(-crate::model::unit_direction(l.direction), 0.0);
             dirs.v3(l.diffuse, 0.0);
             dirs.v3(l.specular, 0.0);
         }
         spots.pad_to(ci * spot_stride as usize);
-        for l in lights.spots.get(chunk.spots.clone()).unwrap_or_default() {
+        for l in clamped(&lights.spots, &chunk.spots) {
             spots.v3(l.position, range_squared(l.range));
             spots.colours_and_attenuation(l.diffuse, l.specular, l.attenuation);
             spots.v3(residual(l.position, p), 0.0);
@@ -302,10 +308,11 @@ pub fn pack_cull_lights(scene: &Scene, epsilon: f64) -> Vec<u8> {
         // The tiles test the f32 position without its residual, which moves the light by up to half
         // an ulp of its coordinates: the radius grows by that much.
         let lo = residual(l.position, Precision::F32);
-        let r = super::variant::cull_radius(a, coef, epsilon) + lo.length();
+        // A range cutoff shrinks the cull sphere too (the kernel tests d^2 <= range^2 per pixel,
+        // from the true position), to the range plus the same residual.
+        let r =
+            super::variant::cull_radius(a, coef, epsilon).min(l.range.unwrap_or(f64::INFINITY)) + lo.length();
         let r2 = if r.is_finite() { (r * r).min(f32::MAX as f64) } else { f64::INFINITY };
-        // A range cutoff shrinks the cull sphere too (the kernel tests d^2 <= w per pixel with ranges).
-        let r2 = r2.min(range_squared(l.range));
         w.v3(l.position, r2);
         w.colours_and_attenuation(l.diffuse, l.specular, a);
         w.v3(lo, range_squared(l.range));
@@ -824,6 +831,36 @@ mod tests {
         assert_eq!(baked_material_constants(&scene, None), None);
         scene.materials.clear();
         assert_eq!(baked_material_constants(&scene, None), None);
+    }
+
+    #[test]
+    fn cull_spheres_cover_the_rounded_position_also_under_a_range() {
+        // f32 rounds x = 1e6 + 0.031 to 1e6: the tiles test that position, so the sphere (position.w,
+        // squared) grows by the residual, also where the range (0.98) is what bounds it.
+        let light = |range| {
+            Light::Point(crate::model::PointLight {
+                range,
+                position: DVec3::new(1_000_000.031, 0.0, 0.0),
+                diffuse: DVec3::splat(0.25),
+                specular: DVec3::ZERO,
+                attenuation: crate::model::Attenuation::INVERSE_SQUARE,
+                space: crate::model::Space::World,
+            })
+        };
+        let white = crate::model::Material { kd: DVec3::ONE, ks: DVec3::ZERO, ..Default::default() };
+        let radius = |range, eps| {
+            let scene =
+                Scene { lights: vec![light(range)], materials: vec![white.clone()], ..Default::default() };
+            let bytes = pack_cull_lights(&scene, eps);
+            (f32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as f64).sqrt()
+        };
+        let lo = 1_000_000.031f64 - 1e6; // the residual: f32(1e6 + 0.031) = 1e6
+                                         // The range bounds it (E = 1e-6 alone would give a radius of 500).
+        let r = radius(Some(0.98), 1e-6);
+        assert!(r >= (0.98 + lo) * (1.0 - 1e-6) && r < 1.02, "{r}");
+        // E puts the radius at 0.98 (kd = 1, colour 0.25, 1 / d^2).
+        let r = radius(None, 0.25 / (0.98f64 * 0.98));
+        assert!(r >= (0.98 + lo) * (1.0 - 1e-6) && r < 1.02, "{r}");
     }
 
     #[test]
