@@ -666,6 +666,10 @@ fn bad_options_are_one_line_with_exit_1() {
         ),
         (argv(&[&"bench", &"--render", &"--size", &"16385x1"]), vec!["--size 16385x1", "16384"]),
         (argv(&[&"bench", &"--device", &""]), vec!["--device", "index or a name substring"]),
+        // Options the built-in scene would ignore, and a size given once in the message.
+        (argv(&[&"render", &"--camera", &"0", &"-o", &out]), vec!["--camera", "built-in scene"]),
+        (argv(&[&"render", &"--exposure", &"2", &"-o", &out]), vec!["--exposure", "built-in scene"]),
+        (argv(&[&"bench", &"--size", &"0x0"]), vec!["--size: 0x0 is empty"]),
         // The render bench has its own scene and kernel: options it would ignore are refused.
         (argv(&[&"bench", &"--render", &"--lights", &"200"]), vec!["--render", "--lights"]),
         (argv(&[&"bench", &"--render", &"--precision", &"f64"]), vec!["--render", "--precision"]),
@@ -915,6 +919,9 @@ fn devices_lists_lavapipe() {
     assert!(o.status.success(), "{}", stderr(&o));
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.starts_with("0: "), "{s}");
+    // A value of VKPHONG_VALIDATION that is neither yes nor no is an error, not silently off.
+    let o = bin().arg("devices").env("VKPHONG_VALIDATION", "maybe").output().expect("run vkphong");
+    assert!(o.status.code() == Some(1) && stderr(&o).contains("VKPHONG_VALIDATION=maybe"), "{}", stderr(&o));
     // VKPHONG_VALIDATION=1 (set by bin()) puts the listing under the validation layer too.
     let o = bin().arg("devices").env("VK_LOADER_DEBUG", "layer").output().expect("run vkphong");
     assert!(o.status.success(), "{}", stderr(&o));
@@ -1268,4 +1275,94 @@ fn a_gbuffer_above_the_in_memory_limit_is_shaded_band_by_band() {
     assert_eq!(shaded.iter().filter(|p| p[3] == 1.0).count(), (pw * ph) as usize);
     let (_, _, last) = vkphong::io::exr::read_rgba_rows(&out, h - 1, 1).expect("last row");
     assert!(last.iter().all(|p| *p == [0.0; 4]));
+}
+
+#[test]
+fn tradeoff_never_writes_over_its_inputs() {
+    // A scene called tradeoff.json inside --out was replaced by the results JSON.
+    let d = tmp("tradeoff-inputs");
+    let (gp, sp) = write_inputs(&d);
+    let out = d.join("out");
+    std::fs::create_dir_all(&out).expect("out");
+    let scene = out.join("tradeoff.json");
+    std::fs::copy(&sp, &scene).expect("scene");
+    let args = argv(&[&"tradeoff", &"--gbuffer", &gp, &"--scene", &scene, &"--repeat", &"1", &"--out", &out]);
+    expect_refused(&args, &["tradeoff.json", "--scene input"], &[]);
+    assert_eq!(std::fs::read_to_string(&scene).expect("scene"), SCENE);
+}
+
+#[test]
+fn a_failed_write_to_stdout_is_an_error_not_a_panic() {
+    if !have_gpu("cli_stdout") {
+        return;
+    }
+    let full = std::fs::OpenOptions::new().write(true).open("/dev/full").expect("/dev/full");
+    let o = bin().arg("devices").stdout(full).output().expect("run vkphong");
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("writing to standard output") && !err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn a_pipe_as_gbuffer_is_refused_without_blocking() {
+    let d = tmp("fifo");
+    let (_, sp) = write_inputs(&d);
+    let fifo = d.join("g.exr");
+    let _ = std::fs::remove_file(&fifo);
+    assert!(Command::new("mkfifo").arg(&fifo).status().expect("mkfifo").success());
+    // No writer: opening it would block for ever. `timeout` ends a hang with status 124.
+    let o = Command::new("timeout")
+        .arg("60")
+        .arg(env!("CARGO_BIN_EXE_vkphong"))
+        .args(["shade", "--backend", "cpu", "--gbuffer"])
+        .arg(&fifo)
+        .arg("--scene")
+        .arg(&sp)
+        .arg("-o")
+        .arg(d.join("o.png"))
+        .output()
+        .expect("run vkphong");
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("g.exr") && err.contains("not a regular file"), "{err}");
+}
+
+#[test]
+fn an_interrupted_write_leaves_no_temporary_file() {
+    if !have_gpu("cli_interrupt") {
+        return;
+    }
+    // SIGINT while the EXR is being written: the hidden temporary file goes too.
+    let d = tmp("interrupt");
+    let out = d.join("big.exr");
+    let mut child = bin()
+        .args(["render", "--width", "4096", "--height", "4096", "--samples", "1", "-o"])
+        .arg(&out)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("run vkphong");
+    let temporary = || {
+        std::fs::read_dir(&d)
+            .expect("dir")
+            .flatten()
+            .any(|e| e.file_name().to_string_lossy().contains(".tmp-"))
+    };
+    let start = std::time::Instant::now();
+    while !temporary() && start.elapsed().as_secs() < 120 {
+        if child.try_wait().expect("wait").is_some() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let caught = temporary();
+    assert!(
+        Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill").success()
+            || !caught
+    );
+    let status = child.wait().expect("wait");
+    if caught {
+        assert_eq!(status.code(), Some(130), "{status:?}");
+    }
+    assert!(!temporary(), "a temporary file was left behind");
+    println!("temporary file seen before the signal: {caught}");
 }

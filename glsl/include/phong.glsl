@@ -50,7 +50,10 @@ void accumulate(inout avec3 sum, inout avec3 comp, avec3 v) {
 vec3 unit_normal_f32(vec3 v, uint m_bits) {
     int e = clamp(int(m_bits >> 23), 1, 253);
     vec3 u = v * uintBitsToFloat(uint(254 - e) << 23); // v * 2^(127 - e): max |u_i| in [1, 4)
-    return u * inversesqrt(dot(u, u));
+    // A device that flushes denormals (Vulkan allows it without DenormPreserve) makes a denormal
+    // normal's u zero: N = 0 then (ambient only) rather than 0 x inf = NaN.
+    float l2 = dot(u, u);
+    return l2 > 0.0 ? u * inversesqrt(l2) : vec3(0.0);
 }
 
 // Normalisation for vectors whose squared length cannot overflow (differences of coordinates within

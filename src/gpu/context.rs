@@ -5,6 +5,7 @@
 //! messenger, the messenger before the instance.
 
 use std::ffi::{c_void, CStr, CString};
+use std::io::Write as _;
 use std::mem::ManuallyDrop;
 use std::sync::{Arc, Mutex};
 
@@ -237,7 +238,8 @@ unsafe extern "system" fn debug_callback(
     let level =
         if severity.contains(vk::DebugUtilsMessageSeverityFlagsEXT::ERROR) { "error" } else { "warning" };
     let msg = format!("validation {level}: {text}");
-    eprintln!("vkphong: {msg}");
+    // Best effort: a closed or full stderr must not panic inside a Vulkan callback.
+    let _ = writeln!(std::io::stderr(), "vkphong: {msg}");
     // SAFETY: `user` is the ValidationLog pointer registered with the messenger; the Device keeps the
     // Arc alive until after the messenger is destroyed.
     let log = unsafe { &*(user as *const ValidationLog) };
@@ -281,8 +283,16 @@ impl std::fmt::Debug for Device {
     }
 }
 
-fn env_flag(name: &str) -> bool {
-    std::env::var(name).is_ok_and(|v| v == "1" || v.eq_ignore_ascii_case("true"))
+/// A yes/no environment variable: 1, true, yes or on; 0, false, no, off, empty or unset. Anything else
+/// is an error that names it, rather than silently off.
+fn env_flag(name: &str) -> Result<bool> {
+    let Some(v) = std::env::var_os(name) else { return Ok(false) };
+    let v = v.to_string_lossy().trim().to_ascii_lowercase();
+    match v.as_str() {
+        "1" | "true" | "yes" | "on" => Ok(true),
+        "" | "0" | "false" | "no" | "off" => Ok(false),
+        _ => Err(Error::Usage(format!("{name}={v}: expected 1 or 0 (or true/false, yes/no, on/off)"))),
+    }
 }
 
 fn load_entry() -> Result<ash::Entry> {
@@ -435,7 +445,7 @@ fn create_messenger(
 pub fn list_devices() -> Result<Vec<DeviceInfo>> {
     // With VKPHONG_VALIDATION=1 the listing runs under the validation layer too, and its messages are
     // counted like every device's.
-    let validation = env_flag("VKPHONG_VALIDATION");
+    let validation = env_flag("VKPHONG_VALIDATION")?;
     let entry = load_entry()?;
     let (instance, debug_utils_ext) = create_instance(&entry, validation, false)?;
     let log = Arc::new(ValidationLog::default());
@@ -568,7 +578,10 @@ fn select<'a>(
 impl Device {
     /// Creates a headless instance and device (no surface or window extensions).
     pub fn new(options: &DeviceOptions) -> Result<Arc<Device>> {
-        let validation = options.validation.unwrap_or_else(|| env_flag("VKPHONG_VALIDATION"));
+        let validation = match options.validation {
+            Some(v) => v,
+            None => env_flag("VKPHONG_VALIDATION")?,
+        };
         let entry = load_entry()?;
         let (instance, debug_utils_ext) =
             create_instance(&entry, validation, options.synchronization_validation)?;
@@ -604,7 +617,17 @@ impl Device {
             }
         };
 
-        let env_selector = std::env::var("VKPHONG_DEVICE").ok();
+        let env_selector = match std::env::var("VKPHONG_DEVICE") {
+            Ok(v) => Some(v),
+            Err(std::env::VarError::NotPresent) => None,
+            Err(std::env::VarError::NotUnicode(v)) => {
+                destroy_messenger(&messenger);
+                return Err(Error::Usage(format!(
+                    "VKPHONG_DEVICE={}: not UTF-8; give a device index or a name substring",
+                    v.to_string_lossy()
+                )));
+            }
+        };
         let selector = options.selector.as_deref().or(env_selector.as_deref());
         let candidates = match enumerate(&instance) {
             Ok(c) => c,

@@ -255,13 +255,16 @@ pub struct PipelineCache {
 }
 
 fn cache_dir() -> Option<PathBuf> {
-    if let Some(d) = std::env::var_os("VKPHONG_CACHE_DIR") {
-        return Some(PathBuf::from(d));
+    // An empty VKPHONG_CACHE_DIR counts as unset; XDG_CACHE_HOME and HOME count only when absolute (the
+    // XDG rule), so that no cache lands in whatever the current folder is.
+    let var = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty()).map(PathBuf::from);
+    if let Some(d) = var("VKPHONG_CACHE_DIR") {
+        return Some(d);
     }
-    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
-        return Some(PathBuf::from(d).join("vkphong"));
+    if let Some(d) = var("XDG_CACHE_HOME").filter(|d| d.is_absolute()) {
+        return Some(d.join("vkphong"));
     }
-    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache").join("vkphong"))
+    var("HOME").filter(|h| h.is_absolute()).map(|h| h.join(".cache").join("vkphong"))
 }
 
 impl PipelineCache {
@@ -276,7 +279,12 @@ impl PipelineCache {
             .then(cache_dir)
             .flatten()
             .map(|d| d.join(format!("pipelines-{:04x}-{:04x}-{uuid}.bin", props.vendor_id, props.device_id)));
-        let mut initial = path.as_ref().and_then(|p| std::fs::read(p).ok()).unwrap_or_default();
+        // Only a regular file: a pipe or device there would block or never end.
+        let mut initial = path
+            .as_ref()
+            .filter(|p| std::fs::metadata(p).is_ok_and(|m| m.is_file()))
+            .and_then(|p| std::fs::read(p).ok())
+            .unwrap_or_default();
         // Header (Vulkan spec, "Pipeline Cache Header"): length, version, vendor, device, uuid.
         let header_ok = initial.len() >= 32 && {
             let u32_at =

@@ -383,7 +383,14 @@ impl GBufferFile {
     /// `capped`: refuse files of more than `MAX_PIXELS` pixels (in-memory reading).
     fn open_with(path: &Path, capped: bool) -> Result<Self> {
         let file = path.display().to_string();
-        crate::io::input_metadata(path)?;
+        if !crate::io::input_metadata(path)?.is_file() {
+            // Opening a pipe without a writer blocks; with one, the bands could not seek back.
+            return Err(bad(
+                path,
+                "file",
+                "is not a regular file: a G-buffer is read in bands, which needs a seekable file",
+            ));
+        }
         let handle = std::fs::File::open(path).map_err(|e| VkError::io(path, e))?;
         let file_bytes = handle.metadata().map_err(|e| VkError::io(path, e))?.len();
         let meta = ::exr::meta::MetaData::read_from_buffered(std::io::BufReader::new(&handle), false)
@@ -857,18 +864,19 @@ fn write_rows<const N: usize>(
     names: [&str; N],
     rows: &mut dyn FnMut(u32) -> Result<Vec<[f32; N]>>,
 ) -> Result<()> {
-    let tmp = super::temp_beside(path, "rows")?;
-    let result = write_rows_to(&tmp, path, width, height, names, rows)
+    let (tmp, file) = super::create_temp_beside(path, "rows")?;
+    let result = write_rows_to(file, path, width, height, names, rows)
         .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| VkError::io(path, e)));
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
+    super::finish_temporary(&tmp);
     result
 }
 
-/// Writes the file `tmp`; I/O errors name `shown`, the output the user asked for.
+/// Writes the (temporary) file `file`; I/O errors name `shown`, the output the user asked for.
 fn write_rows_to<const N: usize>(
-    tmp: &Path,
+    file: std::fs::File,
     shown: &Path,
     width: u32,
     height: u32,
@@ -883,7 +891,6 @@ fn write_rows_to<const N: usize>(
     let mut header = ::exr::meta::header::Header::new(Text::from("rows"), (w, height as usize), list)
         .with_encoding(Compression::RLE, ::exr::meta::BlockDescription::ScanLines, LineOrder::Increasing);
     header.own_attributes.layer_name = None;
-    let file = std::fs::File::create(tmp).map_err(|e| VkError::io(shown, e))?;
     let mut out = std::io::BufWriter::new(file);
     // The band in hand: its first row and its pixels. A failure of `rows` is kept here and ends the
     // write (exr's callbacks cannot return it).

@@ -230,6 +230,10 @@ pub fn load(path: &Path, options: &ImportOptions) -> Result<GltfScene> {
 /// against its folder: inputs too, so a command refuses to write over them. Best effort: a file that
 /// cannot be read or parsed lists none ([`load`] reports what is wrong with it).
 pub fn external_files(path: &Path) -> Vec<std::path::PathBuf> {
+    // Only a regular file can be read twice: a pipe is read once, by `load`.
+    if !std::fs::metadata(path).is_ok_and(|m| m.is_file()) {
+        return Vec::new();
+    }
     let Ok(bytes) = super::read_limited(path, MAX_FILE_BYTES) else { return Vec::new() };
     let file = path.display().to_string();
     let json = if bytes.starts_with(b"glTF") {

@@ -39,23 +39,22 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
     let remove_all = |written: &[(std::path::PathBuf, &Path)]| {
         for (tmp, _) in written {
             let _ = std::fs::remove_file(tmp);
+            finish_temporary(tmp);
         }
     };
     for &(path, bytes) in files {
-        let tmp = match temp_beside(path, &written.len().to_string()) {
-            Ok(tmp) => tmp,
+        let (tmp, mut f) = match create_temp_beside(path, &written.len().to_string()) {
+            Ok(t) => t,
             Err(e) => {
                 remove_all(&written);
                 return Err(e);
             }
         };
-        let result = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(bytes)?;
-            f.sync_all()
-        })();
+        let result = f.write_all(bytes).and_then(|()| f.sync_all());
+        drop(f);
         if let Err(e) = result {
             let _ = std::fs::remove_file(&tmp);
+            finish_temporary(&tmp);
             remove_all(&written);
             return Err(Error::io(path, e));
         }
@@ -66,23 +65,72 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
             remove_all(&written[i..]);
             return Err(Error::io(*path, e));
         }
+        finish_temporary(tmp);
     }
     Ok(())
 }
 
-/// The temporary file an atomic write of `path` goes through: `.<name>.tmp-<pid>-<n>-<tag>` in the
-/// same folder, so the final rename stays within one file system; `n` counts the calls in this
-/// process, so two threads writing the same target (two engines saving the pipeline cache) never
-/// share a temporary file. Refuses a `path` that is a folder.
-pub(crate) fn temp_beside(path: &Path, tag: &str) -> Result<std::path::PathBuf> {
+/// The temporary file an atomic write of `path` goes through, created and opened:
+/// `.<name>.tmp-<pid>-<n>-<tag>` in the same folder, so the final rename stays within one file
+/// system. It is created exclusively (`O_EXCL`: a file or symlink already at that name, planted or
+/// stale, is never opened; the next `n` is tried), `n` counts the calls in this process (two threads
+/// writing one target never share a temporary file), and a long `<name>` is shortened so the whole
+/// stays within 255 bytes. It is registered for [`remove_temporaries`] until [`finish_temporary`].
+/// Refuses a `path` that is a folder.
+pub(crate) fn create_temp_beside(path: &Path, tag: &str) -> Result<(std::path::PathBuf, std::fs::File)> {
     static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     if std::fs::metadata(path).is_ok_and(|m| m.is_dir()) {
         return Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory")));
     }
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    Ok(dir.join(format!(".{name}.tmp-{}-{n}-{tag}", std::process::id())))
+    let mut short = name.as_str();
+    while short.len() > 200 {
+        let mut cut = short.len() - 1;
+        while !short.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        short = &short[..cut];
+    }
+    let mut last = None;
+    for _ in 0..64 {
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let tmp = dir.join(format!(".{short}.tmp-{}-{n}-{tag}", std::process::id()));
+        match std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp) {
+            Ok(f) => {
+                if let Ok(mut t) = TEMPORARIES.lock() {
+                    t.push(tmp.clone());
+                }
+                return Ok((tmp, f));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(e),
+            Err(e) => return Err(Error::io(path, e)),
+        }
+    }
+    Err(Error::io(path, last.unwrap_or_else(|| std::io::Error::other("no free temporary name"))))
+}
+
+/// Temporary files being written (see [`create_temp_beside`]).
+static TEMPORARIES: std::sync::Mutex<Vec<std::path::PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+/// Marks the temporary file `tmp` as done with (renamed into place or removed).
+pub(crate) fn finish_temporary(tmp: &Path) {
+    if let Ok(mut t) = TEMPORARIES.lock() {
+        t.retain(|p| p != tmp);
+    }
+}
+
+/// Removes every temporary file an atomic write of this process has created and not yet renamed or
+/// removed. For a program that is interrupted (the CLI calls it on SIGINT and SIGTERM), so that no
+/// hidden, half-written file is left behind.
+pub fn remove_temporaries() {
+    let taken = match TEMPORARIES.lock() {
+        Ok(mut t) => std::mem::take(&mut *t),
+        Err(_) => return,
+    };
+    for tmp in taken {
+        let _ = std::fs::remove_file(tmp);
+    }
 }
 
 /// Whether `a` and `b` name the same existing file (through links too: same device and inode).
@@ -192,6 +240,37 @@ pub fn read_scene(path: &Path) -> Result<Scene> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(unix)]
+    #[test]
+    fn a_link_planted_at_a_temporary_name_is_never_written_through() {
+        // Symlinks at this process's next temporary names, to a file that must survive: the write
+        // either finds a free name or fails, and never opens a link.
+        let d = dir("planted");
+        let victim = d.join("victim");
+        std::fs::write(&victim, b"keep").unwrap();
+        let out = d.join("o.png");
+        for n in 0..2000 {
+            let _ = std::os::unix::fs::symlink(
+                &victim,
+                d.join(format!(".o.png.tmp-{}-{n}-0", std::process::id())),
+            );
+        }
+        let result = write_atomic(&out, b"new");
+        assert_eq!(std::fs::read(&victim).unwrap(), b"keep");
+        if result.is_ok() {
+            assert!(std::fs::symlink_metadata(&out).unwrap().file_type().is_file());
+            assert_eq!(std::fs::read(&out).unwrap(), b"new");
+        }
+    }
+
+    #[test]
+    fn long_names_keep_their_temporary_name_within_255_bytes() {
+        let d = dir("long");
+        let out = d.join(format!("{}.png", "e".repeat(250)));
+        write_atomic(&out, b"x").unwrap();
+        assert_eq!(std::fs::read(&out).unwrap(), b"x");
+    }
 
     fn dir(name: &str) -> std::path::PathBuf {
         let d = std::env::temp_dir().join(format!("vkphong-io-tests-{}-{name}", std::process::id()));

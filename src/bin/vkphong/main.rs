@@ -1,5 +1,25 @@
 //! The `vkphong` command line: a thin layer over the library.
 
+// Printing never panics: these shadow std's macros for the whole binary (they are defined before the
+// modules that use them). A failed write to stdout (a full disk, a closed pipe) ends the command with
+// one error line and exit status 1; stderr is best effort.
+macro_rules! println {
+    () => { $crate::console::out(format_args!("\n")) };
+    ($($t:tt)*) => { $crate::console::out(format_args!("{}\n", format_args!($($t)*))) };
+}
+macro_rules! print {
+    ($($t:tt)*) => { $crate::console::out(format_args!($($t)*)) };
+}
+macro_rules! eprintln {
+    () => { $crate::console::err(format_args!("\n")) };
+    ($($t:tt)*) => { $crate::console::err(format_args!("{}\n", format_args!($($t)*))) };
+}
+#[allow(unused_macros)]
+macro_rules! eprint {
+    ($($t:tt)*) => { $crate::console::err(format_args!($($t)*)) };
+}
+
+mod console;
 mod perf;
 mod render;
 
@@ -159,15 +179,26 @@ pub(crate) struct KernelArgs {
     pub(crate) light_data: LightDataArg,
     /// Where the kernel reads the material table from: `baked` compiles a table of at most 8
     /// materials into the pipeline (each pixel picks its entry with selects instead of fetching it, and
-    /// where every shininess is a small integer, below about 64, x^alpha is computed by repeated
-    /// squaring; each table compiles its own pipelines); `table`
+    /// where every shininess is a small integer and the squarings cost fewer operations than
+    /// exp2/log2, below about 64 for a few materials (`--explain` shows it), x^alpha is computed by
+    /// repeated squaring; each table compiles its own pipelines); `table`
     /// reads the table per pixel; `auto` bakes f32 tables of at most 8 materials.
     #[arg(long = "material-data", value_enum, default_value = "auto")]
     pub(crate) material_data: MaterialDataArg,
 }
 
 fn parse_epsilon(s: &str) -> std::result::Result<f64, String> {
-    let v = match s.split_once('/') {
+    let v = parse_number_or_fraction(s)?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("the culling bound must be finite and >= 0, not {s}"))
+    }
+}
+
+/// A number, or a fraction such as 1/1024.
+fn parse_number_or_fraction(s: &str) -> std::result::Result<f64, String> {
+    Ok(match s.split_once('/') {
         Some((a, b)) => {
             let (a, b) = (a.trim().parse::<f64>(), b.trim().parse::<f64>());
             match (a, b) {
@@ -178,12 +209,7 @@ fn parse_epsilon(s: &str) -> std::result::Result<f64, String> {
         None => {
             s.trim().parse::<f64>().map_err(|_| format!("`{s}` is not a number or a fraction like 1/1024"))?
         }
-    };
-    if v.is_finite() && v >= 0.0 {
-        Ok(v)
-    } else {
-        Err(format!("the culling bound must be finite and >= 0, not {s}"))
-    }
+    })
 }
 
 /// `--repeat`: a whole number of at least 1.
@@ -194,11 +220,12 @@ pub(crate) fn parse_count(s: &str) -> std::result::Result<usize, String> {
     }
 }
 
-/// `--tolerance`: a finite number >= 0.
+/// `--tolerance`: a finite number >= 0, or a fraction such as 1/65536.
 fn parse_tolerance(s: &str) -> std::result::Result<f64, String> {
-    match s.trim().parse::<f64>() {
+    match parse_number_or_fraction(s) {
         Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
-        _ => Err(format!("must be a finite number >= 0, not {s}")),
+        Ok(_) => Err(format!("must be a finite number >= 0, not {s}")),
+        Err(e) => Err(e),
     }
 }
 
@@ -683,6 +710,7 @@ fn main() -> ExitCode {
     std::panic::set_hook(Box::new(|info| {
         eprintln!("vkphong: internal error: {info}");
     }));
+    console::clean_up_on_signals();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if !e.use_stderr() => e.exit(), // --help and --version print to stdout and succeed

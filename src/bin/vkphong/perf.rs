@@ -1,6 +1,6 @@
 //! `vkphong bench` and `vkphong tradeoff`: throughput and the speed-against-accuracy report.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
@@ -119,12 +119,15 @@ pub(crate) struct TradeoffArgs {
 
 /// Refuses a built-in scene of `points` point and `directional` directional lights (plus its ambient
 /// light) past the scene limit, naming the options, before anything is allocated for it.
-fn check_synthetic_lights(points: usize, directional: usize) -> Result<()> {
-    let total = points.saturating_add(directional).saturating_add(1);
+fn check_synthetic_lights(points: usize, directional: Option<usize>) -> Result<()> {
+    // `None`: the command has no --directional (tradeoff's scene has one directional light).
+    let total = points.saturating_add(directional.unwrap_or(1)).saturating_add(1);
     if total > vkphong::model::MAX_LIGHTS {
+        let with = directional
+            .map_or(" and its directional light".to_string(), |d| format!(" with --directional {d}"));
         bail!(
-            "--lights {points} with --directional {directional}: the built-in scene would have {total} lights \
-             (with its ambient light), above the limit of {}",
+            "--lights {points}{with}: the built-in scene would have {total} lights (with its ambient \
+             light), above the limit of {}",
             vkphong::model::MAX_LIGHTS
         );
     }
@@ -136,6 +139,9 @@ pub(crate) fn parse_size(s: &str) -> Result<[u32; 2]> {
         s.split_once(['x', 'X']).with_context(|| format!("--size: expected WIDTHxHEIGHT, got {s:?}"))?;
     let w: u32 = w.trim().parse().with_context(|| format!("--size: bad width {w:?}"))?;
     let h: u32 = h.trim().parse().with_context(|| format!("--size: bad height {h:?}"))?;
+    if w == 0 || h == 0 {
+        bail!("--size: {w}x{h} is empty");
+    }
     vkphong::gbuffer::check_size(w, h, "--size")?;
     Ok([w, h])
 }
@@ -527,7 +533,7 @@ pub(crate) fn cmd_bench(a: &BenchArgs) -> Result<()> {
         .map(|s| s.trim().parse::<usize>().with_context(|| format!("--lights: bad count {s:?}")))
         .collect::<Result<Vec<_>>>()?;
     for &n in &lights {
-        check_synthetic_lights(n, a.directional)?;
+        check_synthetic_lights(n, Some(a.directional))?;
     }
     let mut engine = Engine::new(&device_options(&a.device))?;
     let runs: Vec<(Option<String>, ShadeOptions)> = if a.variant.is_empty() {
@@ -749,10 +755,26 @@ fn progress_bar(done: usize, total: usize, what: &str) {
     let _ = err.flush();
 }
 
+/// The files `tradeoff --out DIR` writes into DIR.
+const TRADEOFF_FILES: [&str; 4] = ["tradeoff.csv", "tradeoff.json", "tradeoff.svg", "tradeoff.png"];
+
 pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
     // The output folder is made (or found unusable) before the long run, not after it; if the command
     // then fails, the folders it made are removed again (they are still empty: the files are written
     // together at the end, all or none).
+    if let Some(dir) = &a.out {
+        // The four files it writes must not be its inputs (a scene called tradeoff.json in --out).
+        let mut inputs: Vec<(&str, &Path)> = Vec::new();
+        if let Some(gp) = &a.gbuffer {
+            inputs.push(("the --gbuffer input", gp));
+        }
+        if let Some(sp) = &a.scene {
+            inputs.push(("the --scene input", sp));
+        }
+        for name in TRADEOFF_FILES {
+            io::check_output_is_not_an_input(&dir.join(name), &inputs)?;
+        }
+    }
     let mut made = match &a.out {
         Some(dir) => MadeFolders::create(dir)?,
         None => MadeFolders::default(),
@@ -764,7 +786,7 @@ pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
         }
         _ => {
             let [w, h] = parse_size(&a.size)?;
-            check_synthetic_lights(a.lights, 1)?;
+            check_synthetic_lights(a.lights, None)?;
             let aspect = w as f64 / h as f64;
             if a.spread {
                 let g = vkphong::synthetic::scaled_gbuffer(w, h, 10.0);
@@ -790,15 +812,14 @@ pub(crate) fn cmd_tradeoff(a: &TradeoffArgs) -> Result<()> {
         let csv = report.csv();
         let json = serde_json::to_string_pretty(&report)?;
         let (svg, png) = vkphong::plot::plot_files(&report)?;
-        let names = ["tradeoff.csv", "tradeoff.json", "tradeoff.svg", "tradeoff.png"];
-        let paths = names.map(|n| dir.join(n));
+        let paths = TRADEOFF_FILES.map(|n| dir.join(n));
         io::write_all_atomic(&[
             (&paths[0], csv.as_bytes()),
             (&paths[1], json.as_bytes()),
             (&paths[2], svg.as_bytes()),
             (&paths[3], &png),
         ])?;
-        println!("wrote {}/{{{}}}", dir.display(), names.join(","));
+        println!("wrote {}/{{{}}}", dir.display(), TRADEOFF_FILES.join(","));
     }
     made.keep();
     Ok(())

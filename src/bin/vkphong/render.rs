@@ -162,8 +162,10 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<RenderScene> {
 }
 
 fn gbuffer_scene_path(g: &Path) -> PathBuf {
-    let stem = g.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "gbuffer".into());
-    g.with_file_name(format!("{stem}.scene.json"))
+    // As an OsString: a file name that is not UTF-8 keeps its bytes.
+    let mut name = g.file_stem().map(|s| s.to_os_string()).unwrap_or_else(|| "gbuffer".into());
+    name.push(".scene.json");
+    g.with_file_name(name)
 }
 
 /// Refuses outputs that would replace an input or each other, before any work is done.
@@ -211,6 +213,15 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         bail!("--width and --height: must be at least 1, got {}x{}", a.width, a.height);
     }
     check_paths(a)?;
+    if a.input.is_none() {
+        // The built-in scene has its own camera and lights.
+        if a.camera.is_some() {
+            bail!("--camera: the built-in scene has no cameras to choose from; give a glTF file");
+        }
+        if a.exposure.is_some() {
+            bail!("--exposure: scales a glTF file's lights; the built-in scene's are not scaled");
+        }
+    }
     if let Some(e) = a.exposure {
         if !(e.is_finite() && e >= 0.0) {
             bail!("--exposure: must be a finite number >= 0, got {e}");
