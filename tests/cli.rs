@@ -1301,6 +1301,18 @@ fn a_failed_write_to_stdout_is_an_error_not_a_panic() {
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains("writing to standard output") && !err.contains("panicked"), "{err}");
+    // The folders tradeoff made for --out go again, though no Drop runs on that exit.
+    let d = tmp("stdout-folders");
+    let made = d.join("new");
+    let full = std::fs::OpenOptions::new().write(true).open("/dev/full").expect("/dev/full");
+    let o = bin()
+        .args(["tradeoff", "--size", "16x16", "--lights", "1", "--repeat", "1", "--out"])
+        .arg(made.join("dir"))
+        .stdout(full)
+        .output()
+        .expect("run vkphong");
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(!made.exists(), "{} was left behind", made.display());
 }
 
 #[test]
@@ -1361,7 +1373,9 @@ fn an_interrupted_write_leaves_no_temporary_file() {
     );
     let status = child.wait().expect("wait");
     if caught {
-        assert_eq!(status.code(), Some(130), "{status:?}");
+        // It dies by the signal, as a shell expects (an exit status of 130 would let a loop go on).
+        use std::os::unix::process::ExitStatusExt as _;
+        assert_eq!(status.signal(), Some(2), "{status:?}");
     }
     assert!(!temporary(), "a temporary file was left behind");
     println!("temporary file seen before the signal: {caught}");

@@ -23,7 +23,8 @@ pub struct DeviceOptions {
     /// `index` (as listed by [`list_devices`]) or a case-insensitive name substring. `None` reads
     /// `VKPHONG_DEVICE`, and without it picks discrete GPU, then integrated, then virtual, then CPU.
     pub selector: Option<String>,
-    /// Enable the Khronos validation layer. `None` reads `VKPHONG_VALIDATION=1`.
+    /// Enable the Khronos validation layer. `None` reads `VKPHONG_VALIDATION` (1, true, yes or on;
+    /// 0, false, no, off or unset; another value makes [`Device::new`] fail).
     pub validation: Option<bool>,
     /// With validation on, also enable synchronization validation.
     pub synchronization_validation: bool,
@@ -617,10 +618,11 @@ impl Device {
             }
         };
 
-        let env_selector = match std::env::var("VKPHONG_DEVICE") {
-            Ok(v) => Some(v),
-            Err(std::env::VarError::NotPresent) => None,
-            Err(std::env::VarError::NotUnicode(v)) => {
+        // VKPHONG_DEVICE counts only without an explicit selector.
+        let env_selector = match (&options.selector, std::env::var("VKPHONG_DEVICE")) {
+            (Some(_), _) | (None, Err(std::env::VarError::NotPresent)) => None,
+            (None, Ok(v)) => Some(v),
+            (None, Err(std::env::VarError::NotUnicode(v))) => {
                 destroy_messenger(&messenger);
                 return Err(Error::Usage(format!(
                     "VKPHONG_DEVICE={}: not UTF-8; give a device index or a name substring",

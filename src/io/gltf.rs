@@ -1165,11 +1165,16 @@ impl<'a> Loader<'a> {
             // Unit length without overflow or underflow (a chain of node scales can reach 1e180 or
             // 1e-180); only a truly collapsed axis is zero.
             let axis = crate::model::unit_direction(world.transform_vector3(DVec3::NEG_Z));
-            let axis = if axis.is_finite() { axis } else { DVec3::ZERO };
-            if axis == DVec3::ZERO && !matches!(light.kind(), Kind::Point) {
+            let has_axis = axis.is_finite() && axis != DVec3::ZERO;
+            if !has_axis && !matches!(light.kind(), Kind::Point) {
+                let why = if axis.is_finite() {
+                    "collapses its -Z axis (zero scale)"
+                } else {
+                    "scales its -Z axis past f64 (the node scales multiply beyond 1e308)"
+                };
                 return Err(self.bad(
                     format!("nodes[{node}]"),
-                    "the light's node transform collapses its -Z axis (zero scale), so it has no direction",
+                    format!("the light's node transform {why}, so it has no direction"),
                 ));
             }
             let at_scene = |value: f64| {

@@ -96,11 +96,17 @@ pub(crate) fn create_temp_beside(path: &Path, tag: &str) -> Result<(std::path::P
     for _ in 0..64 {
         let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let tmp = dir.join(format!(".{short}.tmp-{}-{n}-{tag}", std::process::id()));
+        // Created and registered under the lock, so that `remove_temporaries` sees every file it
+        // must remove; after it has run (the process is being interrupted), nothing new is made.
+        let Ok(mut registry) = TEMPORARIES.lock() else {
+            return Err(Error::Usage("the temporary-file registry was poisoned".into()));
+        };
+        if registry.closed {
+            return Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::Interrupted, "interrupted")));
+        }
         match std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp) {
             Ok(f) => {
-                if let Ok(mut t) = TEMPORARIES.lock() {
-                    t.push(tmp.clone());
-                }
+                registry.files.push(tmp.clone());
                 return Ok((tmp, f));
             }
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(e),
@@ -110,26 +116,53 @@ pub(crate) fn create_temp_beside(path: &Path, tag: &str) -> Result<(std::path::P
     Err(Error::io(path, last.unwrap_or_else(|| std::io::Error::other("no free temporary name"))))
 }
 
-/// Temporary files being written (see [`create_temp_beside`]).
-static TEMPORARIES: std::sync::Mutex<Vec<std::path::PathBuf>> = std::sync::Mutex::new(Vec::new());
+/// Temporary files being written (see [`create_temp_beside`]); `closed` once
+/// [`remove_temporaries`] has run.
+struct Temporaries {
+    files: Vec<std::path::PathBuf>,
+    folders: Vec<std::path::PathBuf>,
+    closed: bool,
+}
+
+static TEMPORARIES: std::sync::Mutex<Temporaries> =
+    std::sync::Mutex::new(Temporaries { files: Vec::new(), folders: Vec::new(), closed: false });
+
+/// Registers folders a command made for its outputs (outermost first), for [`remove_temporaries`] to
+/// remove again if they are still empty, until [`forget_made_folders`].
+pub fn register_made_folders(folders: &[std::path::PathBuf]) {
+    if let Ok(mut t) = TEMPORARIES.lock() {
+        t.folders.extend(folders.iter().cloned());
+    }
+}
+
+/// Forgets folders registered with [`register_made_folders`] (the command kept or removed them).
+pub fn forget_made_folders(folders: &[std::path::PathBuf]) {
+    if let Ok(mut t) = TEMPORARIES.lock() {
+        t.folders.retain(|f| !folders.contains(f));
+    }
+}
 
 /// Marks the temporary file `tmp` as done with (renamed into place or removed).
 pub(crate) fn finish_temporary(tmp: &Path) {
     if let Ok(mut t) = TEMPORARIES.lock() {
-        t.retain(|p| p != tmp);
+        t.files.retain(|p| p != tmp);
     }
 }
 
 /// Removes every temporary file an atomic write of this process has created and not yet renamed or
-/// removed. For a program that is interrupted (the CLI calls it on SIGINT and SIGTERM), so that no
-/// hidden, half-written file is left behind.
+/// removed, and makes later atomic writes fail. For a program that is about to end early (the CLI
+/// calls it on SIGINT, SIGTERM and SIGHUP, and when it cannot write to stdout), so that no hidden,
+/// half-written file is left behind. (A write that is renaming its files at that moment may have
+/// replaced some of its targets already.)
 pub fn remove_temporaries() {
-    let taken = match TEMPORARIES.lock() {
-        Ok(mut t) => std::mem::take(&mut *t),
-        Err(_) => return,
-    };
-    for tmp in taken {
+    let Ok(mut t) = TEMPORARIES.lock() else { return };
+    t.closed = true;
+    for tmp in std::mem::take(&mut t.files) {
         let _ = std::fs::remove_file(tmp);
+    }
+    // remove_dir removes only empty folders: nothing but what the command made can go.
+    for d in std::mem::take(&mut t.folders).iter().rev() {
+        let _ = std::fs::remove_dir(d);
     }
 }
 

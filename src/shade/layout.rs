@@ -142,13 +142,13 @@ pub fn sort_lights(scene: &Scene) -> SortedLights<'_> {
     s
 }
 
-/// The squared range cutoff stored in position.w (+inf without a range).
 /// The part of `range` that `items` has (a plan made for another scene may name more).
 fn clamped<'a, T>(items: &'a [T], range: &std::ops::Range<usize>) -> &'a [T] {
     let end = range.end.min(items.len());
     &items[range.start.min(end)..end]
 }
 
+/// The squared range cutoff stored in position.w (+inf without a range).
 fn range_squared(range: Option<f64>) -> f64 {
     range.map_or(f64::INFINITY, |r| r * r)
 }

@@ -19,19 +19,33 @@ pub(crate) fn err(args: Arguments<'_>) {
     let _ = std::io::stderr().lock().write_fmt(args);
 }
 
-/// Blocks SIGINT, SIGTERM and SIGHUP in this thread, and so in every thread started after it (the
-/// Vulkan driver's too), and waits for them on a thread of its own: there an interrupted command
+/// Takes over SIGINT, SIGTERM and SIGHUP (those not ignored: `nohup`'s SIGHUP and a background job's
+/// SIGINT stay ignored): blocks them in this thread, and so in every thread started after it (the
+/// Vulkan driver's too), and waits for them on a thread of its own. There an interrupted command
 /// removes the temporary files of the writes it had not finished (`vkphong::io::remove_temporaries`),
-/// so no hidden half-written file is left, and exits with 128 + the signal, as a shell reports it. Called
-/// first thing in `main`, before any other thread exists. (SIGKILL cannot be caught.)
+/// so no hidden half-written file is left, and then dies by the signal itself (default action, raised
+/// again), as a shell expects of a program it interrupts. Called first thing in `main`, before any other
+/// thread exists. (SIGKILL cannot be caught.)
 pub(crate) fn clean_up_on_signals() {
     // SAFETY: a zeroed sigset_t is a valid argument for sigemptyset, which initialises it.
     let mut set: libc::sigset_t = unsafe { std::mem::zeroed() };
     // SAFETY: `set` is a live sigset_t.
     unsafe { libc::sigemptyset(&mut set) };
+    let mut any = false;
     for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
-        // SAFETY: `set` was initialised by sigemptyset; the signals are valid.
+        // SAFETY: a zeroed sigaction is a valid buffer for the query below to fill.
+        let mut old: libc::sigaction = unsafe { std::mem::zeroed() };
+        // SAFETY: a query only (null new action) of a valid signal into a live buffer.
+        let queried = unsafe { libc::sigaction(sig, std::ptr::null(), &mut old) } == 0;
+        if queried && old.sa_sigaction == libc::SIG_IGN {
+            continue; // ignored by whoever started us: keep it so
+        }
+        // SAFETY: `set` was initialised by sigemptyset; the signal is valid.
         unsafe { libc::sigaddset(&mut set, sig) };
+        any = true;
+    }
+    if !any {
+        return;
     }
     // SAFETY: `set` is initialised; a null old set is allowed.
     if unsafe { libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut()) } != 0 {
@@ -40,11 +54,29 @@ pub(crate) fn clean_up_on_signals() {
     let spawned = std::thread::Builder::new().name("vkphong signals".into()).spawn(move || loop {
         let mut sig: libc::c_int = 0;
         // SAFETY: `set` holds the signals blocked in every thread, `sig` is a live c_int.
-        if unsafe { libc::sigwait(&set, &mut sig) } == 0 {
-            vkphong::io::remove_temporaries();
-            err(format_args!("vkphong: interrupted (signal {sig}); unfinished outputs removed\n"));
-            std::process::exit(128 + sig);
+        if unsafe { libc::sigwait(&set, &mut sig) } != 0 {
+            continue;
         }
+        vkphong::io::remove_temporaries();
+        // Straight to fd 2, not through std's stderr lock, which the main thread may hold while it is
+        // stuck on a paused terminal or a stopped pipe.
+        let msg = b"vkphong: interrupted; unfinished outputs removed\n";
+        // SAFETY: fd 2 and a live buffer of the given length; a failed write is harmless.
+        let _ = unsafe { libc::write(2, msg.as_ptr().cast(), msg.len()) };
+        // Die by the signal: its default action, raised in this thread, where it is now unblocked.
+        // SAFETY: resetting a valid signal's disposition to the default.
+        unsafe { libc::signal(sig, libc::SIG_DFL) };
+        // SAFETY: a fresh set for this one signal.
+        let mut one: libc::sigset_t = unsafe { std::mem::zeroed() };
+        // SAFETY: `one` is a live sigset_t.
+        unsafe { libc::sigemptyset(&mut one) };
+        // SAFETY: as above.
+        unsafe { libc::sigaddset(&mut one, sig) };
+        // SAFETY: unblocking it in this thread only.
+        unsafe { libc::pthread_sigmask(libc::SIG_UNBLOCK, &one, std::ptr::null_mut()) };
+        // SAFETY: raising a valid signal in this thread; its default action ends the process.
+        unsafe { libc::raise(sig) };
+        std::process::exit(128 + sig); // not reached
     });
     if spawned.is_err() {
         // No thread to take them: let the signals act as usual again.

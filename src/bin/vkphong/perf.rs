@@ -838,6 +838,8 @@ impl MadeFolders {
             .map(|d| d.to_path_buf())
             .collect();
         missing.reverse();
+        // Also removed if the command is interrupted or cannot write to stdout (no Drop runs then).
+        io::register_made_folders(&missing);
         let made = MadeFolders(missing);
         std::fs::create_dir_all(dir)
             .map_err(|e| anyhow::anyhow!("{}: --out: cannot create the folder: {e}", dir.display()))?;
@@ -848,12 +850,14 @@ impl MadeFolders {
     }
 
     fn keep(&mut self) {
+        io::forget_made_folders(&self.0);
         self.0.clear();
     }
 }
 
 impl Drop for MadeFolders {
     fn drop(&mut self) {
+        io::forget_made_folders(&self.0);
         // remove_dir only removes empty folders, so nothing but what this command made can go.
         for d in self.0.iter().rev() {
             let _ = std::fs::remove_dir(d);
