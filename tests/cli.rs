@@ -1344,7 +1344,8 @@ fn an_interrupted_write_leaves_no_temporary_file() {
     if !have_gpu("cli_interrupt") {
         return;
     }
-    // SIGINT while the EXR is being written: the hidden temporary file goes too.
+    // SIGTERM while the EXR is being written: the hidden temporary file goes too. (SIGTERM, not SIGINT:
+    // a test runner started in the background inherits SIGINT ignored, and vkphong keeps it so.)
     let d = tmp("interrupt");
     let out = d.join("big.exr");
     let mut child = bin()
@@ -1368,14 +1369,14 @@ fn an_interrupted_write_leaves_no_temporary_file() {
     }
     let caught = temporary();
     assert!(
-        Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill").success()
+        Command::new("kill").args(["-TERM", &child.id().to_string()]).status().expect("kill").success()
             || !caught
     );
     let status = child.wait().expect("wait");
     if caught {
         // It dies by the signal, as a shell expects (an exit status of 130 would let a loop go on).
         use std::os::unix::process::ExitStatusExt as _;
-        assert_eq!(status.signal(), Some(2), "{status:?}");
+        assert_eq!(status.signal(), Some(15), "{status:?}");
     }
     assert!(!temporary(), "a temporary file was left behind");
     println!("temporary file seen before the signal: {caught}");

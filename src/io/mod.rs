@@ -155,15 +155,27 @@ pub(crate) fn finish_temporary(tmp: &Path) {
 /// half-written file is left behind. (A write that is renaming its files at that moment may have
 /// replaced some of its targets already.)
 pub fn remove_temporaries() {
-    let Ok(mut t) = TEMPORARIES.lock() else { return };
-    t.closed = true;
-    for tmp in std::mem::take(&mut t.files) {
-        let _ = std::fs::remove_file(tmp);
+    remove_temporaries_then(|| ());
+}
+
+/// [`remove_temporaries`], then `f`, still holding the registry's lock: a thread that is about to end
+/// the process (by a signal) runs `f` so, and no other thread can meanwhile notice the removal (a
+/// failed rename, a refused new temporary file) and end the process its own way first.
+pub fn remove_temporaries_then<R>(f: impl FnOnce() -> R) -> R {
+    let mut guard = TEMPORARIES.lock();
+    if let Ok(t) = guard.as_mut() {
+        t.closed = true;
+        for tmp in std::mem::take(&mut t.files) {
+            let _ = std::fs::remove_file(tmp);
+        }
+        // remove_dir removes only empty folders: nothing but what the command made can go.
+        for d in std::mem::take(&mut t.folders).iter().rev() {
+            let _ = std::fs::remove_dir(d);
+        }
     }
-    // remove_dir removes only empty folders: nothing but what the command made can go.
-    for d in std::mem::take(&mut t.folders).iter().rev() {
-        let _ = std::fs::remove_dir(d);
-    }
+    let r = f();
+    drop(guard);
+    r
 }
 
 /// Whether `a` and `b` name the same existing file (through links too: same device and inode).

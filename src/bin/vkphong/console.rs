@@ -57,30 +57,44 @@ pub(crate) fn clean_up_on_signals() {
         if unsafe { libc::sigwait(&set, &mut sig) } != 0 {
             continue;
         }
-        vkphong::io::remove_temporaries();
-        // Straight to fd 2, not through std's stderr lock, which the main thread may hold while it is
-        // stuck on a paused terminal or a stopped pipe.
-        let msg = b"vkphong: interrupted; unfinished outputs removed\n";
-        // SAFETY: fd 2 and a live buffer of the given length; a failed write is harmless.
-        let _ = unsafe { libc::write(2, msg.as_ptr().cast(), msg.len()) };
-        // Die by the signal: its default action, raised in this thread, where it is now unblocked.
-        // SAFETY: resetting a valid signal's disposition to the default.
-        unsafe { libc::signal(sig, libc::SIG_DFL) };
-        // SAFETY: a fresh set for this one signal.
-        let mut one: libc::sigset_t = unsafe { std::mem::zeroed() };
-        // SAFETY: `one` is a live sigset_t.
-        unsafe { libc::sigemptyset(&mut one) };
-        // SAFETY: as above.
-        unsafe { libc::sigaddset(&mut one, sig) };
-        // SAFETY: unblocking it in this thread only.
-        unsafe { libc::pthread_sigmask(libc::SIG_UNBLOCK, &one, std::ptr::null_mut()) };
-        // SAFETY: raising a valid signal in this thread; its default action ends the process.
-        unsafe { libc::raise(sig) };
-        std::process::exit(128 + sig); // not reached
+        // Removes the temporary files and ends the process while holding the registry's lock, so
+        // that the main thread cannot notice the removal and exit its own way first.
+        vkphong::io::remove_temporaries_then(|| die_by(sig));
     });
     if spawned.is_err() {
         // No thread to take them: let the signals act as usual again.
         // SAFETY: as above.
         unsafe { libc::pthread_sigmask(libc::SIG_UNBLOCK, &set, std::ptr::null_mut()) };
     }
+}
+
+/// Says why on stderr, if that cannot block, and ends the process by `sig`'s default action.
+fn die_by(sig: libc::c_int) {
+    // Straight to fd 2, not through std's stderr lock (the main thread may hold it, stuck on a paused
+    // terminal or a full pipe), and only if fd 2 can take it now: a blocked write would keep the
+    // process alive.
+    let mut pfd = libc::pollfd { fd: 2, events: libc::POLLOUT, revents: 0 };
+    // SAFETY: one live pollfd, no waiting.
+    let ready = unsafe { libc::poll(&mut pfd, 1, 0) } == 1 && pfd.revents & libc::POLLOUT != 0;
+    if ready {
+        let msg = b"vkphong: interrupted; unfinished outputs removed\n";
+        // SAFETY: fd 2 and a live buffer of the given length (below PIPE_BUF); a failed write is
+        // harmless.
+        let _ = unsafe { libc::write(2, msg.as_ptr().cast(), msg.len()) };
+    }
+    // SAFETY: resetting a valid signal's disposition to the default.
+    unsafe { libc::signal(sig, libc::SIG_DFL) };
+    // SAFETY: a zeroed sigset_t is a valid argument for sigemptyset.
+    let mut one: libc::sigset_t = unsafe { std::mem::zeroed() };
+    // SAFETY: `one` is a live sigset_t.
+    unsafe { libc::sigemptyset(&mut one) };
+    // SAFETY: `one` is initialised; the signal is valid.
+    unsafe { libc::sigaddset(&mut one, sig) };
+    // SAFETY: unblocking it in this thread only.
+    unsafe { libc::pthread_sigmask(libc::SIG_UNBLOCK, &one, std::ptr::null_mut()) };
+    // SAFETY: raising a valid signal in this thread, where it is unblocked: its default action ends
+    // the process.
+    unsafe { libc::raise(sig) };
+    // SAFETY: not reached; should it be, end without running atexit handlers.
+    unsafe { libc::_exit(128 + sig) };
 }

@@ -857,10 +857,11 @@ impl MadeFolders {
 
 impl Drop for MadeFolders {
     fn drop(&mut self) {
-        io::forget_made_folders(&self.0);
-        // remove_dir only removes empty folders, so nothing but what this command made can go.
+        // remove_dir only removes empty folders, so nothing but what this command made can go. Forgot
+        // only afterwards, so that an interrupt in between still removes them.
         for d in self.0.iter().rev() {
             let _ = std::fs::remove_dir(d);
         }
+        io::forget_made_folders(&self.0);
     }
 }
