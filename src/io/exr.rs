@@ -684,21 +684,23 @@ fn read_planes(
 }
 
 /// The checks [`GBufferFile::open`] makes of a hostile file before exr decodes it (declared bytes
-/// against the file's size, chunk coordinates against their slots), for the RGBA readers.
-fn check_hostile_rgba(path: &Path) -> Result<()> {
+/// against the file's size, chunk coordinates against their slots), for the RGBA readers. Returns the
+/// file's metadata.
+fn check_hostile_rgba(path: &Path) -> Result<::exr::meta::MetaData> {
     let handle = std::fs::File::open(path).map_err(|e| VkError::io(path, e))?;
     let file_bytes = handle.metadata().map_err(|e| VkError::io(path, e))?.len();
-    let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
+    let meta = ::exr::meta::MetaData::read_from_buffered(std::io::BufReader::new(&handle), false)
+        .map_err(|e| exr_error(path, e))?;
     check_declared_bytes(path, file_bytes, &meta.headers)?;
-    check_chunk_coordinates(path, &handle, &meta)
+    check_chunk_coordinates(path, &handle, &meta)?;
+    Ok(meta)
 }
 
 /// Reads rows `y0 .. y0 + rows` of an RGBA EXR (as [`write_rgba_rows`] writes it: channels R, G, B,
 /// A in its first part), decoding only the chunks that hold them. Returns the image's width and
 /// height and the rows' pixels.
 pub fn read_rgba_rows(path: &Path, y0: u32, rows: u32) -> Result<(u32, u32, Vec<[f32; 4]>)> {
-    check_hostile_rgba(path)?;
-    let meta = ::exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
+    let meta = check_hostile_rgba(path)?;
     let h = meta.headers.first().ok_or_else(|| bad(path, "file", "no image part"))?;
     let (w, height) = (h.layer_size.0, h.layer_size.1);
     check_dimensions(w as u32, height as u32, &path.display().to_string())?;

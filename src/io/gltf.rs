@@ -234,17 +234,8 @@ pub fn external_files(path: &Path) -> Vec<std::path::PathBuf> {
     if !std::fs::metadata(path).is_ok_and(|m| m.is_file()) {
         return Vec::new();
     }
-    let Ok(bytes) = super::read_limited(path, MAX_FILE_BYTES) else { return Vec::new() };
-    let file = path.display().to_string();
-    let json = if bytes.starts_with(b"glTF") {
-        match split_glb(&file, &bytes) {
-            Ok((json, _)) => json,
-            Err(_) => return Vec::new(),
-        }
-    } else {
-        &bytes[..]
-    };
-    let json = json.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(json);
+    let Some(bytes) = document_json(path) else { return Vec::new() };
+    let json = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(&bytes);
     let Ok(root) = ::gltf::json::deserialize::from_slice::<::gltf::json::Root>(json) else {
         return Vec::new();
     };
@@ -256,6 +247,29 @@ pub fn external_files(path: &Path) -> Vec<std::path::PathBuf> {
         .filter(|d| !Path::new(d).is_absolute())
         .map(|d| dir.join(d))
         .collect()
+}
+
+/// The JSON document of a glTF file: the whole of a `.gltf`, only the JSON chunk of a `.glb` (its binary
+/// chunk, possibly most of the file, is not read). `None` where it cannot be read.
+fn document_json(path: &Path) -> Option<Vec<u8>> {
+    use std::io::Read as _;
+    let mut f = std::fs::File::open(path).ok()?;
+    let mut head = [0u8; 20];
+    let mut got = 0;
+    while got < head.len() {
+        match f.read(&mut head[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(_) => return None,
+        }
+    }
+    if got == head.len() && head.starts_with(b"glTF") && &head[16..20] == b"JSON" {
+        let len = u32::from_le_bytes([head[12], head[13], head[14], head[15]]) as u64;
+        let mut json = Vec::new();
+        f.take(len.min(MAX_FILE_BYTES)).read_to_end(&mut json).ok()?;
+        return Some(json);
+    }
+    super::read_limited(path, MAX_FILE_BYTES).ok()
 }
 
 /// [`load`] on the file's bytes; `path` names the file and locates external buffers.

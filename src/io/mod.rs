@@ -84,14 +84,11 @@ pub(crate) fn create_temp_beside(path: &Path, tag: &str) -> Result<(std::path::P
     }
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-    let mut short = name.as_str();
-    while short.len() > 200 {
-        let mut cut = short.len() - 1;
-        while !short.is_char_boundary(cut) {
-            cut -= 1;
-        }
-        short = &short[..cut];
+    let mut cut = name.len().min(200);
+    while !name.is_char_boundary(cut) {
+        cut -= 1;
     }
+    let short = &name[..cut];
     let mut last = None;
     for _ in 0..64 {
         let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);

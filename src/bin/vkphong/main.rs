@@ -222,10 +222,11 @@ pub(crate) fn parse_count(s: &str) -> std::result::Result<usize, String> {
 
 /// `--tolerance`: a finite number >= 0, or a fraction such as 1/65536.
 fn parse_tolerance(s: &str) -> std::result::Result<f64, String> {
-    match parse_number_or_fraction(s) {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
-        Ok(_) => Err(format!("must be a finite number >= 0, not {s}")),
-        Err(e) => Err(e),
+    let v = parse_number_or_fraction(s)?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be a finite number >= 0, not {s}"))
     }
 }
 
