@@ -1129,6 +1129,54 @@ fn the_object_tracker_does_report_a_leak() {
 }
 
 #[test]
+fn debug_names_on_a_host_device_name_vkphong_objects_in_validation_messages() {
+    // With `with_debug_names`, the object tracker's report of vkphong objects left alive (a pass leaked
+    // on purpose) names them; without it, vkphong names nothing on a host's device.
+    let _serial = serial();
+    let test = "embed_debug_names";
+    for named in [false, true] {
+        let Some(host) = Host::full(test) else { return };
+        // SAFETY: as in `Host::vkphong`, but with vkphong's own allocator (the leaked device below keeps
+        // it, not the host's); the leaked objects are never used again.
+        let vk = unsafe {
+            vkphong::gpu::Device::from_host(
+                host.instance.clone(),
+                host.physical,
+                host.device.clone(),
+                host.family,
+                host.enabled,
+                None,
+            )
+        }
+        .expect("Device::from_host");
+        assert!(!vk.names_objects());
+        let vk = if named {
+            let shared = vk.clone();
+            // SAFETY: the host's instance has VK_EXT_debug_utils (Host::new asserts it).
+            let refused = unsafe { shared.with_debug_names() };
+            assert!(
+                matches!(&refused, Err(vkphong::Error::Usage(m)) if m.contains("only reference")),
+                "{test}: a shared device was not refused: {:?}",
+                refused.err()
+            );
+            // SAFETY: as above.
+            unsafe { vk.with_debug_names() }.expect("with_debug_names")
+        } else {
+            vk
+        };
+        assert_eq!(vk.names_objects(), named);
+        let pass = LightingPass::new(&vk, LightingPassDesc::default()).expect("LightingPass::new");
+        println!("{test}: named {named}: a leaked pass; the validation messages below are expected");
+        std::mem::forget(pass);
+        std::mem::forget(vk);
+        let messages = host.finish();
+        assert!(!messages.is_empty(), "{test}: the leaked pass was not reported");
+        let mention = messages.iter().any(|m| m.contains("vkphong"));
+        assert_eq!(mention, named, "{test}: named {named}, but the messages were: {messages:?}");
+    }
+}
+
+#[test]
 fn a_thousand_passes_do_not_grow_resident_memory() {
     let _serial = serial();
     let test = "embed_rss";

@@ -788,6 +788,44 @@ impl Device {
         }))
     }
 
+    /// Names vkphong's Vulkan objects (its pipelines, buffers, images, descriptor sets, ...) through
+    /// `VK_EXT_debug_utils` on a host's device, so that the host's validation messages and capture
+    /// tools (RenderDoc) say which vkphong object they mean. A `Device` from [`Device::from_host`] names
+    /// nothing until this is called; vkphong's own devices name their objects whenever their instance
+    /// has the extension. Call it before building anything on the device: it needs the only
+    /// reference to it, and fails with [`Error::Usage`] when `self` is shared. Fails with
+    /// [`Error::MissingFeature`] when the instance does not provide the naming function.
+    ///
+    /// # Safety
+    /// The host's instance must have been created with `VK_EXT_debug_utils` enabled.
+    pub unsafe fn with_debug_names(self: Arc<Self>) -> Result<Arc<Self>> {
+        let Ok(mut device) = Arc::try_unwrap(self) else {
+            return Err(Error::Usage(
+                "Device::with_debug_names needs the only reference to the device: call it before building \
+                 anything on it"
+                    .into(),
+            ));
+        };
+        // SAFETY: a valid device of a valid instance (from_host's contract); the name is a C string.
+        let f = unsafe {
+            device.instance.get_device_proc_addr(device.raw.handle(), c"vkSetDebugUtilsObjectNameEXT".as_ptr())
+        };
+        if f.is_none() {
+            return Err(Error::MissingFeature {
+                device: device.info.name.clone(),
+                feature: "VK_EXT_debug_utils on the instance (vkSetDebugUtilsObjectNameEXT)".into(),
+            });
+        }
+        device.debug_utils = Some(ash::ext::debug_utils::Device::new(&device.instance, &device.raw));
+        Ok(Arc::new(device))
+    }
+
+    /// Whether vkphong gives its Vulkan objects debug names on this device (see
+    /// [`Device::with_debug_names`]).
+    pub fn names_objects(&self) -> bool {
+        self.debug_utils.is_some()
+    }
+
     /// The ash device.
     pub fn raw(&self) -> &ash::Device {
         &self.raw

@@ -21,7 +21,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Writes several files together: every one goes to a temporary file beside its target first, and
 /// only when all of them are written are they renamed over their targets. If any write fails, every
 /// temporary file is removed and no target is touched. (A rename that fails after others succeeded,
-/// which needs the folder to change under the command, leaves the earlier targets replaced.) Two
+/// which needs the folder to change under the command, leaves the earlier targets replaced; a signal
+/// handled by [`remove_temporaries`] waits for the renames, so it never splits them.) Two
 /// entries that name the same file, however spelled, are refused.
 pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
     for (i, (a, _)) in files.iter().enumerate() {
@@ -60,13 +61,27 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
         }
         written.push((tmp, path));
     }
+    // The renames run under the registry's lock: a signal that arrives meanwhile (the CLI's handler
+    // calls `remove_temporaries`, which takes the lock) waits for all of them, so an interrupted
+    // command leaves either every target replaced or none.
+    let Ok(mut registry) = TEMPORARIES.lock() else {
+        remove_all(&written);
+        return Err(Error::Usage("the temporary-file registry was poisoned".into()));
+    };
+    if registry.closed {
+        // Interrupted between the writes and the renames: the handler has removed the files.
+        return Err(Error::io(files[0].0, std::io::Error::new(std::io::ErrorKind::Interrupted, "interrupted")));
+    }
     for (i, (tmp, path)) in written.iter().enumerate() {
         if let Err(e) = std::fs::rename(tmp, path) {
-            remove_all(&written[i..]);
+            for (rest, _) in &written[i..] {
+                let _ = std::fs::remove_file(rest);
+            }
+            registry.files.retain(|p| !written.iter().any(|(t, _)| t == p));
             return Err(Error::io(*path, e));
         }
-        finish_temporary(tmp);
     }
+    registry.files.retain(|p| !written.iter().any(|(t, _)| t == p));
     Ok(())
 }
 
