@@ -195,6 +195,8 @@ fn main() -> anyhow::Result<()> {
         shader_float64: required.for_f64.shader_float64 && has_float64,
         // Light culling's tail estimate is not used here (it needs VK_EXT_shader_atomic_float).
         shared_float32_atomic_add: false,
+        // The G-buffer is sampled in SHADER_READ_ONLY_OPTIMAL, which needs no synchronization2.
+        synchronization2: false,
     };
     let mut features12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(enabled.shader_float16);
     let features = vk::PhysicalDeviceFeatures::default().shader_float64(enabled.shader_float64);

@@ -301,8 +301,12 @@ mod tests {
 
     #[test]
     fn baked_material_rows_only_where_the_table_bakes() {
-        let features =
-            EnabledFeatures { shader_float16: true, shader_float64: true, shared_float32_atomic_add: true };
+        let features = EnabledFeatures {
+            shader_float16: true,
+            shader_float64: true,
+            shared_float32_atomic_add: true,
+            ..Default::default()
+        };
         let baked_rows = |materials| -> Vec<(String, MaterialData)> {
             variants(None, features, materials)
                 .into_iter()

@@ -205,11 +205,13 @@ impl Host {
             shader_float16: s12.shader_float16 == vk::TRUE,
             shader_float64: f64_supported,
             shared_float32_atomic_add: has_atomic_float && sa.shader_shared_float32_atomic_add == vk::TRUE,
+            synchronization2: false,
         };
         let enabled = EnabledFeatures {
             shader_float16: want.shader_float16 && supported.shader_float16,
             shader_float64: want.shader_float64 && supported.shader_float64,
             shared_float32_atomic_add: want.shared_float32_atomic_add && supported.shared_float32_atomic_add,
+            synchronization2: false,
         };
         let mut f12 = vk::PhysicalDeviceVulkan12Features::default().shader_float16(enabled.shader_float16);
         let core = vk::PhysicalDeviceFeatures::default().shader_float64(enabled.shader_float64);
@@ -271,7 +273,12 @@ impl Host {
     fn full(test: &str) -> Option<Host> {
         Host::new(
             test,
-            EnabledFeatures { shader_float16: true, shader_float64: true, shared_float32_atomic_add: true },
+            EnabledFeatures {
+                shader_float16: true,
+                shader_float64: true,
+                shared_float32_atomic_add: true,
+                ..Default::default()
+            },
         )
     }
 
@@ -909,8 +916,30 @@ fn a_missing_feature_is_a_clear_error() {
         }
         assert_quiet(test, &host.messages());
     }
-    // The f32 pass needs nothing optional and still works on this device.
+    // G-buffer images in READ_ONLY_OPTIMAL need synchronization2, which this host did not enable:
+    // refused before anything is recorded (the views are never touched, so null handles do).
     let (g, scene) = synthetic(16, 9, 2, 1);
+    let desc = LightingPassDesc { input: InputKind::Images, output: OutputKind::Image, ..Default::default() };
+    let mut image_pass = LightingPass::new(&vk, desc).expect("image pass");
+    let null = vk::ImageView::null();
+    let gbuffer = GBufferInput::Images {
+        position: null,
+        normal: null,
+        material: null,
+        layout: vk::ImageLayout::READ_ONLY_OPTIMAL,
+    };
+    let inputs = FrameInputs::images(0, &scene, [16, 9], gbuffer, null);
+    let cmd = host.begin();
+    match record(&mut image_pass, cmd, &inputs) {
+        Err(vkphong::Error::MissingFeature { feature, .. }) => {
+            assert!(feature.contains("synchronization2"), "{test}: {feature}")
+        }
+        other => panic!("{test}: READ_ONLY_OPTIMAL without synchronization2: {:?}", other.map(|_| ())),
+    }
+    host.end(cmd);
+    host.submit_and_wait(&[cmd]);
+    drop(image_pass);
+    // The f32 pass needs nothing optional and still works on this device.
     let mut pass = LightingPass::new(&vk, LightingPassDesc::default()).expect("f32 pass");
     let gb = HostGBuffer::upload(&host, &g);
     let out = output(&host, g.len(), 16);
@@ -954,8 +983,47 @@ fn bad_output_regions_are_refused_before_anything_is_recorded() {
         let e = record(&mut pass, cmd, &inputs).expect_err(what).to_string();
         assert!(e.contains(needle), "{test}: {what}: {e}");
     }
+    // A scene out of the model's ranges (Scene::validate) is refused by record and prepare, as by
+    // Engine::shade: a negative colour would come out as a negative light.
+    let mut bad_scene = scene.clone();
+    bad_scene.materials[0].kd = glam::DVec3::new(0.5, -1.0, 0.5);
+    let e = record(&mut pass, cmd, &FrameInputs { scene: &bad_scene, ..good })
+        .expect_err("a bad scene")
+        .to_string();
+    assert!(e.contains("materials[0].kd"), "{test}: {e}");
+    let e = pass.prepare(&bad_scene).expect_err("prepare of a bad scene").to_string();
+    assert!(e.contains("materials[0].kd"), "{test}: {e}");
     record(&mut pass, cmd, &good).expect("record");
     submit_and_check(test, &host, cmd, &out, &g, &scene);
+    // Bad pass settings are refused when the pass is created.
+    for (what, desc, needle) in [
+        (
+            "a budget past the kernels",
+            LightingPassDesc {
+                light_budget: Some(vkphong::shade::LightBudget { points: 100, dirs: 1, spots: 0 }),
+                ..Default::default()
+            },
+            "above the maximum of 64",
+        ),
+        (
+            "a NaN culling bound",
+            LightingPassDesc { cull: Some(Epsilon(f64::NAN)), ..Default::default() },
+            "finite",
+        ),
+        (
+            "a negative culling bound",
+            LightingPassDesc { cull: Some(Epsilon(-1.0)), ..Default::default() },
+            ">= 0",
+        ),
+        (
+            "a million frames in flight",
+            LightingPassDesc { frames_in_flight: 1_000_000, ..Default::default() },
+            "1 to 16",
+        ),
+    ] {
+        let e = LightingPass::new(&vk, desc).err().unwrap_or_else(|| panic!("{test}: {what} was accepted"));
+        assert!(e.to_string().contains(needle), "{test}: {what}: {e}");
+    }
     finish_buffers(test, host, vec![pass], vk, gb, vec![out]);
 }
 

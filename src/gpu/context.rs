@@ -115,6 +115,9 @@ pub struct EnabledFeatures {
     /// `shaderSharedFloat32AtomicAdd` of `VK_EXT_shader_atomic_float`: needed by light culling's tail
     /// estimate, which sums the culled lights per tile in shared memory.
     pub shared_float32_atomic_add: bool,
+    /// `synchronization2` (Vulkan 1.3, or `VK_KHR_synchronization2`): needed to read G-buffer images
+    /// in `READ_ONLY_OPTIMAL`. vkphong's own devices do not enable it.
+    pub synchronization2: bool,
 }
 
 /// What a device is.
@@ -364,6 +367,8 @@ fn describe(
         shader_float16: f12.shader_float16 == vk::TRUE,
         shader_float64,
         shared_float32_atomic_add: has_atomic_float && fa.shader_shared_float32_atomic_add == vk::TRUE,
+        // Not used by vkphong's own devices; a host declares it for its device.
+        synchronization2: false,
     };
     // SAFETY: `pd` was enumerated from this live instance.
     let mem = unsafe { instance.get_physical_device_memory_properties(pd) };
@@ -808,7 +813,9 @@ impl Device {
         };
         // SAFETY: a valid device of a valid instance (from_host's contract); the name is a C string.
         let f = unsafe {
-            device.instance.get_device_proc_addr(device.raw.handle(), c"vkSetDebugUtilsObjectNameEXT".as_ptr())
+            device
+                .instance
+                .get_device_proc_addr(device.raw.handle(), c"vkSetDebugUtilsObjectNameEXT".as_ptr())
         };
         if f.is_none() {
             return Err(Error::MissingFeature {
@@ -894,6 +901,9 @@ impl Device {
         }
         if need.shared_float32_atomic_add && !have.shared_float32_atomic_add {
             return Err(missing("shaderSharedFloat32AtomicAdd of VK_EXT_shader_atomic_float"));
+        }
+        if need.synchronization2 && !have.synchronization2 {
+            return Err(missing("synchronization2 (for G-buffer images in READ_ONLY_OPTIMAL)"));
         }
         Ok(())
     }

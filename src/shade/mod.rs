@@ -7,7 +7,7 @@ mod variant;
 pub use layout::BufferEncoding;
 pub use pass::{
     output_element_bytes, BufferRange, FrameInputs, GBufferInput, InputKind, LightingPass, LightingPassDesc,
-    OutputKind, OutputTarget, RecordInfo, MAX_VIEWS,
+    OutputKind, OutputTarget, RecordInfo, MAX_FRAMES_IN_FLIGHT, MAX_VIEWS,
 };
 pub use variant::{
     cull_radius, explain, integer_exponents, max_contribution, BakedMaterials, Chunk, ChunkPlan, Epsilon,

@@ -150,7 +150,8 @@ pub enum GBufferInput {
         material: vk::ImageView,
         /// The layout the images are in while the pass reads them (it transitions nothing):
         /// `SHADER_READ_ONLY_OPTIMAL` (what [`GBufferInput::images`] sets), `GENERAL`, or
-        /// `READ_ONLY_OPTIMAL` (needs Vulkan 1.3 or synchronization2 enabled on the device).
+        /// `READ_ONLY_OPTIMAL` (needs the `synchronization2` feature enabled on the device, and
+        /// declared in [`EnabledFeatures::synchronization2`]).
         layout: vk::ImageLayout,
     },
 }
@@ -284,6 +285,10 @@ pub struct RecordInfo {
 /// Views one frame slot may hold ([`FrameInputs::view`]): a bound that catches a runaway index before
 /// it allocates buffers without end.
 pub const MAX_VIEWS: usize = 256;
+
+/// The most frames in flight a pass keeps ([`LightingPassDesc::frames_in_flight`]); each has its own
+/// uniform buffers, allocated when the pass is created.
+pub const MAX_FRAMES_IN_FLIGHT: usize = 16;
 
 /// The debug-name suffix of a frame's view slot: `2` for view 0 of frame 2, `2.1` for its view 1.
 fn slot_label(frame: usize, view: usize) -> String {
@@ -623,8 +628,22 @@ impl LightingPass {
     /// Creates the pass: descriptor layouts, shader module, pipeline cache and per-frame buffers.
     /// Fails with [`Error::MissingFeature`] when the device lacks what `desc.precision` needs.
     pub fn new(device: &Arc<Device>, desc: LightingPassDesc) -> Result<Self> {
-        if desc.frames_in_flight == 0 {
-            return Err(Error::Usage("frames_in_flight must be at least 1".into()));
+        if desc.frames_in_flight == 0 || desc.frames_in_flight > MAX_FRAMES_IN_FLIGHT {
+            return Err(Error::Usage(format!(
+                "frames_in_flight must be 1 to {MAX_FRAMES_IN_FLIGHT}, got {}",
+                desc.frames_in_flight
+            )));
+        }
+        if let Some(b) = desc.light_budget {
+            // Checked here, not first at `prepare` or `record`: a budget too large for the kernels.
+            b.plan(0, 0, 0)?;
+        }
+        if let Some(Epsilon(e)) = desc.cull {
+            if !(e.is_finite() && e >= 0.0) {
+                return Err(Error::Usage(format!(
+                    "the culling bound E must be finite and >= 0 (0: cull nothing), got {e}"
+                )));
+            }
         }
         if desc.bake_lights {
             if desc.precision != Precision::F32 {
@@ -786,6 +805,7 @@ impl LightingPass {
     /// Compiles every pipeline `scene` needs, so that `record` compiles nothing. Returns how many were
     /// compiled.
     pub fn prepare(&mut self, scene: &Scene) -> Result<usize> {
+        scene.validate("<scene>")?;
         // The lights as `record` packs them: view-space lights moved into world space.
         let (_, specs, _) = self.specs(&scene.resolved())?;
         let mut compiled = 0;
@@ -805,8 +825,10 @@ impl LightingPass {
     /// `GENERAL`; leaves them so. On return the output is written by `COMPUTE_SHADER` with `SHADER_WRITE` access:
     /// the caller's next barrier must make that visible. Never submits or waits.
     ///
-    /// What is checked: the frame and view indices; that the G-buffer and output kinds match the
-    /// pass's; the encoding's buffers; the G-buffer images' layout; the row stride; the output
+    /// What is checked: the frame and view indices; the scene (`Scene::validate`: values and counts
+    /// in range); that the G-buffer and output kinds match the pass's; the encoding's buffers; the
+    /// G-buffer images' layout (`READ_ONLY_OPTIMAL` needs [`EnabledFeatures::synchronization2`]); the
+    /// row stride; the output
     /// buffer's offset and range against the region and the device's limits; and that the region's
     /// indices fit the kernels' 32-bit (signed, for texel buffers) indexing, the device's
     /// `maxTexelBufferElements` and, for images, `maxImageDimension2D`. A failed check records nothing.
@@ -856,6 +878,12 @@ impl LightingPass {
             return Ok(RecordInfo::default());
         }
         check_bindings(&self.desc, &self.device.info().limits, inputs)?;
+        if matches!(inputs.gbuffer, GBufferInput::Images { layout: vk::ImageLayout::READ_ONLY_OPTIMAL, .. }) {
+            self.device.require(EnabledFeatures { synchronization2: true, ..EnabledFeatures::default() })?;
+        }
+        // The scene's values within the ranges the kernels are built for (Engine::shade checks the
+        // same): out of them the output is not the model's.
+        inputs.scene.validate("<scene>")?;
         let scene = inputs.scene.resolved();
         scene.require_materials("<scene>")?;
         if scene.materials.len() > layout::max_materials(p) {

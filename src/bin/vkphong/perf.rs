@@ -159,6 +159,7 @@ fn choose_variants(engine: &Engine, size: [u32; 2], names: &[String]) -> Result<
         shader_float16: true,
         shader_float64: true,
         shared_float32_atomic_add: true,
+        synchronization2: false,
     };
     // The bench's scene is the synthetic one, whose table can be baked.
     let materials = vkphong::synthetic::scene(1, 1, 1.0).materials.len();
