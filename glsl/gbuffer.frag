@@ -2,7 +2,9 @@
 // G-buffer pass, fragment stage: writes world position, normal and material index for the lighting
 // kernel. Phong shading keeps the interpolated vertex normal (normalised by the lighting kernel); flat
 // shading replaces it by the triangle's face normal, from the screen-space derivatives of the position.
-// Back faces (visible in open meshes) are lit from their own side: their normal is reversed.
+// Back faces (visible in open meshes) of double-sided materials are lit from their own side: their
+// normal is reversed. Those of single-sided materials (glTF's doubleSided: false) are culled: bit 31 of
+// the vertex material says which (render.rs, CULL_BACK_BIT).
 
 layout(constant_id = 0) const bool FLAT = false;
 
@@ -19,7 +21,12 @@ layout(location = 0) out vec4 out_position;
 layout(location = 1) out vec4 out_normal;
 layout(location = 2) out uint out_material;
 
+#define CULL_BACK_BIT 0x80000000u
+
 void main() {
+    if (!gl_FrontFacing && (v_material & CULL_BACK_BIT) != 0u) {
+        discard;
+    }
     vec3 n = v_normal;
     if (FLAT) {
         n = cross(dFdx(v_position), dFdy(v_position));
@@ -31,5 +38,5 @@ void main() {
     }
     out_position = vec4(v_position, 1.0);
     out_normal = vec4(n, 0.0);
-    out_material = v_material;
+    out_material = v_material & ~CULL_BACK_BIT;
 }

@@ -73,7 +73,11 @@ impl View {
         self.view_to_world.w_axis.truncate()
     }
 
-    /// World-to-clip for Vulkan (y down in the framebuffer, depth 0..1) at `aspect` = width / height.
+    /// World-to-clip for Vulkan (y down in the framebuffer) at `aspect` = width / height, with
+    /// reversed depth: the near plane maps to 1 and the far plane to 0. With the f32 depth buffer
+    /// (compared GREATER) that keeps a depth resolution of about 2^-24 relative to the distance at any
+    /// distance, however small `znear` is, where depth 0 at the near plane loses nearly all of it
+    /// beyond a few times `znear` (faces of a closed mesh then fight).
     pub fn view_proj(&self, aspect: f64) -> DMat4 {
         let view = self.view_to_world.inverse();
         let proj = match self.yfov {
@@ -87,13 +91,22 @@ impl View {
                 self.zfar,
             ),
         };
-        DMat4::from_scale(DVec3::new(1.0, -1.0, 1.0)) * proj * view
+        // y' = -y (Vulkan's framebuffer y points down) and z' = w - z (reversed depth).
+        let flip = DMat4::from_cols(
+            glam::DVec4::new(1.0, 0.0, 0.0, 0.0),
+            glam::DVec4::new(0.0, -1.0, 0.0, 0.0),
+            glam::DVec4::new(0.0, 0.0, -1.0, 0.0),
+            glam::DVec4::new(0.0, 0.0, 1.0, 1.0),
+        );
+        flip * proj * view
     }
 
     /// A perspective camera framing the bounding box `lo..hi` from a three-quarter view (+Y up).
     pub fn framing(lo: DVec3, hi: DVec3) -> View {
         let center = (lo + hi) * 0.5;
-        let radius = ((hi - lo).length() * 0.5).max(1e-6);
+        // Scale-free: a scene 1e-9 units across is framed as one 1e9 across (only a box of zero size
+        // gets a floor).
+        let radius = ((hi - lo).length() * 0.5).max(1e-300);
         let fov = 45f64.to_radians();
         let dir = DVec3::new(0.55, 0.45, 0.7).normalize();
         let dist = radius / (fov * 0.5).sin() * 1.05;
@@ -113,22 +126,42 @@ impl View {
     /// 10^4 times nearer than the far one (the eye may be inside the box).
     pub fn refit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
         let center = (lo + hi) * 0.5;
-        let radius = ((hi - lo).length() * 0.5).max(1e-6);
+        let radius = ((hi - lo).length() * 0.5).max(1e-300);
         let d = (center - self.eye()).length();
         self.zfar = d + radius * 1.5;
         self.znear = (d - radius * 1.5).max(self.zfar * 1e-4);
         self
     }
 
-    /// Fits near and far planes to the bounding box (for cameras without a far plane).
+    /// Fits the depth planes the camera leaves open to the bounding box: a far plane just beyond it
+    /// for cameras without one, and a near plane for `znear` = 0 (just before the box, at least 10^-6
+    /// of the far plane's distance).
     pub fn fit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
         let center = (lo + hi) * 0.5;
-        let radius = ((hi - lo).length() * 0.5).max(1e-6);
+        let radius = ((hi - lo).length() * 0.5).max(1e-300);
         let d = (center - self.eye()).length();
         if !self.zfar.is_finite() || self.zfar <= self.znear {
             self.zfar = d + radius * 2.0;
         }
+        if self.znear.is_nan() || self.znear <= 0.0 {
+            self.znear = (d - radius * 1.5).max(self.zfar * 1e-6);
+        }
         self
+    }
+
+    /// The eye the lighting uses: the camera's position for a perspective camera; for an orthographic
+    /// one, whose view direction is the same at every pixel, a point 2^20 times the box's radius
+    /// behind the camera, so that V = normalize(eye - P) is that direction to within about 10^-6
+    /// radians over the box (the scene model has point eyes only).
+    pub fn shading_eye(&self, lo: DVec3, hi: DVec3) -> DVec3 {
+        if self.yfov.is_some() {
+            return self.eye();
+        }
+        let center = (lo + hi) * 0.5;
+        let radius = ((hi - lo).length() * 0.5).max(1e-300);
+        let back = self.view_to_world.z_axis.truncate().normalize_or_zero();
+        let reach = (radius * 1_048_576.0 + (center - self.eye()).length()).min(2f64.powi(60));
+        self.eye() + back * reach
     }
 }
 
@@ -164,6 +197,10 @@ pub struct RenderScene {
     pub scene: Scene,
     /// Camera.
     pub view: View,
+    /// Per material: whether its back faces are culled (glTF's `doubleSided: false`, its default).
+    /// A material past the list is double-sided: its back faces are drawn and lit from their own side
+    /// (the normal reversed), in every shading mode.
+    pub cull_back_faces: Vec<bool>,
 }
 
 /// Options of one render.
@@ -285,6 +322,9 @@ const NRM_FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
 const MAT_FORMAT: vk::Format = vk::Format::R32_UINT;
 const OUT_FORMAT: vk::Format = vk::Format::R32G32B32A32_SFLOAT;
 const DEPTH_FORMAT: vk::Format = vk::Format::D32_SFLOAT;
+/// Bit 31 of a vertex's material in the raster passes' vertex buffer: its triangles' back faces are
+/// culled (the raster shaders' CULL_BACK_BIT).
+const CULL_BACK_BIT: u32 = 0x8000_0000;
 
 /// Render targets of one size. Field order is drop order: the framebuffers before their images.
 struct Targets {
@@ -447,6 +487,12 @@ impl Raster {
                         stride: 16,
                         input_rate: vk::VertexInputRate::VERTEX,
                     },
+                    // The back sides' colours: the second half of the colour buffer.
+                    vk::VertexInputBindingDescription {
+                        binding: 2,
+                        stride: 16,
+                        input_rate: vk::VertexInputRate::VERTEX,
+                    },
                 ],
                 vec![
                     vk::VertexInputAttributeDescription {
@@ -458,6 +504,18 @@ impl Raster {
                     vk::VertexInputAttributeDescription {
                         location: 1,
                         binding: 1,
+                        format: vk::Format::R32G32B32A32_SFLOAT,
+                        offset: 0,
+                    },
+                    vk::VertexInputAttributeDescription {
+                        location: 2,
+                        binding: 0,
+                        format: vk::Format::R32_UINT,
+                        offset: 24,
+                    },
+                    vk::VertexInputAttributeDescription {
+                        location: 3,
+                        binding: 2,
                         format: vk::Format::R32G32B32A32_SFLOAT,
                         offset: 0,
                     },
@@ -511,7 +569,7 @@ impl Raster {
         let depth = vk::PipelineDepthStencilStateCreateInfo::default()
             .depth_test_enable(true)
             .depth_write_enable(true)
-            .depth_compare_op(vk::CompareOp::LESS);
+            .depth_compare_op(vk::CompareOp::GREATER); // reversed depth (View::view_proj)
         let blend_attachments: Vec<_> = (0..colors)
             .map(|_| {
                 vk::PipelineColorBlendAttachmentState::default()
@@ -689,9 +747,19 @@ impl Renderer {
         Ok(())
     }
 
-    fn upload_mesh(&mut self, mesh: &Mesh, gouraud: bool) -> Result<()> {
+    fn upload_mesh(&mut self, mesh: &Mesh, cull_back_faces: &[bool], gouraud: bool) -> Result<()> {
         let d = &self.device;
-        let vbytes: &[u8] = bytemuck::cast_slice(&mesh.vertices);
+        // The raster shaders read bit 31 of a vertex's material as "cull its back faces" (material
+        // indices stay below 2^24, Mesh::check).
+        let flagged: Vec<Vertex> = mesh
+            .vertices
+            .iter()
+            .map(|v| {
+                let cull = cull_back_faces.get(v.material as usize).copied().unwrap_or(false);
+                Vertex { material: v.material | if cull { CULL_BACK_BIT } else { 0 }, ..*v }
+            })
+            .collect();
+        let vbytes: &[u8] = bytemuck::cast_slice(&flagged);
         let ibytes: &[u8] = bytemuck::cast_slice(&mesh.indices);
         let mut vertex = Buffer::new(
             d,
@@ -711,24 +779,36 @@ impl Renderer {
         index.write(0, ibytes)?;
         let n = mesh.vertices.len() as u32;
         let gouraud = if gouraud {
-            // The vertex G-buffer: rows of GOURAUD_ROW vertices, padded with background texels.
-            let w = GOURAUD_ROW.min(n.max(1));
-            let h = n.max(1).div_ceil(w);
+            // The vertex G-buffer: every vertex twice, with its normal (the front side) and then with
+            // it reversed (the back side, for double-sided faces seen from behind), in rows of
+            // GOURAUD_ROW texels padded with background texels.
+            let texels_used = n.checked_mul(2).ok_or_else(|| Error::Limit {
+                what: "the mesh's vertices for --shading gouraud (two texels each)".into(),
+                value: n as u64 * 2,
+                limit: u32::MAX as u64,
+                hint: String::new(),
+            })?;
+            let w = GOURAUD_ROW.min(texels_used.max(1));
+            let h = texels_used.max(1).div_ceil(w);
             let texels = w as u64 * h as u64;
             let limit = d.info().limits.max_texel_elements;
             if texels > limit {
                 return Err(Error::Limit {
-                    what: "the mesh's vertices for --shading gouraud (one texel each)".into(),
+                    what: "the mesh's vertices for --shading gouraud (two texels each)".into(),
                     value: texels,
                     limit,
                     hint: " (maxTexelBufferElements)".into(),
                 });
             }
             let mut g = GBuffer::new(w, h)?;
+            let back = n as usize;
             for (i, v) in mesh.vertices.iter().enumerate() {
                 g.position[i] = v.position;
                 g.normal[i] = v.normal;
                 g.material[i] = v.material;
+                g.position[back + i] = v.position;
+                g.normal[back + i] = v.normal.map(|c| -c);
+                g.material[back + i] = v.material;
             }
             let (pb, nb) = crate::shade::layout::encode_gbuffer(&g, 0..h, BufferEncoding::F32, None)?;
             let texel = vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER;
@@ -768,10 +848,13 @@ impl Renderer {
         slot.as_mut().map(|(_, p)| p).ok_or_else(|| Error::Usage("lighting pass".into()))
     }
 
-    /// The scene as it is shaded under `view`: eye and camera set.
+    /// The scene as it is shaded under `view`: eye ([`View::shading_eye`]) and camera set.
     pub fn scene_for_view(rs: &RenderScene) -> Scene {
         let mut s = rs.scene.clone();
-        s.eye = rs.view.eye();
+        s.eye = match rs.mesh.bounds() {
+            Some((lo, hi)) => rs.view.shading_eye(lo, hi),
+            None => rs.view.eye(),
+        };
         s.view_to_world = Some(rs.view.view_to_world);
         s
     }
@@ -833,7 +916,7 @@ impl Renderer {
 
         let t_total = Instant::now();
         let t_up = Instant::now();
-        self.upload_mesh(&rs.mesh, gouraud)?;
+        self.upload_mesh(&rs.mesh, &rs.cull_back_faces, gouraud)?;
         let upload_ms = t_up.elapsed().as_secs_f64() * 1e3;
 
         let (Some(targets), Some(mesh)) = (self.targets.as_ref(), self.mesh.as_ref()) else {
@@ -870,7 +953,7 @@ impl Renderer {
             // 2. Rasterise the colours straight into the output image.
             let clears = [
                 vk::ClearValue { color: vk::ClearColorValue { float32: [0.0; 4] } },
-                vk::ClearValue { depth_stencil: vk::ClearDepthStencilValue { depth: 1.0, stencil: 0 } },
+                vk::ClearValue { depth_stencil: vk::ClearDepthStencilValue { depth: 0.0, stencil: 0 } },
             ];
             draw(
                 raw,
@@ -893,7 +976,7 @@ impl Renderer {
                 vk::ClearValue { color: vk::ClearColorValue { float32: [0.0; 4] } },
                 vk::ClearValue { color: vk::ClearColorValue { float32: [0.0; 4] } },
                 vk::ClearValue { color: vk::ClearColorValue { uint32: [0; 4] } },
-                vk::ClearValue { depth_stencil: vk::ClearDepthStencilValue { depth: 1.0, stencil: 0 } },
+                vk::ClearValue { depth_stencil: vk::ClearDepthStencilValue { depth: 0.0, stencil: 0 } },
             ];
             let pipeline = usize::from(opts.shading == ShadingMode::Flat);
             draw(
@@ -1084,8 +1167,9 @@ fn draw(
     // SAFETY: the vertex buffer holds `vertices` vertices and the indices stay below that.
     unsafe { raw.cmd_bind_vertex_buffers(cmd, 0, &[mesh.vertex.raw()], &[0]) };
     if let Some(c) = colors {
-        // SAFETY: the colour buffer holds one vec4 per vertex.
-        unsafe { raw.cmd_bind_vertex_buffers(cmd, 1, &[c], &[0]) };
+        // SAFETY: the colour buffer holds one vec4 per vertex for the front sides, then one per vertex
+        // for the back sides (the vertex G-buffer's order).
+        unsafe { raw.cmd_bind_vertex_buffers(cmd, 1, &[c, c], &[0, mesh.vertices as u64 * 16]) };
     }
     // SAFETY: the index buffer holds `count` u32 indices.
     unsafe { raw.cmd_bind_index_buffer(cmd, mesh.index.raw(), 0, vk::IndexType::UINT32) };
@@ -1286,6 +1370,7 @@ pub fn default_scene() -> RenderScene {
             view_to_world: Some(view_to_world),
         },
         view: View { view_to_world, yfov: Some(40f64.to_radians()), ymag: 1.0, znear: 0.5, zfar: 40.0 },
+        cull_back_faces: Vec::new(),
     }
 }
 
@@ -1366,5 +1451,23 @@ mod tests {
             let ndc = c.truncate() / c.w;
             assert!(ndc.x.abs() <= 1.0 && ndc.y.abs() <= 1.0 && ndc.z >= 0.0 && ndc.z <= 1.0, "{ndc}");
         }
+    }
+
+    #[test]
+    fn depth_is_reversed_and_resolves_close_faces_with_a_tiny_near_plane() {
+        // znear = 1e-6, the cube's faces 5 units away: two points 1e-5 apart in depth must get
+        // different f32 depths, in the right order (nearer = larger).
+        let eye = DMat4::look_at_rh(DVec3::new(0.0, 0.0, 5.0), DVec3::ZERO, DVec3::Y).inverse();
+        let v = View { view_to_world: eye, yfov: Some(0.8), ymag: 1.0, znear: 1e-6, zfar: f64::INFINITY };
+        let v = v.fit_depth(DVec3::splat(-1.0), DVec3::splat(1.0));
+        let vp = v.view_proj(1.0);
+        let depth = |z: f64| {
+            let c = vp * glam::DVec4::new(0.0, 0.0, z, 1.0);
+            (c.z / c.w) as f32
+        };
+        let (front, behind) = (depth(1.0), depth(1.0 - 1e-5));
+        assert!(front > behind, "nearer must be greater: {front} against {behind}");
+        assert!((depth(5.0 - 1e-6) - 1.0).abs() < 1e-3, "the near plane maps to 1");
+        assert!(depth(-1.0) > 0.0, "the box lies before the far plane");
     }
 }

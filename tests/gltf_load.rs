@@ -61,8 +61,8 @@ fn check_common(name: &str, s: &GltfScene) {
         assert!((v.material as usize) < s.materials.len());
     }
     assert!(s.mesh.indices.iter().all(|&i| (i as usize) < s.mesh.vertices.len()));
-    // The default material is last and unnamed.
-    assert_eq!(s.materials.last().unwrap().name, None);
+    // One doubleSided flag per material (the default, where a primitive has none, is last).
+    assert_eq!(s.materials.len(), s.double_sided.len());
     // The whole thing is a valid Phong scene.
     let scene = Scene { materials: s.materials.clone(), lights: s.lights.clone(), ..Scene::default() };
     scene.validate(name).unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -170,7 +170,7 @@ fn hierarchy_places_children_by_the_rotated_scaled_parent() {
     describe("hierarchy-no-camera.glb", &s);
     assert!(s.cameras.is_empty());
     assert!(s.lights.is_empty());
-    assert_eq!(s.materials.len(), 8, "7 glTF materials and the default");
+    assert_eq!(s.materials.len(), 7, "7 glTF materials; every primitive has one, so no default");
 
     // An independent computation with the gltf crate's own importer and transform math: world bounds
     // of every mesh instance, and the bounds the file would have without any transform.
@@ -501,11 +501,12 @@ fn rich_document() -> String {
 "materials":[{{"name":"a","pbrMetallicRoughness":{{"baseColorFactor":[0.5,0.5,0.5,1],"metallicFactor":0.3,"roughnessFactor":0.4}},
 "extensions":{{"KHR_materials_specular":{{"specularFactor":0.8,"specularColorFactor":[1,1,0.5]}}}}}}],
 "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0,"NORMAL":1}},"indices":2,"material":0,"mode":5}}]}},
-{{"primitives":[{{"attributes":{{"POSITION":3}},"mode":6}},{{"attributes":{{"POSITION":0}},"indices":2,"mode":4}}]}}],
+{{"primitives":[{{"attributes":{{"POSITION":3}},"mode":6}},{{"attributes":{{"POSITION":0}},"indices":4,"mode":4}}]}}],
 "accessors":[{{"bufferView":0,"componentType":5126,"count":4,"type":"VEC3"}},
 {{"bufferView":0,"byteOffset":48,"componentType":5126,"count":4,"type":"VEC3"}},
 {{"bufferView":1,"componentType":5123,"count":4,"type":"SCALAR"}},
-{{"bufferView":0,"componentType":5126,"count":4,"type":"VEC3","sparse":{{"count":1,"indices":{{"bufferView":1,"byteOffset":8,"componentType":5123}},"values":{{"bufferView":0,"byteOffset":108}}}}}}],
+{{"bufferView":0,"componentType":5126,"count":4,"type":"VEC3","sparse":{{"count":1,"indices":{{"bufferView":1,"byteOffset":8,"componentType":5123}},"values":{{"bufferView":0,"byteOffset":108}}}}}},
+{{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}}],
 "bufferViews":[{{"buffer":0,"byteLength":120}},{{"buffer":0,"byteOffset":96,"byteLength":12}}],
 "buffers":[{{"byteLength":{},"uri":"{uri}"}}]}}"#,
         bin.len()

@@ -59,6 +59,7 @@ fn tessellated_sphere_matches_the_analytic_sphere() {
         mesh: sphere_mesh(512, 256),
         scene: scene_of(vec![m], vec![light]),
         view: look(DVec3::new(0.3, 0.4, 4.0), DVec3::ZERO, 40.0),
+        cull_back_faces: Vec::new(),
     };
     let opts = RenderOptions { width: 160, height: 160, samples: 1, ..Default::default() };
     let out = r.render(&rs, &opts).expect("render");
@@ -115,6 +116,7 @@ fn flat_shading_gives_each_cube_face_one_colour() {
         mesh: cube,
         scene: scene_of(vec![m], vec![directional(DVec3::new(-0.3, -0.9, -0.5), DVec3::ONE, DVec3::ZERO)]),
         view: look(DVec3::new(3.0, 2.5, 4.0), DVec3::ZERO, 45.0),
+        cull_back_faces: Vec::new(),
     };
     let mut spreads = Vec::new();
     for mode in [ShadingMode::Flat, ShadingMode::Phong] {
@@ -165,6 +167,7 @@ fn gouraud_misses_the_highlight_phong_catches() {
         mesh: sphere_mesh(16, 8),
         scene: scene_of(vec![m.clone()], vec![light]),
         view: look(DVec3::new(0.0, 0.0, 4.0), DVec3::ZERO, 40.0),
+        cull_back_faces: Vec::new(),
     };
     let mut images = Vec::new();
     for mode in [ShadingMode::Phong, ShadingMode::Gouraud] {
@@ -418,7 +421,12 @@ fn a_bad_camera_fails_only_where_it_is_chosen() {
     }
     let o = render(&["--camera", "2"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("the file has 2 camera(s)"), "{err}");
+    assert!(!o.status.success() && err.contains("the scene has 2 camera(s)"), "{err}");
+    // The file has no lights: --exposure would scale nothing, so it is refused.
+    let o = render(&["--camera", "1", "--exposure", "2"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--exposure: the file's scene has no lights"), "{err}");
+    assert!(!out.exists());
     if device("bad_camera").is_none() {
         return;
     }
@@ -454,5 +462,161 @@ fn outputs_never_overwrite_the_buffers_a_gltf_refers_to() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success() && err.contains(uri) && err.contains("refers to"), "{uri}: {err}");
         assert_eq!(std::fs::read(d.join(uri)).expect("buffer"), positions, "{uri} was overwritten");
+    }
+}
+
+/// A unit square in z = 0 facing +Z (counter-clockwise seen from +Z), material 0.
+fn square_facing_z() -> Mesh {
+    let corner = |x: f32, y: f32| vkphong::mesh::Vertex {
+        position: [x, y, 0.0],
+        normal: [0.0, 0.0, 1.0],
+        material: 0,
+    };
+    Mesh {
+        vertices: vec![corner(-1.0, -1.0), corner(1.0, -1.0), corner(1.0, 1.0), corner(-1.0, 1.0)],
+        indices: vec![0, 1, 2, 0, 2, 3],
+    }
+}
+
+#[test]
+fn single_sided_back_faces_are_culled_and_double_sided_ones_lit_from_behind() {
+    // The square seen from behind (the eye at -Z), lit by a headlight-like directional light from the
+    // eye's side: double-sided, its back face is drawn and lit with the reversed normal, exactly as the
+    // front is from the front; single-sided (glTF's doubleSided: false), nothing is drawn. In every
+    // shading mode.
+    let Some(mut r) = renderer("double_sided") else { return };
+    let m = Material { name: None, ka: DVec3::ZERO, kd: DVec3::splat(0.8), ks: DVec3::ZERO, shininess: 1.0 };
+    for mode in [ShadingMode::Phong, ShadingMode::Flat, ShadingMode::Gouraud] {
+        let opts = RenderOptions { width: 32, height: 32, samples: 1, shading: mode, ..Default::default() };
+        let mut lit = Vec::new();
+        for (eye_z, cull) in [(3.0, false), (-3.0, false), (-3.0, true), (3.0, true)] {
+            let light = directional(DVec3::new(0.0, 0.0, -eye_z), DVec3::ONE, DVec3::ZERO);
+            let rs = RenderScene {
+                mesh: square_facing_z(),
+                scene: scene_of(vec![m.clone()], vec![light]),
+                view: look(DVec3::new(0.0, 0.0, eye_z), DVec3::ZERO, 60.0),
+                cull_back_faces: vec![cull],
+            };
+            let out = r.render(&rs, &opts).expect("render");
+            let covered = out.pixels.iter().filter(|p| p[3] > 0.0).count();
+            let brightest = out.pixels.iter().map(|p| p[0]).fold(0.0f32, f32::max);
+            println!(
+                "{mode:?}: eye z {eye_z}, cull back faces {cull}: {covered} covered, brightest {brightest}"
+            );
+            lit.push((covered, brightest));
+        }
+        let (front, back, culled, front_culled) = (lit[0], lit[1], lit[2], lit[3]);
+        assert!(front.0 > 200 && (front.1 - 0.8).abs() < 1e-3, "{mode:?}: front {front:?}");
+        assert_eq!(back, front, "{mode:?}: a double-sided back face is lit as the front is");
+        assert_eq!(culled.0, 0, "{mode:?}: a single-sided back face must not be drawn");
+        assert_eq!(front_culled, front, "{mode:?}: culling back faces leaves the front");
+    }
+    assert_no_validation_messages(r.device());
+}
+
+#[test]
+fn an_orthographic_camera_shades_the_same_wherever_it_sits_on_its_axis() {
+    // With an orthographic projection the view direction is the same at every pixel, so moving the
+    // camera along its axis changes nothing, the highlight included.
+    let Some(mut r) = renderer("ortho_eye") else { return };
+    let m = Material { name: None, ka: DVec3::ZERO, kd: DVec3::splat(0.3), ks: DVec3::ONE, shininess: 40.0 };
+    let light = point(DVec3::new(0.5, 0.3, 2.0), DVec3::splat(0.5), DVec3::ONE, Attenuation::NONE);
+    let opts = RenderOptions { width: 48, height: 48, samples: 1, ..Default::default() };
+    let mut images = Vec::new();
+    for z in [3.0, 60.0] {
+        let mut view = look(DVec3::new(0.0, 0.0, z), DVec3::ZERO, 60.0);
+        view.yfov = None;
+        view.ymag = 1.2;
+        let rs = RenderScene {
+            mesh: square_facing_z(),
+            scene: scene_of(vec![m.clone()], vec![light.clone()]),
+            view,
+            cull_back_faces: Vec::new(),
+        };
+        images.push(r.render(&rs, &opts).expect("render").pixels);
+    }
+    let worst = images[0]
+        .iter()
+        .zip(&images[1])
+        .map(|(a, b)| (0..3).map(|c| (a[c] - b[c]).abs()).fold(0.0f32, f32::max))
+        .fold(0.0f32, f32::max);
+    let brightest = images[0].iter().map(|p| p[0]).fold(0.0f32, f32::max);
+    println!("orthographic at z 3 and 60: max difference {worst:.2e}, brightest {brightest}");
+    assert!(brightest > 0.5, "the highlight is in view");
+    assert!(worst < 1e-4, "the camera's distance changed the shading by {worst}");
+    assert_no_validation_messages(r.device());
+}
+
+/// A one-triangle glTF (corners `corners`, z = 0, seen from +Z) with one perspective camera, whose
+/// `aspectRatio` is `aspect` if given.
+fn one_triangle_gltf(path: &std::path::Path, corners: [[f32; 3]; 3], aspect: Option<f64>) {
+    let bytes: Vec<u8> = corners.iter().flatten().flat_map(|c| c.to_le_bytes()).collect();
+    let b64 = {
+        const T: &[u8] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+        let mut s = String::new();
+        for c in bytes.chunks(3) {
+            let n =
+                (c[0] as u32) << 16 | (*c.get(1).unwrap_or(&0) as u32) << 8 | *c.get(2).unwrap_or(&0) as u32;
+            for k in 0..4 {
+                s.push(if k <= c.len() { T[(n >> (18 - 6 * k) & 63) as usize] as char } else { '=' });
+            }
+        }
+        s
+    };
+    let aspect = aspect.map_or(String::new(), |a| format!(r#","aspectRatio":{a}"#));
+    std::fs::write(
+        path,
+        format!(
+            r#"{{"asset":{{"version":"2.0"}},"buffers":[{{"byteLength":36,"uri":"data:application/octet-stream;base64,{b64}"}}],
+"bufferViews":[{{"buffer":0,"byteLength":36}}],"accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3"}}],
+"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}}}}]}}],
+"cameras":[{{"type":"perspective","perspective":{{"yfov":0.9,"znear":0.1{aspect}}}}}],
+"nodes":[{{"mesh":0}},{{"camera":0,"translation":[0,0,3]}}],"scenes":[{{"nodes":[0,1]}}],"scene":0}}"#
+        ),
+    )
+    .expect("gltf");
+}
+
+#[test]
+fn the_output_size_follows_the_cameras_aspect_ratio_and_degenerate_scenes_are_refused() {
+    let d = tmp("aspect");
+    let f = d.join("wide.gltf");
+    one_triangle_gltf(&f, [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]], Some(2.0));
+    // A triangle whose corners f32 cannot tell apart at 1e15 from the origin: nothing to draw.
+    let flat = d.join("collapsed.gltf");
+    one_triangle_gltf(&flat, [[1e15, 0.0, 0.0], [1e15 + 1.0, 0.0, 0.0], [1e15, 1.0, 0.0]], None);
+    let out = d.join("out.png");
+    let o = bin().arg("render").arg(&flat).arg("-o").arg(&out).output().expect("run");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("collapsed.gltf: the scene has no triangles to render"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    if device("aspect").is_none() {
+        return;
+    }
+    let png_size = |p: &std::path::Path| {
+        let b = std::fs::read(p).expect("png");
+        (u32::from_be_bytes(b[16..20].try_into().unwrap()), u32::from_be_bytes(b[20..24].try_into().unwrap()))
+    };
+    for (args, want, note) in [
+        (&["--width", "64"][..], (64, 32), false),
+        (&["--height", "20"][..], (40, 20), false),
+        (&["--width", "48", "--height", "48"][..], (48, 48), true),
+    ] {
+        let o = bin()
+            .arg("render")
+            .arg(&f)
+            .args(["--samples", "1"])
+            .args(args)
+            .arg("-o")
+            .arg(&out)
+            .output()
+            .expect("run");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{args:?}: {err}");
+        assert_eq!(png_size(&out), want, "{args:?}");
+        assert_eq!(err.contains("note: the camera's aspect ratio is 2.0000"), note, "{args:?}: {err}");
     }
 }

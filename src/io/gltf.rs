@@ -193,6 +193,11 @@ pub struct GltfScene {
     /// Every camera node instance, in node traversal order; a badly described one is kept as the
     /// reason it cannot be used.
     pub cameras: Vec<Result<Camera, InvalidCamera>>,
+    /// Per material (as `materials`): glTF's `doubleSided` (default false: back faces are culled).
+    pub double_sided: Vec<bool>,
+    /// How many cameras the file's `cameras` array defines (a camera is in [`GltfScene::cameras`] once
+    /// for every node of the scene that places it).
+    pub file_cameras: usize,
     /// How many primitives had no `NORMAL` attribute and got generated normals.
     pub generated_normals: usize,
     /// The exposure applied to every light intensity.
@@ -208,7 +213,7 @@ impl GltfScene {
             Some(Ok(c)) => Ok(c),
             Some(Err(bad)) => Err(bad.to_error()),
             None => Err(Error::Usage(format!(
-                "camera {index} does not exist: the file has {} camera(s)",
+                "camera {index} does not exist: the scene places {} camera(s)",
                 self.cameras.len()
             ))),
         }
@@ -290,6 +295,25 @@ fn parse(path: &Path, bytes: &[u8], options: &ImportOptions) -> Result<GltfScene
     let (json, blob) = if binary { split_glb(&file, bytes)? } else { (bytes, None) };
     let json = json.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(json);
     let root: ::gltf::json::Root = ::gltf::json::deserialize::from_slice(json).map_err(|e| {
+        use serde_json::error::Category;
+        if matches!(e.classify(), Category::Data | Category::Syntax) && e.line() > 0 {
+            // Name the field the decoder stopped at, as the file spells it.
+            let text = e.to_string();
+            let message = text.rfind(" at line ").map_or(text.as_str(), |cut| &text[..cut]);
+            let missing = message.strip_prefix("missing field `").and_then(|m| m.strip_suffix('`'));
+            if let Some(mut field) = json_path_at(json, e.line(), e.column(), missing.is_some()) {
+                if let Some(name) = missing {
+                    field = if field.is_empty() { name.to_string() } else { format!("{field}.{name}") };
+                }
+                if !field.is_empty() {
+                    return Error::input(
+                        &file,
+                        field,
+                        format!("{message} (line {}, column {})", e.line(), e.column()),
+                    );
+                }
+            }
+        }
         let msg = if binary {
             format!("the JSON chunk is not valid glTF JSON: {e}")
         } else if e.is_eof() {
@@ -333,7 +357,13 @@ fn parse(path: &Path, bytes: &[u8], options: &ImportOptions) -> Result<GltfScene
     root.validate(&root, ::gltf::json::Path::new, &mut |path, error| {
         let path = path();
         let min_max = path.as_str().ends_with(".min") || path.as_str().ends_with(".max");
-        if !(min_max && error == ValidationError::Missing) {
+        // gltf-json 1.4 reads KHR_materials_specular but leaves it out of the extensions it accepts
+        // as required: vkphong supports it, so a file that requires it loads.
+        // (The path reads `extensionsRequired[i] = "name"`.)
+        let specular_required = error == ValidationError::Unsupported
+            && path.as_str().starts_with("extensionsRequired[")
+            && path.as_str().ends_with("= \"KHR_materials_specular\"");
+        if !(specular_required || min_max && error == ValidationError::Missing) {
             problems.push((path, error));
         }
     });
@@ -343,6 +373,103 @@ fn parse(path: &Path, bytes: &[u8], options: &ImportOptions) -> Result<GltfScene
     let doc = Document::from_json_without_validation(root);
     let buffers = load_buffers(path, &file, &doc, blob)?;
     Loader { file, doc: &doc, buffers }.scene(options)
+}
+
+/// The path (`cameras[0].perspective.yfov`) of the JSON value being read at `line` and `column` (as
+/// serde_json reports an error: 1-based, the column in bytes, just past the offending byte) of `text`,
+/// or `None` if the position is not in it. An object's path while its keys are read, or with
+/// `object_only` (a missing field is reported at its object's end); a value's, with its key, once the
+/// key is read.
+fn json_path_at(text: &[u8], line: usize, column: usize, object_only: bool) -> Option<String> {
+    enum Frame {
+        Object(Option<String>),
+        Array(usize),
+    }
+    // The byte offset of the position.
+    let mut offset = None;
+    let (mut l, mut line_start) = (1, 0);
+    for (i, &b) in text.iter().enumerate() {
+        if l == line {
+            break;
+        }
+        if b == b'\n' {
+            l += 1;
+            line_start = i + 1;
+        }
+    }
+    if l == line {
+        offset = Some((line_start + column.saturating_sub(1)).min(text.len()));
+    }
+    let end = offset?;
+    let mut stack: Vec<Frame> = Vec::new();
+    let mut expecting_key = false;
+    let mut i = 0;
+    while i < end {
+        match text[i] {
+            b'"' => {
+                let mut key = Vec::new();
+                i += 1;
+                while i < text.len() && text[i] != b'"' {
+                    if text[i] == b'\\' {
+                        i += 1;
+                    }
+                    if let Some(&c) = text.get(i) {
+                        key.push(c);
+                    }
+                    i += 1;
+                }
+                if expecting_key {
+                    if let Some(Frame::Object(k)) = stack.last_mut() {
+                        *k = Some(String::from_utf8_lossy(&key).into_owned());
+                    }
+                    expecting_key = false;
+                }
+            }
+            b'{' => {
+                stack.push(Frame::Object(None));
+                expecting_key = true;
+            }
+            b'[' => {
+                stack.push(Frame::Array(0));
+                expecting_key = false;
+            }
+            b'}' | b']' => {
+                stack.pop();
+                expecting_key = false;
+            }
+            b',' => match stack.last_mut() {
+                Some(Frame::Array(n)) => *n += 1,
+                Some(Frame::Object(_)) => expecting_key = true,
+                None => {}
+            },
+            _ => {}
+        }
+        i += 1;
+    }
+    let mut path = String::new();
+    for frame in &stack {
+        match frame {
+            Frame::Object(Some(k)) => {
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(k);
+            }
+            Frame::Object(None) => {}
+            Frame::Array(n) => path.push_str(&format!("[{n}]")),
+        }
+    }
+    // A key read but its object's value not yet begun (`{"a": ` then the error) still names it; an
+    // object whose keys are being read when a key is expected names the object.
+    if expecting_key || object_only {
+        if let Some(Frame::Object(Some(k))) = stack.last() {
+            path.truncate(path.len() - k.len());
+            if path.ends_with('.') {
+                path.pop();
+            }
+        }
+    }
+    Some(path)
 }
 
 /// Splits a binary glTF container into its JSON chunk and optional BIN chunk, checking every length.
@@ -708,8 +835,10 @@ impl<'a> Loader<'a> {
         }
         self.check_sizes(&instances)?;
 
-        let materials = self.materials(options.ambient_factor)?;
-        let default_material = (materials.len() - 1) as u32;
+        let mut materials = self.materials(options.ambient_factor)?;
+        // glTF's default material, for primitives without one: appended only if one is drawn, so it
+        // counts against the limits (and the baked tables) only then.
+        let default_material = materials.len() as u32;
         let mut decoded: HashMap<usize, Vec<Primitive>> = HashMap::new();
         let mut generated_normals = 0;
         let mut mesh = Mesh::default();
@@ -721,8 +850,24 @@ impl<'a> Loader<'a> {
                 self.place(prims, inst, &mut mesh)?;
             }
         }
+        let mut double_sided: Vec<bool> = self.doc.materials().map(|m| m.double_sided()).collect();
+        if materials.is_empty() || mesh.vertices.iter().any(|v| v.material == default_material) {
+            let d = Material::default();
+            materials.push(Material { name: None, ka: d.kd * options.ambient_factor, ..d });
+            double_sided.push(false);
+        }
         let (lights, light_scale) = self.lights(&light_nodes, &mesh, options.exposure)?;
-        Ok(GltfScene { mesh, materials, lights, cameras, generated_normals, light_scale })
+        let file_cameras = self.doc.cameras().len();
+        Ok(GltfScene {
+            mesh,
+            materials,
+            lights,
+            cameras,
+            double_sided,
+            file_cameras,
+            generated_normals,
+            light_scale,
+        })
     }
 
     /// Visits the scene's nodes depth first with their world matrices.
@@ -768,8 +913,29 @@ impl<'a> Loader<'a> {
     }
 
     fn local_matrix(&self, node: &::gltf::Node) -> Result<DMat4> {
+        let json = &self.doc.as_json().nodes[node.index()];
+        if json.matrix.is_some()
+            && (json.translation.is_some() || json.rotation.is_some() || json.scale.is_some())
+        {
+            return Err(self.bad(
+                format!("nodes[{}].matrix", node.index()),
+                "a node has a matrix or translation/rotation/scale, not both",
+            ));
+        }
         let m = match node.transform() {
-            Transform::Matrix { matrix } => DMat4::from_cols_array_2d(&matrix.map(|c| c.map(f64::from))),
+            Transform::Matrix { matrix } => {
+                // Column-major: the last row is the fourth component of every column.
+                let last_row = matrix.map(|c| c[3]);
+                if last_row != [0.0, 0.0, 0.0, 1.0] {
+                    return Err(self.bad(
+                        format!("nodes[{}].matrix", node.index()),
+                        format!(
+                            "is not an affine transform: its last row is {last_row:?}, must be [0, 0, 0, 1]"
+                        ),
+                    ));
+                }
+                DMat4::from_cols_array_2d(&matrix.map(|c| c.map(f64::from)))
+            }
             Transform::Decomposed { translation: t, rotation: r, scale: s } => {
                 let q = DQuat::from_xyzw(r[0] as f64, r[1] as f64, r[2] as f64, r[3] as f64);
                 let len = q.length();
@@ -869,6 +1035,29 @@ impl<'a> Loader<'a> {
         let mut out = match acc.view() {
             Some(view) => {
                 let bytes = self.view_bytes(&view, field)?;
+                // glTF 2.0, 3.6.2.4: offsets (into the view and into the buffer) and strides are
+                // multiples of the component size.
+                let component = acc.data_type().size();
+                let misaligned = |what: &str, value: usize| {
+                    self.bad(
+                        field,
+                        format!(
+                            "{what} {value} is not a multiple of the {component}-byte components of {name}"
+                        ),
+                    )
+                };
+                if acc.offset() % component != 0 {
+                    return Err(misaligned(&format!("{name}.byteOffset"), acc.offset()));
+                }
+                if (view.offset() + acc.offset()) % component != 0 {
+                    return Err(misaligned(
+                        &format!("bufferViews[{}].byteOffset + {name}.byteOffset", view.index()),
+                        view.offset() + acc.offset(),
+                    ));
+                }
+                if let Some(st) = view.stride().filter(|st| st % component != 0) {
+                    return Err(misaligned(&format!("bufferViews[{}].byteStride", view.index()), st));
+                }
                 let stride = view.stride().unwrap_or(elem);
                 if stride < elem {
                     return Err(self.bad(
@@ -958,6 +1147,16 @@ impl<'a> Loader<'a> {
             ));
         }
         let (ty, normalized) = (acc.data_type(), acc.normalized());
+        if ty != DataType::F32 {
+            return Err(self.bad(
+                field,
+                format!(
+                    "accessors[{}] holds {ty:?} components: core glTF positions and normals are FLOAT \
+                     (integer ones need KHR_mesh_quantization, which vkphong does not support)",
+                    acc.index()
+                ),
+            ));
+        }
         let size = ty.size();
         self.read_accessor(acc, field, |b| {
             [0, 1, 2].map(|k| component(b.get(k * size..).unwrap_or(&[]), ty, normalized))
@@ -977,6 +1176,16 @@ impl<'a> Loader<'a> {
                     acc.index(),
                     acc.dimensions(),
                     ty
+                ),
+            ));
+        }
+        if let Some(view) = acc.view().filter(|v| v.stride().is_some()) {
+            return Err(self.bad(
+                field,
+                format!(
+                    "bufferViews[{}].byteStride is set, but index data must be tightly packed (glTF allows \
+                     byteStride for vertex attributes only)",
+                    view.index()
                 ),
             ));
         }
@@ -1023,6 +1232,13 @@ impl<'a> Loader<'a> {
                 }
                 None => (0..positions.len() as u32).collect(),
             };
+            if prim.mode() == Mode::Triangles && sequence.len() % 3 != 0 {
+                let what = if prim.indices().is_some() { "indices" } else { "vertices" };
+                return Err(self.bad(
+                    &field,
+                    format!("TRIANGLES needs a multiple of 3 {what}, this primitive has {}", sequence.len()),
+                ));
+            }
             let triangles = triangle_list(prim.mode(), &sequence);
             let normals = match prim.get(&Semantic::Normals) {
                 Some(acc) => {
@@ -1144,8 +1360,6 @@ impl<'a> Loader<'a> {
                 shininess: (2.0 / r.powi(4) - 2.0).clamp(0.0, 10_000.0),
             });
         }
-        let d = Material::default();
-        out.push(Material { name: None, ka: d.kd * ambient_factor, ..d });
         Ok(out)
     }
 
@@ -1453,8 +1667,10 @@ mod tests {
     /// A unit square in the XY plane (4 vertices) as one primitive with `mode` and optional `indices`.
     fn square(mode: u32, indices: Option<&[u16]>, nodes: Value) -> Value {
         let mut bytes = floats(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0]);
+        // Non-indexed TRIANGLES draw the first three corners (a multiple of 3 vertices).
+        let count = if mode == 4 && indices.is_none() { 3 } else { 4 };
         let mut accessors =
-            vec![json!({ "bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3" })];
+            vec![json!({ "bufferView": 0, "componentType": 5126, "count": count, "type": "VEC3" })];
         let mut views = vec![json!({ "buffer": 0, "byteLength": 48 })];
         let mut prim = json!({ "attributes": { "POSITION": 0 }, "mode": mode });
         if let Some(idx) = indices {
@@ -1648,8 +1864,23 @@ mod tests {
         d["materials"][1]["extensions"]["KHR_materials_specular"]["specularFactor"] = json!(-2.0);
         let e = run(&d).unwrap_err().to_string();
         assert!(e.contains("materials[1].extensions.KHR_materials_specular.specularFactor"), "{e}");
+        // A file may require the extension (gltf-json's own list of extensions it accepts as
+        // required leaves it out).
+        let mut d = doc.clone();
+        d["extensionsUsed"] = json!(["KHR_materials_specular"]);
+        d["extensionsRequired"] = json!(["KHR_materials_specular"]);
+        let required = run(&d).unwrap();
+        assert_eq!(required.materials[1].ks, run(&doc).unwrap().materials[1].ks);
+        d["extensionsUsed"] = json!(["KHR_materials_specular", "EXT_unknown"]);
+        d["extensionsRequired"] = json!(["KHR_materials_specular", "EXT_unknown"]);
+        let e = run(&d).unwrap_err().to_string();
+        assert!(e.contains("extensionsRequired[1]"), "{e}");
         let s = run(&doc).unwrap();
-        assert_eq!(s.materials.len(), 5);
+        assert_eq!(s.materials.len(), 4, "no default material: every primitive has one");
+        assert_eq!(s.double_sided, [false; 4], "glTF's default");
+        let mut two = doc.clone();
+        two["materials"][2]["doubleSided"] = json!(true);
+        assert_eq!(run(&two).unwrap().double_sided, [false, false, true, false]);
         assert!(s.mesh.vertices.iter().all(|v| v.material == 1));
         let close = |a: DVec3, b: DVec3| (a - b).abs().max_element() < 1e-6;
 
@@ -1675,7 +1906,12 @@ mod tests {
         // An empty material is glTF's default: white, metallic 1, roughness 1.
         let m = &s.materials[3];
         assert!(close(m.ks, DVec3::ONE) && m.kd == DVec3::ZERO && m.shininess == 0.0);
-        // The appended default.
+        // A primitive without a material gets glTF's default, appended to the table.
+        let mut d = doc.clone();
+        d["meshes"][0]["primitives"][0].as_object_mut().unwrap().remove("material");
+        let s = run(&d).unwrap();
+        assert_eq!(s.materials.len(), 5);
+        assert!(s.mesh.vertices.iter().all(|v| v.material == 4));
         let d = Material::default();
         let m = &s.materials[4];
         assert!(m.name.is_none() && m.kd == d.kd && m.ks == d.ks && m.shininess == d.shininess);
@@ -1808,7 +2044,12 @@ mod tests {
         );
         assert!((c.view_to_world.transform_vector3(DVec3::X) - DVec3::Y).length() < 1e-6);
 
-        assert!(s.camera(2).unwrap_err().to_string().contains("the file has 2 camera(s)"));
+        assert!(s.camera(2).unwrap_err().to_string().contains("the scene places 2 camera(s)"));
+        // Only the nodes of the scene place cameras; the file's array is counted apart.
+        let mut one = doc.clone();
+        one["scenes"] = json!([{ "nodes": [2] }]);
+        let s1 = run(&one).unwrap();
+        assert_eq!((s1.cameras.len(), s1.file_cameras, s.file_cameras), (1, 2, 2));
 
         // A bad camera fails where it is chosen, naming the file and field; the file still loads and
         // its other camera is usable. glTF camera 1 is instance 0 (node 1), camera 0 instance 1.
@@ -1903,7 +2144,7 @@ mod tests {
         let bytes = glb(json.as_bytes(), Some(&bin));
         let p = Path::new("t.glb");
         let o = ImportOptions::default();
-        assert_eq!(parse(p, &bytes, &o).unwrap().mesh.vertices.len(), 4);
+        assert_eq!(parse(p, &bytes, &o).unwrap().mesh.vertices.len(), 3);
 
         // An unknown chunk after BIN is ignored.
         let mut extra = bytes.clone();
@@ -1934,6 +2175,28 @@ mod tests {
         bad_json[20] = b'!';
         assert!(e(&bad_json).contains("the JSON chunk is not valid glTF JSON"));
         assert!(e(b"glTF").contains("truncated"));
+    }
+
+    #[test]
+    fn decoding_errors_name_the_field() {
+        let base = square(4, Some(&[0, 1, 2]), json!([{ "mesh": 0 }, { "camera": 0 }]));
+        let with_camera = |camera: Value| {
+            let mut d = base.clone();
+            d["cameras"] = json!([camera]);
+            err(&d)
+        };
+        let e = with_camera(
+            json!({ "type": "orthographic", "orthographic": { "xmag": 1, "ymag": 1, "znear": 0.1 } }),
+        );
+        assert!(e.contains("cameras[0].orthographic.zfar: missing field `zfar`"), "{e}");
+        let e =
+            with_camera(json!({ "type": "perspective", "perspective": { "yfov": "wide", "znear": 0.1 } }));
+        assert!(e.contains("cameras[0].perspective.yfov: invalid type: string \"wide\""), "{e}");
+        // Keys with escapes and nested arrays are followed.
+        let text = br#"{"a\"b": [1, {"c": [2, 3, {"d": x}]}]}"#;
+        let col = text.iter().position(|&b| b == b'x').unwrap() + 1;
+        assert_eq!(json_path_at(text, 1, col, false).as_deref(), Some("a\"b[1].c[2].d"));
+        assert_eq!(json_path_at(text, 2, 1, false), None);
     }
 
     #[test]
@@ -1972,6 +2235,40 @@ mod tests {
         assert!(e.contains("nodes[0].rotation"), "{e}");
         let e = with(&|d| d["nodes"][0]["scale"] = json!([1e38, 1.0, 1.0]));
         assert!(e.contains("nodes[0]") && e.contains("2^62"), "{e}");
+        // A matrix with TRS properties, and a projective matrix.
+        let e = with(&|d| {
+            d["nodes"][0]["matrix"] = json!([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]);
+            d["nodes"][0]["translation"] = json!([1, 0, 0]);
+        });
+        assert!(e.contains("nodes[0].matrix") && e.contains("not both"), "{e}");
+        let e =
+            with(&|d| d["nodes"][0]["matrix"] = json!([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0.5, 0, 0, 0, 1]));
+        assert!(e.contains("nodes[0].matrix: is not an affine transform"), "{e}");
+        // TRIANGLES with a count that is not a multiple of 3.
+        let e = with(&|d| {
+            d["accessors"][1]["count"] = json!(2);
+            d["bufferViews"][1]["byteLength"] = json!(4);
+        });
+        assert!(e.contains("meshes[0].primitives[0]"), "{e}");
+        let e = with(&|d| {
+            d["buffers"] = buffer(&[floats(&[0.0; 12]), vec![0, 0, 1, 0, 2, 0, 3, 0]].concat()).0;
+            d["accessors"][1]["count"] = json!(4);
+            d["bufferViews"][1]["byteLength"] = json!(8);
+        });
+        assert!(e.contains("TRIANGLES needs a multiple of 3 indices, this primitive has 4"), "{e}");
+        // A stride on index data; a misaligned float accessor; integer positions.
+        let e = with(&|d| d["bufferViews"][1]["byteStride"] = json!(4));
+        assert!(e.contains("indices") && e.contains("index data must be tightly packed"), "{e}");
+        let e = with(&|d| {
+            d["accessors"][0]["byteOffset"] = json!(2);
+            d["accessors"][0]["count"] = json!(3);
+        });
+        assert!(e.contains("accessors[0].byteOffset 2 is not a multiple of the 4-byte"), "{e}");
+        let e = with(&|d| {
+            d["accessors"][0]["componentType"] = json!(5123);
+            d["accessors"][0]["normalized"] = json!(true);
+        });
+        assert!(e.contains("POSITION") && e.contains("KHR_mesh_quantization"), "{e}");
         // A node listed twice as a child.
         let e = with(&|d| {
             d["nodes"] = json!([{ "children": [1, 1] }, { "mesh": 0 }]);

@@ -341,6 +341,12 @@ pub fn parse_overlay(text: &str, file: &str) -> Result<SceneOverlay> {
             let name = p.string(obj, &path, "name")?.ok_or_else(|| {
                 p.err(join(&path, "name"), "an override needs the name of the material it replaces")
             })?;
+            if let Some(j) = out.materials.iter().position(|(n, _)| n == name) {
+                return Err(p.err(
+                    join(&path, "name"),
+                    format!("materials[{j}] already overrides {name:?}: give each material one override"),
+                ));
+            }
             out.materials.push((
                 name.to_string(),
                 MaterialPatch {
@@ -762,6 +768,13 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("c.json: camera") && e.contains("not both"), "{e}");
+        let e = parse_overlay(
+            r#"{"materials": [{"name": "a", "kd": [1, 1, 1]}, {"name": "a", "ks": [1, 1, 1]}]}"#,
+            "c.json",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("c.json: materials[1].name: materials[0] already overrides \"a\""), "{e}");
         let e = parse_overlay(r#"{"camera": {"position": [1, 1, 1], "target": [1, 1, 1]}}"#, "c.json")
             .unwrap_err()
             .to_string();

@@ -30,12 +30,12 @@ pub(crate) struct RenderArgs {
     /// "replace"` to drop the file's), ambient, specular model.
     #[arg(long)]
     pub(crate) scene: Option<PathBuf>,
-    /// Output width in pixels.
-    #[arg(long, default_value_t = 1280)]
-    pub(crate) width: u32,
-    /// Output height in pixels.
-    #[arg(long, default_value_t = 720)]
-    pub(crate) height: u32,
+    /// Output width in pixels [default: 1280, or from the height and the glTF camera's aspect ratio].
+    #[arg(long)]
+    pub(crate) width: Option<u32>,
+    /// Output height in pixels [default: 720, or from the width and the glTF camera's aspect ratio].
+    #[arg(long)]
+    pub(crate) height: Option<u32>,
     /// Supersampling: render samples x samples pixels per output pixel, then box-filter down.
     #[arg(long, default_value_t = 2)]
     pub(crate) samples: u32,
@@ -89,10 +89,43 @@ impl Progress {
     }
 }
 
-fn load(a: &RenderArgs, progress: &mut Progress) -> Result<RenderScene> {
+/// The output size: the options', with a missing side taken from the chosen glTF camera's aspect
+/// ratio (width / height: a perspective camera's `aspectRatio`, an orthographic one's xmag / ymag), or
+/// 1280 x 720. A camera whose aspect ratio differs from a size given in full keeps its vertical field
+/// of view (the image is not stretched), with a note on stderr.
+fn output_size(a: &RenderArgs, aspect: Option<f64>) -> Result<(u32, u32)> {
+    let side = |v: f64, what: &str| -> Result<u32> {
+        let r = v.round();
+        if !(1.0..=16384.0).contains(&r) {
+            bail!(
+                "{what}: {v:.1} pixels from the camera's aspect ratio {aspect:?}; give --width and --height"
+            );
+        }
+        Ok(r as u32)
+    };
+    let size = match (a.width, a.height, aspect) {
+        (Some(w), Some(h), _) => (w, h),
+        (Some(w), None, Some(r)) => (w, side(w as f64 / r, "--height")?),
+        (None, Some(h), Some(r)) => (side(h as f64 * r, "--width")?, h),
+        (None, None, Some(r)) => (1280, side(1280.0 / r, "--height")?),
+        (w, h, None) => (w.unwrap_or(1280), h.unwrap_or(720)),
+    };
+    if let (Some(r), (w, h)) = (aspect, size) {
+        let have = w as f64 / h.max(1) as f64;
+        if (have / r - 1.0).abs() > 0.01 {
+            eprintln!(
+                "vkphong: note: the camera's aspect ratio is {r:.4}, the output's {have:.4} ({w}x{h}): the \
+                 vertical field of view is kept, the horizontal one follows the output"
+            );
+        }
+    }
+    Ok(size)
+}
+
+fn load(a: &RenderArgs, progress: &mut Progress) -> Result<(RenderScene, Option<f64>)> {
     let Some(path) = &a.input else {
         progress.stage("built-in default scene");
-        return Ok(default_scene());
+        return Ok((default_scene(), None));
     };
     progress.stage(&format!("loading {}", path.display()));
     let opts = io::gltf::ImportOptions { exposure: a.exposure, ..Default::default() };
@@ -101,9 +134,38 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<RenderScene> {
         .mesh
         .bounds()
         .with_context(|| format!("{}: the scene has no triangles to render", path.display()))?;
+    let triangles = g.mesh.triangle_count();
+    let drawable = g.mesh.indices.chunks_exact(3).any(|t| {
+        let [a, b, c] =
+            [0, 1, 2].map(|k| glam::DVec3::from(g.mesh.vertices[t[k] as usize].position.map(f64::from)));
+        (b - a).cross(c - a).length_squared() > 0.0
+    });
+    if !drawable {
+        bail!(
+            "{}: the scene has no triangles to render: all {triangles} have zero area in world space at f32 \
+             precision (degenerate, or too small for their distance from the origin)",
+            path.display()
+        );
+    }
+    if a.exposure.is_some() && g.lights.is_empty() {
+        bail!(
+            "{}: --exposure: the file's scene has no lights to scale (it is lit by the default rig, which \
+             is not scaled)",
+            path.display()
+        );
+    }
+    let mut aspect = None;
     let view = match (a.camera, g.cameras.is_empty()) {
         (Some(i), _) if i >= g.cameras.len() => {
-            bail!("{}: --camera {i}: the file has {} camera(s)", path.display(), g.cameras.len())
+            let defined = match g.file_cameras {
+                n if n == g.cameras.len() => String::new(),
+                n => format!("; the file defines {n}, but only nodes of the scene place them"),
+            };
+            bail!(
+                "{}: --camera {i}: the scene has {} camera(s), counted as nodes place them{defined}",
+                path.display(),
+                g.cameras.len()
+            )
         }
         (_, true) => View::framing(lo, hi),
         (i, false) => {
@@ -129,15 +191,20 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<RenderScene> {
                 }
             };
             match c.projection {
-                io::gltf::Projection::Perspective { yfov, znear, zfar, .. } => View {
-                    view_to_world: c.view_to_world,
-                    yfov: Some(yfov),
-                    ymag: 1.0,
-                    znear: znear.max(1e-6),
-                    zfar: zfar.unwrap_or(f64::INFINITY),
+                io::gltf::Projection::Perspective { yfov, aspect: r, znear, zfar } => {
+                    aspect = r;
+                    // znear = 0 (which exporters write, against the spec) is fitted to the scene.
+                    View {
+                        view_to_world: c.view_to_world,
+                        yfov: Some(yfov),
+                        ymag: 1.0,
+                        znear,
+                        zfar: zfar.unwrap_or(f64::INFINITY),
+                    }
+                    .fit_depth(lo, hi)
                 }
-                .fit_depth(lo, hi),
-                io::gltf::Projection::Orthographic { ymag, znear, zfar, .. } => {
+                io::gltf::Projection::Orthographic { xmag, ymag, znear, zfar } => {
+                    aspect = Some((xmag / ymag).abs());
                     View { view_to_world: c.view_to_world, yfov: None, ymag, znear, zfar }.fit_depth(lo, hi)
                 }
             }
@@ -147,18 +214,22 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<RenderScene> {
     if lights.is_empty() {
         lights = default_rig();
     }
-    Ok(RenderScene {
-        mesh: g.mesh,
-        scene: vkphong::Scene {
-            eye: view.eye(),
-            ambient: glam::DVec3::ZERO,
-            specular: vkphong::SpecularModel::Phong,
-            materials: g.materials,
-            lights,
-            view_to_world: Some(view.view_to_world),
+    Ok((
+        RenderScene {
+            mesh: g.mesh,
+            scene: vkphong::Scene {
+                eye: view.eye(), // Renderer::scene_for_view sets the eye it shades with
+                ambient: glam::DVec3::ZERO,
+                specular: vkphong::SpecularModel::Phong,
+                materials: g.materials,
+                lights,
+                view_to_world: Some(view.view_to_world),
+            },
+            view,
+            cull_back_faces: g.double_sided.iter().map(|d| !d).collect(),
         },
-        view,
-    })
+        aspect,
+    ))
 }
 
 fn gbuffer_scene_path(g: &Path) -> PathBuf {
@@ -209,8 +280,8 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
     if a.samples == 0 || a.samples > 8 {
         bail!("--samples: must be 1 to 8, got {}", a.samples);
     }
-    if a.width == 0 || a.height == 0 {
-        bail!("--width and --height: must be at least 1, got {}x{}", a.width, a.height);
+    if a.width == Some(0) || a.height == Some(0) {
+        bail!("--width and --height: must be at least 1");
     }
     check_paths(a)?;
     if a.input.is_none() {
@@ -228,7 +299,8 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         }
     }
     let mut progress = Progress::new();
-    let mut rs = load(a, &mut progress)?;
+    let (mut rs, aspect) = load(a, &mut progress)?;
+    let (width, height) = output_size(a, aspect)?;
     if let Some(sp) = &a.scene {
         let file = sp.display().to_string();
         let bytes = io::read_limited(sp, vkphong::model::MAX_SCENE_BYTES as u64)?;
@@ -270,8 +342,8 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
     let device = Device::new(&device_options(&a.device))?;
     let mut renderer = Renderer::new(&device)?;
     let opts = RenderOptions {
-        width: a.width,
-        height: a.height,
+        width,
+        height,
         samples: a.samples,
         shading: match a.shading {
             ShadingArg::Phong => ShadingMode::Phong,
@@ -285,15 +357,18 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
     };
     progress.stage(&format!(
         "rendering {}x{} x{} samples on {}",
-        a.width,
-        a.height,
+        width,
+        height,
         a.samples,
         device.info().name
     ));
     // The size limits, checked before the render so that the error names the options.
     opts.target_extent(device.info().limits.max_image_dimension)
-        .with_context(|| format!("--width {} --height {} --samples {}", a.width, a.height, a.samples))?;
+        .with_context(|| format!("--width {width} --height {height} --samples {}", a.samples))?;
     let out = renderer.render(&rs, &opts)?;
+    if out.pixels.iter().all(|p| p[3] == 0.0) {
+        eprintln!("vkphong: note: the render covers no pixel: the camera sees none of the scene's triangles");
+    }
     let t = out.timings;
     progress.stage("writing");
     let image = match format {
