@@ -19,14 +19,19 @@ use crate::gpu::{
 use crate::model::{Light, Scene};
 use crate::shade::layout::{self, BufferEncoding};
 
-/// Median of a list (upper median for even lengths); 0 for an empty list.
+/// Median of a list (the mean of the two middle values for even lengths); 0 for an empty list.
 pub fn median(v: &[f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
     let mut s = v.to_vec();
     s.sort_by(|a, b| a.total_cmp(b));
-    s[s.len() / 2]
+    let k = s.len() / 2;
+    if s.len() % 2 == 0 {
+        0.5 * (s[k - 1] + s[k])
+    } else {
+        s[k]
+    }
 }
 
 /// One row of the benchmark.
@@ -527,5 +532,20 @@ impl SimpleKernels {
 
     fn run_copy(&mut self) -> Result<f64> {
         self.run(false, 0, 0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::median;
+
+    #[test]
+    fn median_of_odd_and_even_lengths() {
+        assert_eq!(median(&[]), 0.0);
+        assert_eq!(median(&[3.0]), 3.0);
+        assert_eq!(median(&[5.0, 1.0, 3.0]), 3.0);
+        // Even lengths: the mean of the two middle values, not either of them.
+        assert_eq!(median(&[2.0, 1.0]), 1.5);
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), 2.5);
     }
 }

@@ -70,7 +70,10 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
     };
     if registry.closed {
         // Interrupted between the writes and the renames: the handler has removed the files.
-        return Err(Error::io(files[0].0, std::io::Error::new(std::io::ErrorKind::Interrupted, "interrupted")));
+        return Err(Error::io(
+            files[0].0,
+            std::io::Error::new(std::io::ErrorKind::Interrupted, "interrupted"),
+        ));
     }
     for (i, (tmp, path)) in written.iter().enumerate() {
         if let Err(e) = std::fs::rename(tmp, path) {

@@ -171,10 +171,11 @@ pub(crate) struct KernelArgs {
     #[arg(long = "cull-tail")]
     cull_tail: bool,
     /// Where the kernel reads its lights from: `baked` compiles them into the pipeline as
-    /// specialisation constants (on lavapipe about 1.4x faster at 64 lights, and faster to compile,
-    /// but each light set compiles its own pipeline per chunk of 64 point lights); `uniform` reads
-    /// uniform buffers, as a renderer whose lights change every frame does; `auto` bakes f32, unculled
-    /// scenes of at most 8 chunks.
+    /// specialisation constants (on lavapipe 1.2x to 4.7x faster at 64 lights, depending on the
+    /// host, and faster to compile, but each light set compiles its own pipeline per chunk of 64 point
+    /// lights); `uniform` reads uniform buffers, as a renderer whose lights change every frame does;
+    /// `auto` bakes f32, unculled scenes of at most 8 chunks, unless --general or a light budget is
+    /// asked for.
     #[arg(long = "light-data", value_enum, default_value = "auto")]
     pub(crate) light_data: LightDataArg,
     /// Where the kernel reads the material table from: `baked` compiles a table of at most 8
@@ -182,7 +183,8 @@ pub(crate) struct KernelArgs {
     /// where every shininess is a small integer and the squarings cost fewer operations than
     /// exp2/log2, below about 64 for a few materials (`--explain` shows it), x^alpha is computed by
     /// repeated squaring; each table compiles its own pipelines); `table`
-    /// reads the table per pixel; `auto` bakes f32 tables of at most 8 materials.
+    /// reads the table per pixel; `auto` bakes f32 tables of at most 8 materials, unless --general is
+    /// asked for.
     #[arg(long = "material-data", value_enum, default_value = "auto")]
     pub(crate) material_data: MaterialDataArg,
 }
@@ -714,7 +716,17 @@ fn main() -> ExitCode {
     console::clean_up_on_signals();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => e.exit(), // --help and --version print to stdout and succeed
+        Err(e) if !e.use_stderr() => {
+            // --help and --version print to stdout and succeed, unless stdout fails (console::out).
+            use std::io::IsTerminal as _;
+            let text = e.render();
+            if std::io::stdout().is_terminal() {
+                println!("{}", text.ansi());
+            } else {
+                println!("{text}");
+            }
+            return ExitCode::SUCCESS;
+        }
         Err(e) if e.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
             eprintln!("vkphong: error: no command given (see `vkphong --help`)");
             return ExitCode::from(1);
