@@ -80,14 +80,20 @@ impl View {
     /// beyond a few times `znear` (faces of a closed mesh then fight).
     pub fn view_proj(&self, aspect: f64) -> DMat4 {
         let view = self.view_to_world.inverse();
+        // A near plane below 2^-100 of the far plane's distance would make depths denormal (a device
+        // that flushes them writes 0, which fails the GREATER test against the cleared 0); a far
+        // plane at infinity (a library View; the CLI fits one) projects with an infinite one.
+        let znear =
+            if self.zfar.is_finite() { self.znear.max(self.zfar * 2f64.powi(-100)) } else { self.znear };
         let proj = match self.yfov {
-            Some(fov) => DMat4::perspective_rh(fov, aspect, self.znear, self.zfar),
+            Some(fov) if !self.zfar.is_finite() => DMat4::perspective_infinite_rh(fov, aspect, znear),
+            Some(fov) => DMat4::perspective_rh(fov, aspect, znear, self.zfar),
             None => DMat4::orthographic_rh(
                 -self.ymag * aspect,
                 self.ymag * aspect,
                 -self.ymag,
                 self.ymag,
-                self.znear,
+                znear,
                 self.zfar,
             ),
         };
@@ -104,9 +110,9 @@ impl View {
     /// A perspective camera framing the bounding box `lo..hi` from a three-quarter view (+Y up).
     pub fn framing(lo: DVec3, hi: DVec3) -> View {
         let center = (lo + hi) * 0.5;
-        // Scale-free: a scene 1e-9 units across is framed as one 1e9 across (only a box of zero size
-        // gets a floor).
-        let radius = ((hi - lo).length() * 0.5).max(1e-300);
+        // Scale-free: a scene 1e-9 units across is framed as one 1e9 across. A box of zero size (one
+        // point) gets a radius just large enough for the eye to differ from the point in f64.
+        let radius = Self::radius(lo, hi);
         let fov = 45f64.to_radians();
         let dir = DVec3::new(0.55, 0.45, 0.7).normalize();
         let dist = radius / (fov * 0.5).sin() * 1.05;
@@ -123,44 +129,67 @@ impl View {
 
     /// Fits both depth planes to the bounding box `lo..hi` as seen from the current eye (after the
     /// camera moved): the far plane just beyond the box, the near plane just before it, at most
-    /// 10^4 times nearer than the far one (the eye may be inside the box).
+    /// 2^40 times nearer than the far one (the eye may be inside the box; with reversed f32 depth a
+    /// near plane that close costs no resolution).
     pub fn refit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
         let center = (lo + hi) * 0.5;
-        let radius = ((hi - lo).length() * 0.5).max(1e-300);
+        let radius = Self::radius(lo, hi);
         let d = (center - self.eye()).length();
         self.zfar = d + radius * 1.5;
-        self.znear = (d - radius * 1.5).max(self.zfar * 1e-4);
+        self.znear = (d - radius * 1.5).max(self.zfar * 2f64.powi(-40));
         self
     }
 
-    /// Fits the depth planes the camera leaves open to the bounding box: a far plane just beyond it
-    /// for cameras without one, and a near plane for `znear` = 0 (just before the box, at least 10^-6
-    /// of the far plane's distance).
+    /// Fits the camera's depth planes to the bounding box `lo..hi`: each plane moves in to the box's
+    /// bounding sphere where that is inside the camera's range, which clips nothing the camera's own
+    /// planes would keep and spends the depth buffer on the scene (an orthographic camera's depth is
+    /// linear, so a far plane at 1e9 would leave the scene a few distinct depths). A camera without a
+    /// far plane gets one beyond the box; `znear` = 0 (which exporters write for perspective cameras,
+    /// against the spec) becomes the box's near side, or 2^-40 of the far plane's distance when the
+    /// eye is inside the box.
     pub fn fit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
         let center = (lo + hi) * 0.5;
-        let radius = ((hi - lo).length() * 0.5).max(1e-300);
+        let radius = Self::radius(lo, hi) * 1.01;
         let d = (center - self.eye()).length();
-        if !self.zfar.is_finite() || self.zfar <= self.znear {
-            self.zfar = d + radius * 2.0;
-        }
-        if self.znear.is_nan() || self.znear <= 0.0 {
-            self.znear = (d - radius * 1.5).max(self.zfar * 1e-6);
+        let (box_near, box_far) = (d - radius, d + radius);
+        let zfar =
+            if self.zfar.is_finite() && self.zfar > self.znear { self.zfar.min(box_far) } else { box_far };
+        let floor = if self.yfov.is_some() { zfar * 2f64.powi(-40) } else { 0.0 };
+        let given = if self.znear.is_nan() { 0.0 } else { self.znear.max(0.0) };
+        let znear = given.max(box_near).max(floor);
+        if znear < zfar {
+            self.znear = znear;
+            self.zfar = zfar;
+        } else if !(self.zfar.is_finite() && self.zfar > self.znear) {
+            // The box lies wholly outside the camera's range (nothing is visible either way).
+            self.zfar = box_far.max(given * 2.0);
+            self.znear = given.max(floor);
         }
         self
+    }
+
+    /// Half the diagonal of the box `lo..hi`, at least 2^-40 of its centre's distance from the origin
+    /// and 1e-100: a point gets a size the f64 camera math can work with.
+    fn radius(lo: DVec3, hi: DVec3) -> f64 {
+        let center = (lo + hi) * 0.5;
+        ((hi - lo).length() * 0.5).max(center.length() * 2f64.powi(-40)).max(1e-100)
     }
 
     /// The eye the lighting uses: the camera's position for a perspective camera; for an orthographic
-    /// one, whose view direction is the same at every pixel, a point 2^20 times the box's radius
-    /// behind the camera, so that V = normalize(eye - P) is that direction to within about 10^-6
-    /// radians over the box (the scene model has point eyes only).
+    /// one, whose view direction is the same at every pixel, a point behind the camera 2^20 times
+    /// farther than any point of the box is from the camera, so that V = normalize(eye - P) is that
+    /// direction to within 2^-20 radians at every point of the box (the scene model has point eyes
+    /// only). The eye stays within 2^61 of the origin (the model's coordinate limit is 2^62); a scene
+    /// that far out gets a less exact direction.
     pub fn shading_eye(&self, lo: DVec3, hi: DVec3) -> DVec3 {
         if self.yfov.is_some() {
             return self.eye();
         }
         let center = (lo + hi) * 0.5;
-        let radius = ((hi - lo).length() * 0.5).max(1e-300);
+        let radius = Self::radius(lo, hi);
         let back = self.view_to_world.z_axis.truncate().normalize_or_zero();
-        let reach = (radius * 1_048_576.0 + (center - self.eye()).length()).min(2f64.powi(60));
+        let room = (2f64.powi(61) - self.eye().abs().max_element()).max(0.0);
+        let reach = ((radius + (center - self.eye()).length()) * 1_048_576.0).min(room);
         self.eye() + back * reach
     }
 }
@@ -750,7 +779,7 @@ impl Renderer {
     fn upload_mesh(&mut self, mesh: &Mesh, cull_back_faces: &[bool], gouraud: bool) -> Result<()> {
         let d = &self.device;
         // The raster shaders read bit 31 of a vertex's material as "cull its back faces" (material
-        // indices stay below 2^24, Mesh::check).
+        // indices are below the table's size, checked in `render`).
         let flagged: Vec<Vertex> = mesh
             .vertices
             .iter()
@@ -883,6 +912,17 @@ impl Renderer {
         rs.mesh.check("<scene>")?;
         let scene = Self::scene_for_view(rs);
         scene.validate("<scene>")?;
+        // Every vertex's material lies in the table (so below MAX_MATERIALS, and bit 31 of the raster
+        // pass's material attribute is free for CULL_BACK_BIT).
+        if let Some((k, v)) =
+            rs.mesh.vertices.iter().enumerate().find(|(_, v)| v.material as usize >= scene.materials.len())
+        {
+            return Err(Error::input(
+                "<scene>",
+                format!("mesh.vertices[{k}].material"),
+                format!("material {} is past the scene's {} materials", v.material, scene.materials.len()),
+            ));
+        }
         let bake_materials = opts.material_data.bakes(scene.materials.len(), opts.precision)?;
         let gouraud = opts.shading == ShadingMode::Gouraud;
         self.ensure_targets(extent, opts.keep_gbuffer)?;
@@ -1454,12 +1494,70 @@ mod tests {
     }
 
     #[test]
+    fn an_orthographic_eye_gives_the_view_direction_everywhere_in_the_box() {
+        // A camera off to the side of a small box, looking along -Z: V at every corner of the box is
+        // +Z to within 2^-20 radians.
+        let (lo, hi) = (DVec3::new(40.0, -1.0, -1.0), DVec3::new(42.0, 1.0, 1.0));
+        let view_to_world = DMat4::from_translation(DVec3::new(0.0, 0.0, 10.0));
+        let v = View { view_to_world, yfov: None, ymag: 50.0, znear: 0.1, zfar: 100.0 };
+        let eye = v.shading_eye(lo, hi);
+        for k in 0..8 {
+            let p = DVec3::new(
+                if k & 1 == 0 { lo.x } else { hi.x },
+                if k & 2 == 0 { lo.y } else { hi.y },
+                if k & 4 == 0 { lo.z } else { hi.z },
+            );
+            let angle = (eye - p).normalize().angle_between(DVec3::Z);
+            assert!(angle <= 2f64.powi(-20), "corner {p}: {angle}");
+        }
+        // Perspective cameras shade from their position.
+        let p = View { yfov: Some(0.8), ..v };
+        assert_eq!(p.shading_eye(lo, hi), p.eye());
+        // Far out, the eye stays within the model's coordinate limit.
+        let far = View { view_to_world: DMat4::from_translation(DVec3::splat(2f64.powi(61))), ..v };
+        assert!(far.shading_eye(lo * 1e17, hi * 1e17).abs().max_element() <= 2f64.powi(62));
+    }
+
+    #[test]
+    fn a_point_sized_box_is_framed_with_a_finite_camera() {
+        for c in [DVec3::ZERO, DVec3::new(3.0, -7.0, 1e9)] {
+            let v = View::framing(c, c);
+            let vp = v.view_proj(1.5);
+            assert!(vp.is_finite() && v.view_to_world.is_finite(), "{c}: {vp}");
+            let clip = vp * c.extend(1.0);
+            let ndc = clip.truncate() / clip.w;
+            assert!(ndc.x.abs() < 1e-2 && ndc.y.abs() < 1e-2 && ndc.z > 0.0 && ndc.z < 1.0, "{c}: {ndc}");
+        }
+    }
+
+    #[test]
+    fn depth_planes_close_in_on_the_box_within_the_cameras_range() {
+        let eye = DMat4::look_at_rh(DVec3::new(0.0, 0.0, 5.0), DVec3::ZERO, DVec3::Y).inverse();
+        let (lo, hi) = (DVec3::splat(-1.0), DVec3::splat(1.0));
+        let r = 3f64.sqrt() * 1.01;
+        // An orthographic camera with znear 0 and zfar 1e9: both planes move to the box.
+        let o = View { view_to_world: eye, yfov: None, ymag: 2.0, znear: 0.0, zfar: 1e9 }.fit_depth(lo, hi);
+        assert!((o.znear - (5.0 - r)).abs() < 1e-9 && (o.zfar - (5.0 + r)).abs() < 1e-9, "{o:?}");
+        // A perspective camera with znear 0 whose eye is inside the box: a near plane 2^-40 of the far.
+        let inside = DMat4::from_translation(DVec3::new(0.0, 0.0, 0.5));
+        let p = View { view_to_world: inside, yfov: Some(0.8), ymag: 1.0, znear: 0.0, zfar: f64::INFINITY }
+            .fit_depth(lo, hi);
+        assert!(
+            p.znear > 0.0 && p.znear <= p.zfar * 2f64.powi(-39) && (p.zfar - (0.5 + r)).abs() < 1e-9,
+            "{p:?}"
+        );
+        // The camera's own planes are kept where they are inside the box's range.
+        let c =
+            View { view_to_world: eye, yfov: Some(0.8), ymag: 1.0, znear: 4.0, zfar: 5.5 }.fit_depth(lo, hi);
+        assert_eq!((c.znear, c.zfar), (4.0, 5.5));
+    }
+
+    #[test]
     fn depth_is_reversed_and_resolves_close_faces_with_a_tiny_near_plane() {
         // znear = 1e-6, the cube's faces 5 units away: two points 1e-5 apart in depth must get
         // different f32 depths, in the right order (nearer = larger).
         let eye = DMat4::look_at_rh(DVec3::new(0.0, 0.0, 5.0), DVec3::ZERO, DVec3::Y).inverse();
-        let v = View { view_to_world: eye, yfov: Some(0.8), ymag: 1.0, znear: 1e-6, zfar: f64::INFINITY };
-        let v = v.fit_depth(DVec3::splat(-1.0), DVec3::splat(1.0));
+        let v = View { view_to_world: eye, yfov: Some(0.8), ymag: 1.0, znear: 1e-6, zfar: 100.0 };
         let vp = v.view_proj(1.0);
         let depth = |z: f64| {
             let c = vp * glam::DVec4::new(0.0, 0.0, z, 1.0);

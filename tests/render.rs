@@ -511,6 +511,22 @@ fn single_sided_back_faces_are_culled_and_double_sided_ones_lit_from_behind() {
         assert_eq!(culled.0, 0, "{mode:?}: a single-sided back face must not be drawn");
         assert_eq!(front_culled, front, "{mode:?}: culling back faces leaves the front");
     }
+    // A vertex whose material is past the table is refused (its index must not reach the flag bit).
+    let mut bad = square_facing_z();
+    bad.vertices[2].material = 0x8000_0000;
+    let rs = RenderScene {
+        mesh: bad,
+        scene: scene_of(vec![m], vec![directional(DVec3::NEG_Z, DVec3::ONE, DVec3::ZERO)]),
+        view: look(DVec3::new(0.0, 0.0, 3.0), DVec3::ZERO, 60.0),
+        cull_back_faces: Vec::new(),
+    };
+    let e = r.render(&rs, &RenderOptions { width: 8, height: 8, samples: 1, ..Default::default() });
+    let Err(e) = e else { panic!("a material past the table was rendered") };
+    let e = e.to_string();
+    assert!(
+        e.contains("mesh.vertices[2].material: material 2147483648 is past the scene's 1 materials"),
+        "{e}"
+    );
     assert_no_validation_messages(r.device());
 }
 

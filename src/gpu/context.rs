@@ -116,7 +116,8 @@ pub struct EnabledFeatures {
     /// estimate, which sums the culled lights per tile in shared memory.
     pub shared_float32_atomic_add: bool,
     /// `synchronization2` (Vulkan 1.3, or `VK_KHR_synchronization2`): needed to read G-buffer images
-    /// in `READ_ONLY_OPTIMAL`. vkphong's own devices do not enable it.
+    /// in `READ_ONLY_OPTIMAL`. vkphong's own devices do not enable it, and it is not queried: it is
+    /// false in [`DeviceInfo::supported`] too.
     pub synchronization2: bool,
 }
 
@@ -799,11 +800,24 @@ impl Device {
     /// nothing until this is called; vkphong's own devices name their objects whenever their instance
     /// has the extension. Call it before building anything on the device: it needs the only
     /// reference to it, and fails with [`Error::Usage`] when `self` is shared. Fails with
-    /// [`Error::MissingFeature`] when the instance does not provide the naming function.
+    /// [`Error::MissingFeature`] when the instance does not provide the naming function (that drops
+    /// `self`, the last reference: wrap the host's device again with [`Device::from_host`]).
     ///
     /// # Safety
     /// The host's instance must have been created with `VK_EXT_debug_utils` enabled.
     pub unsafe fn with_debug_names(self: Arc<Self>) -> Result<Arc<Self>> {
+        // Checked before the unwrap, so that this failure leaves the caller's device as it was (it
+        // drops only this reference).
+        // SAFETY: a valid device of a valid instance (from_host's contract); the name is a C string.
+        let f = unsafe {
+            self.instance.get_device_proc_addr(self.raw.handle(), c"vkSetDebugUtilsObjectNameEXT".as_ptr())
+        };
+        if f.is_none() {
+            return Err(Error::MissingFeature {
+                device: self.info.name.clone(),
+                feature: "VK_EXT_debug_utils on the instance (vkSetDebugUtilsObjectNameEXT)".into(),
+            });
+        }
         let Ok(mut device) = Arc::try_unwrap(self) else {
             return Err(Error::Usage(
                 "Device::with_debug_names needs the only reference to the device: call it before building \
@@ -811,18 +825,6 @@ impl Device {
                     .into(),
             ));
         };
-        // SAFETY: a valid device of a valid instance (from_host's contract); the name is a C string.
-        let f = unsafe {
-            device
-                .instance
-                .get_device_proc_addr(device.raw.handle(), c"vkSetDebugUtilsObjectNameEXT".as_ptr())
-        };
-        if f.is_none() {
-            return Err(Error::MissingFeature {
-                device: device.info.name.clone(),
-                feature: "VK_EXT_debug_utils on the instance (vkSetDebugUtilsObjectNameEXT)".into(),
-            });
-        }
         device.debug_utils = Some(ash::ext::debug_utils::Device::new(&device.instance, &device.raw));
         Ok(Arc::new(device))
     }

@@ -7,7 +7,9 @@
 //! files give an [`Error::Input`] naming the file and the offending glTF field, never a panic, and sizes
 //! are checked against [`MAX_VERTICES`] and [`MAX_TRIANGLES`] before anything is allocated. The `gltf`
 //! crate parses and validates the JSON document, except that POSITION accessors need not declare
-//! `min` and `max` (the accessors are bounds-checked here instead).
+//! `min` and `max` (the accessors are bounds-checked here instead), and that `KHR_materials_specular`
+//! may be in `extensionsRequired` (the crate reads it but leaves it out of its list). Decoding errors
+//! name the field path the decoder stopped at.
 //!
 //! **Scene and hierarchy.** The default scene (`scene`), else scene 0, else (a file without scenes)
 //! every root node, is walked depth first, children in order. A node's world matrix is its parent's
@@ -20,7 +22,8 @@
 //! normalised. Where the world matrix mirrors (negative determinant) the triangles' winding is swapped,
 //! as glTF prescribes, so front faces stay counter-clockwise. `TRIANGLES`, `TRIANGLE_STRIP` and
 //! `TRIANGLE_FAN`, indexed or not, are supported (strips and fans become lists; a `TRIANGLES` count
-//! that is not a multiple of 3 leaves its last one or two vertices out); points and lines, and a
+//! that is not a multiple of 3 leaves its last one or two vertices out, as drivers do and as the glTF
+//! Validator warns, counted in [`GltfScene::incomplete_triangles`]); points and lines, and a
 //! primitive with fewer than 3 vertices, are errors. Only `POSITION`, `NORMAL` and `indices` are read:
 //! texture coordinates, tangents, colours, skins and morph targets are ignored.
 //!
@@ -41,8 +44,9 @@
 //! - ka = kd x [`ImportOptions::ambient_factor`].
 //!
 //! Textures (base colour, metallic-roughness, normal, occlusion, emissive) are ignored, as are
-//! emission, alpha and double-sidedness. The material table holds one entry per glTF material, in glTF
-//! order, named after it, plus one default material appended last for primitives without a material:
+//! emission and alpha; `doubleSided` is kept per material ([`GltfScene::double_sided`]). The material
+//! table holds one entry per glTF material, in glTF order, named after it, plus, only where a primitive
+//! has no material, one default material appended last:
 //! [`Material::default`]'s kd, ks and shininess with ka = kd x ambient factor (glTF's own default
 //! material is a rough white metal, which has no diffuse term in Phong).
 //!
@@ -185,8 +189,8 @@ impl InvalidCamera {
 pub struct GltfScene {
     /// Every triangle primitive of the scene, transformed to world space and merged.
     pub mesh: Mesh,
-    /// One material per glTF material in glTF order, then the default material (for primitives without
-    /// one). Vertex material indices index this table.
+    /// One material per glTF material in glTF order, then, only if some primitive has no material, the
+    /// default material. Vertex material indices index this table.
     pub materials: Vec<Material>,
     /// The KHR_lights_punctual light instances in world space, scaled by `light_scale`.
     pub lights: Vec<Light>,
@@ -198,6 +202,9 @@ pub struct GltfScene {
     /// How many cameras the file's `cameras` array defines (a camera is in [`GltfScene::cameras`] once
     /// for every node of the scene that places it).
     pub file_cameras: usize,
+    /// How many `TRIANGLES` primitives had a vertex (or index) count that is not a multiple of 3: their
+    /// last one or two vertices were left out.
+    pub incomplete_triangles: usize,
     /// How many primitives had no `NORMAL` attribute and got generated normals.
     pub generated_normals: usize,
     /// The exposure applied to every light intensity.
@@ -302,6 +309,17 @@ fn parse(path: &Path, bytes: &[u8], options: &ImportOptions) -> Result<GltfScene
             let message = text.rfind(" at line ").map_or(text.as_str(), |cut| &text[..cut]);
             let missing = message.strip_prefix("missing field `").and_then(|m| m.strip_suffix('`'));
             if let Some(mut field) = json_path_at(json, e.line(), e.column(), missing.is_some()) {
+                // A wrong array length is reported at its end: the path is the array's.
+                if message.starts_with("invalid length") || message == "trailing characters" {
+                    if let Some(cut) = field.rfind('[').filter(|_| field.ends_with(']')) {
+                        field.truncate(cut);
+                    }
+                }
+                let message = if message == "trailing characters" {
+                    "too many elements for this field"
+                } else {
+                    message
+                };
                 if let Some(name) = missing {
                     field = if field.is_empty() { name.to_string() } else { format!("{field}.{name}") };
                 }
@@ -407,13 +425,31 @@ fn json_path_at(text: &[u8], line: usize, column: usize, object_only: bool) -> O
     while i < end {
         match text[i] {
             b'"' => {
+                // Only a key's bytes are kept (a value may be a megabytes-long data URI); the
+                // one-letter escapes are decoded, a \u escape is kept as written.
                 let mut key = Vec::new();
                 i += 1;
                 while i < text.len() && text[i] != b'"' {
-                    if text[i] == b'\\' {
+                    let mut c = text[i];
+                    if c == b'\\' {
                         i += 1;
+                        c = match text.get(i) {
+                            Some(b'n') => b'\n',
+                            Some(b't') => b'\t',
+                            Some(b'r') => b'\r',
+                            Some(b'b') => 8,
+                            Some(b'f') => 12,
+                            Some(b'u') => {
+                                if expecting_key {
+                                    key.push(b'\\');
+                                }
+                                b'u'
+                            }
+                            Some(&other) => other,
+                            None => break,
+                        };
                     }
-                    if let Some(&c) = text.get(i) {
+                    if expecting_key {
                         key.push(c);
                     }
                     i += 1;
@@ -841,10 +877,16 @@ impl<'a> Loader<'a> {
         let default_material = materials.len() as u32;
         let mut decoded: HashMap<usize, Vec<Primitive>> = HashMap::new();
         let mut generated_normals = 0;
+        let mut incomplete_triangles = 0;
         let mut mesh = Mesh::default();
         for inst in &instances {
             if let Entry::Vacant(slot) = decoded.entry(inst.mesh.index()) {
-                slot.insert(self.decode_mesh(&inst.mesh, default_material, &mut generated_normals)?);
+                slot.insert(self.decode_mesh(
+                    &inst.mesh,
+                    default_material,
+                    &mut generated_normals,
+                    &mut incomplete_triangles,
+                )?);
             }
             if let Some(prims) = decoded.get(&inst.mesh.index()) {
                 self.place(prims, inst, &mut mesh)?;
@@ -865,6 +907,7 @@ impl<'a> Loader<'a> {
             cameras,
             double_sided,
             file_cameras,
+            incomplete_triangles,
             generated_normals,
             light_scale,
         })
@@ -925,8 +968,10 @@ impl<'a> Loader<'a> {
         let m = match node.transform() {
             Transform::Matrix { matrix } => {
                 // Column-major: the last row is the fourth component of every column.
+                // (Within exporters' rounding of 1e-6, which is then dropped.)
                 let last_row = matrix.map(|c| c[3]);
-                if last_row != [0.0, 0.0, 0.0, 1.0] {
+                let affine = [0.0, 0.0, 0.0, 1.0];
+                if last_row.iter().zip(affine).any(|(&v, a)| (v - a).abs().is_nan() || (v - a).abs() > 1e-6) {
                     return Err(self.bad(
                         format!("nodes[{}].matrix", node.index()),
                         format!(
@@ -934,7 +979,12 @@ impl<'a> Loader<'a> {
                         ),
                     ));
                 }
-                DMat4::from_cols_array_2d(&matrix.map(|c| c.map(f64::from)))
+                let mut m = DMat4::from_cols_array_2d(&matrix.map(|c| c.map(f64::from)));
+                m.x_axis.w = 0.0;
+                m.y_axis.w = 0.0;
+                m.z_axis.w = 0.0;
+                m.w_axis.w = 1.0;
+                m
             }
             Transform::Decomposed { translation: t, rotation: r, scale: s } => {
                 let q = DQuat::from_xyzw(r[0] as f64, r[1] as f64, r[2] as f64, r[3] as f64);
@@ -1202,6 +1252,7 @@ impl<'a> Loader<'a> {
         mesh: &::gltf::Mesh,
         default_material: u32,
         generated: &mut usize,
+        incomplete: &mut usize,
     ) -> Result<Vec<Primitive>> {
         let mut out = Vec::new();
         for prim in mesh.primitives() {
@@ -1233,11 +1284,7 @@ impl<'a> Loader<'a> {
                 None => (0..positions.len() as u32).collect(),
             };
             if prim.mode() == Mode::Triangles && sequence.len() % 3 != 0 {
-                let what = if prim.indices().is_some() { "indices" } else { "vertices" };
-                return Err(self.bad(
-                    &field,
-                    format!("TRIANGLES needs a multiple of 3 {what}, this primitive has {}", sequence.len()),
-                ));
+                *incomplete += 1;
             }
             let triangles = triangle_list(prim.mode(), &sequence);
             let normals = match prim.get(&Semantic::Normals) {
@@ -1561,6 +1608,33 @@ impl<'a> Loader<'a> {
                 Err(bad(cam_field(name), format!("must be {rule}, got {v}")))
             }
         };
+        // The gltf crate's `projection` unwraps the object its `type` names: check it is there (and
+        // that only it is: glTF allows exactly one).
+        let json = &self.doc.as_json().cameras[camera.index()];
+        let (has_p, has_o) = (json.perspective.is_some(), json.orthographic.is_some());
+        let named = match json.type_ {
+            ::gltf::json::validation::Checked::Valid(::gltf::json::camera::Type::Perspective) => {
+                "perspective"
+            }
+            ::gltf::json::validation::Checked::Valid(::gltf::json::camera::Type::Orthographic) => {
+                "orthographic"
+            }
+            _ => return Err(bad(cam_field("type"), "must be \"perspective\" or \"orthographic\"".into())),
+        };
+        let present = if named == "perspective" { has_p } else { has_o };
+        if !present {
+            return Err(bad(
+                cam_field(named),
+                format!("missing: the camera's type is \"{named}\" but it has no \"{named}\" object"),
+            ));
+        }
+        if has_p && has_o {
+            let other = if named == "perspective" { "orthographic" } else { "perspective" };
+            return Err(bad(
+                cam_field(other),
+                format!("a camera has one projection object, the one its type names (\"{named}\")"),
+            ));
+        }
         let projection = match camera.projection() {
             ::gltf::camera::Projection::Perspective(p) => {
                 let yfov = p.yfov() as f64;
@@ -1570,7 +1644,8 @@ impl<'a> Loader<'a> {
                     .aspect_ratio()
                     .map(|a| check("perspective.aspectRatio", a as f64, a > 0.0, "> 0"))
                     .transpose()?;
-                // The spec asks for znear > 0; exporters write 0 too, and the renderer clamps it.
+                // The spec asks for znear > 0; exporters write 0 too, and the renderer fits it to the
+                // scene (View::fit_depth).
                 let znear = check("perspective.znear", p.znear() as f64, p.znear() >= 0.0, ">= 0")?;
                 let zfar = p
                     .zfar()
@@ -2192,10 +2267,36 @@ mod tests {
         let e =
             with_camera(json!({ "type": "perspective", "perspective": { "yfov": "wide", "znear": 0.1 } }));
         assert!(e.contains("cameras[0].perspective.yfov: invalid type: string \"wide\""), "{e}");
+        // Arrays of the wrong length are named, not their last element.
+        let mut d = base.clone();
+        d["nodes"][0]["rotation"] = json!([0, 0, 0]);
+        let e = err(&d);
+        assert!(e.contains("nodes[0].rotation: invalid length 3"), "{e}");
+        d["nodes"][0]["rotation"] = json!([0, 0, 0, 1, 0]);
+        let e = err(&d);
+        assert!(e.contains("nodes[0].rotation: too many elements"), "{e}");
+        // A camera whose type names an object it lacks is bad only where it is chosen (the gltf
+        // crate's own accessor would panic on it).
+        let mut d = base.clone();
+        d["cameras"] = json!([{ "type": "orthographic", "perspective": { "yfov": 0.8, "znear": 0.1 } }]);
+        let s = run(&d).unwrap();
+        let e = s.camera(0).unwrap_err().to_string();
+        assert!(e.contains("cameras[0].orthographic: missing"), "{e}");
+        d["cameras"][0]["orthographic"] = json!({ "xmag": 1, "ymag": 1, "znear": 0.1, "zfar": 9 });
+        let e = run(&d).unwrap().camera(0).unwrap_err().to_string();
+        assert!(e.contains("cameras[0].perspective: a camera has one projection object"), "{e}");
+        // A matrix's last row within 1e-6 of affine (exporters' rounding) is accepted.
+        let mut d = base.clone();
+        d["cameras"] = json!([{ "type": "perspective", "perspective": { "yfov": 0.8, "znear": 0.1 } }]);
+        d["nodes"][0]["matrix"] = json!([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1.0000001]);
+        run(&d).unwrap();
         // Keys with escapes and nested arrays are followed.
         let text = br#"{"a\"b": [1, {"c": [2, 3, {"d": x}]}]}"#;
         let col = text.iter().position(|&b| b == b'x').unwrap() + 1;
         assert_eq!(json_path_at(text, 1, col, false).as_deref(), Some("a\"b[1].c[2].d"));
+        let text = br#"{"x\ny\u00e9": [{"v": "a\"b", "d": q}]}"#;
+        let col = text.iter().position(|&b| b == b'q').unwrap() + 1;
+        assert_eq!(json_path_at(text, 1, col, false).as_deref(), Some("x\ny\\u00e9[0].d"));
         assert_eq!(json_path_at(text, 2, 1, false), None);
     }
 
@@ -2244,18 +2345,14 @@ mod tests {
         let e =
             with(&|d| d["nodes"][0]["matrix"] = json!([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0.5, 0, 0, 0, 1]));
         assert!(e.contains("nodes[0].matrix: is not an affine transform"), "{e}");
-        // TRIANGLES with a count that is not a multiple of 3.
-        let e = with(&|d| {
-            d["accessors"][1]["count"] = json!(2);
-            d["bufferViews"][1]["byteLength"] = json!(4);
-        });
-        assert!(e.contains("meshes[0].primitives[0]"), "{e}");
-        let e = with(&|d| {
-            d["buffers"] = buffer(&[floats(&[0.0; 12]), vec![0, 0, 1, 0, 2, 0, 3, 0]].concat()).0;
-            d["accessors"][1]["count"] = json!(4);
-            d["bufferViews"][1]["byteLength"] = json!(8);
-        });
-        assert!(e.contains("TRIANGLES needs a multiple of 3 indices, this primitive has 4"), "{e}");
+        // TRIANGLES with a count that is not a multiple of 3: the remainder is left out and counted.
+        let mut d = base.clone();
+        d["buffers"] = buffer(&[floats(&[0.0; 12]), vec![0, 0, 1, 0, 2, 0, 3, 0]].concat()).0;
+        d["accessors"][1]["count"] = json!(4);
+        d["bufferViews"][1]["byteLength"] = json!(8);
+        let s = run(&d).unwrap();
+        assert_eq!((s.incomplete_triangles, s.mesh.triangle_count()), (1, 1));
+        assert_eq!(run(&base).unwrap().incomplete_triangles, 0);
         // A stride on index data; a misaligned float accessor; integer positions.
         let e = with(&|d| d["bufferViews"][1]["byteStride"] = json!(4));
         assert!(e.contains("indices") && e.contains("index data must be tightly packed"), "{e}");

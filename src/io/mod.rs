@@ -167,8 +167,8 @@ pub(crate) fn finish_temporary(tmp: &Path) {
 /// Removes every temporary file an atomic write of this process has created and not yet renamed or
 /// removed, and makes later atomic writes fail. For a program that is about to end early (the CLI
 /// calls it on SIGINT, SIGTERM and SIGHUP, and when it cannot write to stdout), so that no hidden,
-/// half-written file is left behind. (A write that is renaming its files at that moment may have
-/// replaced some of its targets already.)
+/// half-written file is left behind. (A write that is renaming its files at that moment holds the
+/// registry's lock: this waits for its renames, so it never splits them.)
 pub fn remove_temporaries() {
     remove_temporaries_then(|| ());
 }

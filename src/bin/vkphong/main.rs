@@ -720,10 +720,11 @@ fn main() -> ExitCode {
             // --help and --version print to stdout and succeed, unless stdout fails (console::out).
             use std::io::IsTerminal as _;
             let text = e.render();
+            // (clap's text ends in a newline.)
             if std::io::stdout().is_terminal() {
-                println!("{}", text.ansi());
+                print!("{}", text.ansi());
             } else {
-                println!("{text}");
+                print!("{text}");
             }
             return ExitCode::SUCCESS;
         }

@@ -94,12 +94,12 @@ impl Progress {
 /// 1280 x 720. A camera whose aspect ratio differs from a size given in full keeps its vertical field
 /// of view (the image is not stretched), with a note on stderr.
 fn output_size(a: &RenderArgs, aspect: Option<f64>) -> Result<(u32, u32)> {
+    let ratio = aspect.unwrap_or(1.0);
     let side = |v: f64, what: &str| -> Result<u32> {
         let r = v.round();
-        if !(1.0..=16384.0).contains(&r) {
-            bail!(
-                "{what}: {v:.1} pixels from the camera's aspect ratio {aspect:?}; give --width and --height"
-            );
+        // The device's limits are checked later, against the size as derived here.
+        if !(1.0..=u32::MAX as f64).contains(&r) {
+            bail!("{what}: {v:.1} pixels from the camera's aspect ratio {ratio}; give --width and --height");
         }
         Ok(r as u32)
     };
@@ -110,7 +110,7 @@ fn output_size(a: &RenderArgs, aspect: Option<f64>) -> Result<(u32, u32)> {
         (None, None, Some(r)) => (1280, side(1280.0 / r, "--height")?),
         (w, h, None) => (w.unwrap_or(1280), h.unwrap_or(720)),
     };
-    if let (Some(r), (w, h)) = (aspect, size) {
+    if let (Some(r), Some(_), Some(_), (w, h)) = (aspect, a.width, a.height, size) {
         let have = w as f64 / h.max(1) as f64;
         if (have / r - 1.0).abs() > 0.01 {
             eprintln!(
@@ -134,6 +134,23 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<(RenderScene, Option<
         .mesh
         .bounds()
         .with_context(|| format!("{}: the scene has no triangles to render", path.display()))?;
+    let size = (hi - lo).length();
+    if size < 1e-17 {
+        eprintln!(
+            "vkphong: note: {}: the scene is {size:.1e} units across: points closer than 2^-63 (about 1e-19) \
+             count as coincident (docs/numerics.md), so point lights and the eye that near a surface light \
+             nothing there",
+            path.display()
+        );
+    }
+    if g.incomplete_triangles > 0 {
+        eprintln!(
+            "vkphong: note: {}: {} TRIANGLES primitive(s) have a vertex count that is not a multiple of 3; \
+             their last one or two vertices are left out",
+            path.display(),
+            g.incomplete_triangles
+        );
+    }
     let triangles = g.mesh.triangle_count();
     let drawable = g.mesh.indices.chunks_exact(3).any(|t| {
         let [a, b, c] =
@@ -307,6 +324,12 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         let text =
             String::from_utf8(bytes).map_err(|_| vkphong::Error::input(&file, "file", "not UTF-8 text"))?;
         let overlay = vkphong::model::parse_overlay(&text, &file)?;
+        if a.exposure.is_some() && overlay.replace_lights && a.input.is_some() {
+            bail!(
+                "--exposure: {file} replaces the glTF file's lights (\"lights_mode\": \"replace\"), so there \
+                 are none left to scale"
+            );
+        }
         overlay.apply(&mut rs.scene, &file)?;
         // A new eye keeps the view direction; a new camera sets the frame. Either way the projection
         // (field of view or orthographic size) stays, and the depth planes are fitted again.
@@ -363,8 +386,13 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         device.info().name
     ));
     // The size limits, checked before the render so that the error names the options.
-    opts.target_extent(device.info().limits.max_image_dimension)
-        .with_context(|| format!("--width {width} --height {height} --samples {}", a.samples))?;
+    opts.target_extent(device.info().limits.max_image_dimension).with_context(|| {
+        let derived = match (a.width, a.height) {
+            (Some(_), Some(_)) => "",
+            _ => " (a side derived from the camera's aspect ratio or the default)",
+        };
+        format!("--width {width} --height {height}{derived} --samples {}", a.samples)
+    })?;
     let out = renderer.render(&rs, &opts)?;
     if out.pixels.iter().all(|p| p[3] == 0.0) {
         eprintln!("vkphong: note: the render covers no pixel: the camera sees none of the scene's triangles");
