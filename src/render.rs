@@ -104,7 +104,37 @@ impl View {
             glam::DVec4::new(0.0, 0.0, -1.0, 0.0),
             glam::DVec4::new(0.0, 0.0, 1.0, 1.0),
         );
-        flip * proj * view
+        // Scaled as a whole (which leaves every projected point where it is) so that clip
+        // coordinates are about 1 at any scene scale: a scene 1e-30 across would otherwise have
+        // clip-space depths below f32's normal range.
+        let scale = if self.zfar.is_finite() { 1.0 / self.zfar } else { 1.0 / znear };
+        flip * proj * view * scale
+    }
+
+    /// Checks the projection: a perspective field of view in (0, pi) and 0 < znear < zfar (zfar may
+    /// be infinite); an orthographic half height > 0 and 0 <= znear < zfar, both finite; a finite
+    /// camera-to-world transform.
+    pub fn check(&self) -> Result<()> {
+        let bad = |what: String| Err(Error::Usage(format!("RenderScene::view: {what}")));
+        if !self.view_to_world.is_finite() {
+            return bad("the camera-to-world transform is not finite".into());
+        }
+        let (n, f) = (self.znear, self.zfar);
+        match self.yfov {
+            Some(fov) if !(fov > 0.0 && fov < std::f64::consts::PI) => {
+                bad(format!("yfov {fov} is not in (0, pi)"))
+            }
+            Some(_) if !(n.is_finite() && n > 0.0 && f > n) => {
+                bad(format!("a perspective camera needs 0 < znear < zfar, got {n} and {f}"))
+            }
+            None if !(self.ymag.is_finite() && self.ymag > 0.0) => {
+                bad(format!("ymag {} is not > 0", self.ymag))
+            }
+            None if !(n.is_finite() && n >= 0.0 && f.is_finite() && f > n) => {
+                bad(format!("an orthographic camera needs 0 <= znear < zfar, both finite, got {n} and {f}"))
+            }
+            _ => Ok(()),
+        }
     }
 
     /// A perspective camera framing the bounding box `lo..hi` from a three-quarter view (+Y up).
@@ -127,43 +157,73 @@ impl View {
         }
     }
 
+    /// The nearest and farthest depth (distance along the view axis) of the box `lo..hi`'s corners
+    /// from the eye, widened by a margin for the rounding of f32 vertices and of the matrix.
+    fn box_depths(&self, lo: DVec3, hi: DVec3) -> (f64, f64) {
+        let eye = self.eye();
+        let forward = -self.view_to_world.z_axis.truncate().normalize_or_zero();
+        let (mut near, mut far) = (f64::INFINITY, f64::NEG_INFINITY);
+        for k in 0..8 {
+            let corner = DVec3::new(
+                if k & 1 == 0 { lo.x } else { hi.x },
+                if k & 2 == 0 { lo.y } else { hi.y },
+                if k & 4 == 0 { lo.z } else { hi.z },
+            );
+            let depth = (corner - eye).dot(forward);
+            near = near.min(depth);
+            far = far.max(depth);
+        }
+        let scale = eye.abs().max_element().max(lo.abs().max_element()).max(hi.abs().max_element());
+        let margin = (0.01 * (far - near)).max(scale * 2f64.powi(-20)).max(Self::radius(lo, hi) * 1e-3);
+        (near - margin, far + margin)
+    }
+
     /// Fits both depth planes to the bounding box `lo..hi` as seen from the current eye (after the
     /// camera moved): the far plane just beyond the box, the near plane just before it, at most
     /// 2^40 times nearer than the far one (the eye may be inside the box; with reversed f32 depth a
     /// near plane that close costs no resolution).
     pub fn refit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
-        let center = (lo + hi) * 0.5;
-        let radius = Self::radius(lo, hi);
-        let d = (center - self.eye()).length();
-        self.zfar = d + radius * 1.5;
-        self.znear = (d - radius * 1.5).max(self.zfar * 2f64.powi(-40));
+        let (near, far) = self.box_depths(lo, hi);
+        self.zfar = far.max(Self::radius(lo, hi) * 1e-3);
+        self.znear = near.max(self.zfar * 2f64.powi(-40));
         self
     }
 
-    /// Fits the camera's depth planes to the bounding box `lo..hi`: each plane moves in to the box's
-    /// bounding sphere where that is inside the camera's range, which clips nothing the camera's own
-    /// planes would keep and spends the depth buffer on the scene (an orthographic camera's depth is
-    /// linear, so a far plane at 1e9 would leave the scene a few distinct depths). A camera without a
-    /// far plane gets one beyond the box; `znear` = 0 (which exporters write for perspective cameras,
-    /// against the spec) becomes the box's near side, or 2^-40 of the far plane's distance when the
-    /// eye is inside the box.
+    /// Fits the depth planes the camera leaves open to the bounding box, by the depths of its corners
+    /// along the view axis: a camera without a far plane gets one just beyond the box, and a
+    /// perspective `znear` of 0 (which exporters write, against the spec) becomes the box's near side,
+    /// or 2^-40 of the far plane's distance when the eye is inside the box. An orthographic camera's
+    /// planes also close in on the box where it lies within their range: its depth is linear, so a
+    /// far plane at 1e9 would leave the scene a few distinct depths. That clips nothing the camera's
+    /// own planes would keep. (A perspective camera's planes need no fitting: with reversed f32 depth
+    /// the resolution is about 2^-24 relative to the distance whatever they are.)
     pub fn fit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
-        let center = (lo + hi) * 0.5;
-        let radius = Self::radius(lo, hi) * 1.01;
-        let d = (center - self.eye()).length();
-        let (box_near, box_far) = (d - radius, d + radius);
-        let zfar =
-            if self.zfar.is_finite() && self.zfar > self.znear { self.zfar.min(box_far) } else { box_far };
-        let floor = if self.yfov.is_some() { zfar * 2f64.powi(-40) } else { 0.0 };
-        let given = if self.znear.is_nan() { 0.0 } else { self.znear.max(0.0) };
-        let znear = given.max(box_near).max(floor);
-        if znear < zfar {
-            self.znear = znear;
-            self.zfar = zfar;
-        } else if !(self.zfar.is_finite() && self.zfar > self.znear) {
-            // The box lies wholly outside the camera's range (nothing is visible either way).
-            self.zfar = box_far.max(given * 2.0);
-            self.znear = given.max(floor);
+        let (box_near, box_far) = self.box_depths(lo, hi);
+        let given_far = self.zfar.is_finite() && self.zfar > self.znear.max(0.0);
+        let given_near = if self.znear.is_nan() { 0.0 } else { self.znear.max(0.0) };
+        if self.yfov.is_some() {
+            if !given_far {
+                self.zfar = box_far.max(given_near * 2.0).max(Self::radius(lo, hi) * 1e-3);
+            }
+            if given_near <= 0.0 {
+                self.znear = box_near.max(self.zfar * 2f64.powi(-40));
+                if self.znear >= self.zfar {
+                    self.znear = self.zfar * 2f64.powi(-40);
+                }
+            } else {
+                self.znear = given_near;
+            }
+        } else {
+            let far = if given_far { self.zfar.min(box_far) } else { box_far };
+            let near = given_near.max(box_near);
+            if near < far {
+                self.znear = near;
+                self.zfar = far;
+            } else if !given_far {
+                // The box lies wholly before the near plane: nothing is visible either way.
+                self.znear = given_near;
+                self.zfar = given_near + 1.0f64.max(given_near);
+            }
         }
         self
     }
@@ -910,6 +970,7 @@ impl Renderer {
             return Err(Error::input("<scene>", "mesh", "the scene has no triangles"));
         }
         rs.mesh.check("<scene>")?;
+        rs.view.check()?;
         let scene = Self::scene_for_view(rs);
         scene.validate("<scene>")?;
         // Every vertex's material lies in the table (so below MAX_MATERIALS, and bit 31 of the raster
@@ -1534,22 +1595,75 @@ mod tests {
     fn depth_planes_close_in_on_the_box_within_the_cameras_range() {
         let eye = DMat4::look_at_rh(DVec3::new(0.0, 0.0, 5.0), DVec3::ZERO, DVec3::Y).inverse();
         let (lo, hi) = (DVec3::splat(-1.0), DVec3::splat(1.0));
-        let r = 3f64.sqrt() * 1.01;
-        // An orthographic camera with znear 0 and zfar 1e9: both planes move to the box.
+        // Every corner of the box lies between the planes (depth along the view axis).
+        let inside = |v: &View, lo: DVec3, hi: DVec3| {
+            let forward = -v.view_to_world.z_axis.truncate();
+            (0..8).all(|k| {
+                let c = DVec3::new(
+                    if k & 1 == 0 { lo.x } else { hi.x },
+                    if k & 2 == 0 { lo.y } else { hi.y },
+                    if k & 4 == 0 { lo.z } else { hi.z },
+                );
+                let depth = (c - v.eye()).dot(forward);
+                depth > v.znear && depth < v.zfar
+            })
+        };
+        // An orthographic camera with znear 0 and zfar 1e9: both planes move to the box's depths 4 to 6.
         let o = View { view_to_world: eye, yfov: None, ymag: 2.0, znear: 0.0, zfar: 1e9 }.fit_depth(lo, hi);
-        assert!((o.znear - (5.0 - r)).abs() < 1e-9 && (o.zfar - (5.0 + r)).abs() < 1e-9, "{o:?}");
-        // A perspective camera with znear 0 whose eye is inside the box: a near plane 2^-40 of the far.
-        let inside = DMat4::from_translation(DVec3::new(0.0, 0.0, 0.5));
-        let p = View { view_to_world: inside, yfov: Some(0.8), ymag: 1.0, znear: 0.0, zfar: f64::INFINITY }
+        assert!((o.znear - 3.98).abs() < 1e-9 && (o.zfar - 6.02).abs() < 1e-9, "{o:?}");
+        // Off the axis (the box at x = 40, the camera at x = 0): its depths are still 9 to 11.
+        let side = DMat4::from_translation(DVec3::new(0.0, 0.0, 10.0));
+        let (slo, shi) = (DVec3::new(39.0, -1.0, -1.0), DVec3::new(41.0, 1.0, 1.0));
+        let o =
+            View { view_to_world: side, yfov: None, ymag: 50.0, znear: 0.1, zfar: 100.0 }.fit_depth(slo, shi);
+        assert!(inside(&o, slo, shi) && o.znear > 8.9 && o.zfar < 11.1, "{o:?}");
+        // A perspective camera keeps its own planes (reversed depth needs no fitting), also rotated.
+        let turned =
+            DMat4::from_translation(DVec3::new(0.0, 0.0, 10.0)) * DMat4::from_rotation_y(25f64.to_radians());
+        let p = View { view_to_world: turned, yfov: Some(0.8), ymag: 1.0, znear: 0.1, zfar: 1000.0 }
             .fit_depth(lo, hi);
-        assert!(
-            p.znear > 0.0 && p.znear <= p.zfar * 2f64.powi(-39) && (p.zfar - (0.5 + r)).abs() < 1e-9,
-            "{p:?}"
-        );
-        // The camera's own planes are kept where they are inside the box's range.
-        let c =
-            View { view_to_world: eye, yfov: Some(0.8), ymag: 1.0, znear: 4.0, zfar: 5.5 }.fit_depth(lo, hi);
-        assert_eq!((c.znear, c.zfar), (4.0, 5.5));
+        assert_eq!((p.znear, p.zfar), (0.1, 1000.0));
+        // ... and with znear 0, a near plane before the rotated box's nearest corner.
+        let p = View { znear: 0.0, ..p }.fit_depth(lo, hi);
+        assert!(inside(&p, lo, hi) && p.znear > 7.0, "{p:?}");
+        // The eye inside the box, znear 0, no far plane: a near plane 2^-40 of the far one.
+        let within = DMat4::from_translation(DVec3::new(0.0, 0.0, 0.5));
+        let p = View { view_to_world: within, yfov: Some(0.8), ymag: 1.0, znear: 0.0, zfar: f64::INFINITY }
+            .fit_depth(lo, hi);
+        assert!(p.znear > 0.0 && p.znear <= p.zfar * 2f64.powi(-39) && p.zfar > 1.5 && p.zfar < 1.6, "{p:?}");
+        // A moved camera (refit): 30 degrees off the box's direction, the whole box between the planes.
+        let from = DVec3::new(8.0 * 30f64.to_radians().sin(), 0.0, 8.0 * 30f64.to_radians().cos());
+        let moved = DMat4::from_translation(from);
+        let r = View { view_to_world: moved, yfov: Some(1.2), ymag: 1.0, znear: 0.1, zfar: 100.0 }
+            .refit_depth(lo, hi);
+        assert!(inside(&r, lo, hi), "{r:?}");
+    }
+
+    #[test]
+    fn an_infinite_far_plane_and_tiny_scenes_project_within_f32() {
+        let eye = DMat4::look_at_rh(DVec3::new(0.0, 0.0, 5.0), DVec3::ZERO, DVec3::Y).inverse();
+        let v = View { view_to_world: eye, yfov: Some(0.8), ymag: 1.0, znear: 0.1, zfar: f64::INFINITY };
+        assert!(v.check().is_ok());
+        let vp = v.view_proj(1.0);
+        let depth = |vp: DMat4, z: f64| {
+            let c = vp * glam::DVec4::new(0.0, 0.0, z, 1.0);
+            c.z / c.w
+        };
+        assert!((depth(vp, 4.9) - 1.0).abs() < 1e-9, "the near plane maps to 1");
+        assert!(depth(vp, 0.0) < depth(vp, 4.0) && depth(vp, -1e30) > 0.0, "decreasing, 0 only at infinity");
+        // A scene 1e-30 across, seen from 5e-30: clip coordinates about 1, not below f32's range.
+        let tiny = View {
+            view_to_world: DMat4::look_at_rh(DVec3::new(0.0, 0.0, 5e-30), DVec3::ZERO, DVec3::Y).inverse(),
+            yfov: Some(0.8),
+            ymag: 1.0,
+            znear: 1e-31,
+            zfar: 1e-29,
+        };
+        let c = tiny.view_proj(1.0) * glam::DVec4::new(1e-30, 0.0, 0.0, 1.0);
+        assert!(c.abs().max_element() > 1e-3 && c.abs().max_element() < 1e3, "{c}");
+        // Bad projections are refused.
+        assert!(View { znear: 0.0, ..v }.check().is_err());
+        assert!(View { yfov: None, zfar: f64::INFINITY, ..v }.check().is_err());
     }
 
     #[test]

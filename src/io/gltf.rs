@@ -7,7 +7,8 @@
 //! files give an [`Error::Input`] naming the file and the offending glTF field, never a panic, and sizes
 //! are checked against [`MAX_VERTICES`] and [`MAX_TRIANGLES`] before anything is allocated. The `gltf`
 //! crate parses and validates the JSON document, except that POSITION accessors need not declare
-//! `min` and `max` (the accessors are bounds-checked here instead), and that `KHR_materials_specular`
+//! `min` and `max` (the accessors are bounds-checked here instead), that an accessor may have neither
+//! a bufferView nor sparse values (it reads as zeros, as glTF says), and that `KHR_materials_specular`
 //! may be in `extensionsRequired` (the crate reads it but leaves it out of its list). Decoding errors
 //! name the field path the decoder stopped at.
 //!
@@ -375,13 +376,18 @@ fn parse(path: &Path, bytes: &[u8], options: &ImportOptions) -> Result<GltfScene
     root.validate(&root, ::gltf::json::Path::new, &mut |path, error| {
         let path = path();
         let min_max = path.as_str().ends_with(".min") || path.as_str().ends_with(".max");
+        // glTF 2.0 lets an accessor have neither a bufferView nor sparse values: it reads as zeros
+        // (gltf-json asks for one of them; read_accessor zero-fills).
+        let zeros = error == ValidationError::Missing
+            && path.as_str().starts_with("accessors[")
+            && path.as_str().ends_with("].bufferView");
         // gltf-json 1.4 reads KHR_materials_specular but leaves it out of the extensions it accepts
         // as required: vkphong supports it, so a file that requires it loads.
         // (The path reads `extensionsRequired[i] = "name"`.)
         let specular_required = error == ValidationError::Unsupported
             && path.as_str().starts_with("extensionsRequired[")
             && path.as_str().ends_with("= \"KHR_materials_specular\"");
-        if !(specular_required || min_max && error == ValidationError::Missing) {
+        if !(specular_required || zeros || min_max && error == ValidationError::Missing) {
             problems.push((path, error));
         }
     });
@@ -975,7 +981,7 @@ impl<'a> Loader<'a> {
                     return Err(self.bad(
                         format!("nodes[{}].matrix", node.index()),
                         format!(
-                            "is not an affine transform: its last row is {last_row:?}, must be [0, 0, 0, 1]"
+                            "is not an affine transform: its last row is {last_row:?}, must be [0, 0, 0, 1] (to within 1e-6)"
                         ),
                     ));
                 }
@@ -2285,6 +2291,17 @@ mod tests {
         d["cameras"][0]["orthographic"] = json!({ "xmag": 1, "ymag": 1, "znear": 0.1, "zfar": 9 });
         let e = run(&d).unwrap().camera(0).unwrap_err().to_string();
         assert!(e.contains("cameras[0].perspective: a camera has one projection object"), "{e}");
+        // An accessor without a bufferView reads as zeros: zero normals, which are replaced by
+        // generated ones.
+        let mut d = base.clone();
+        d["cameras"] = json!([{ "type": "perspective", "perspective": { "yfov": 0.8, "znear": 0.1 } }]);
+        d["meshes"][0]["primitives"][0]["attributes"]["NORMAL"] = json!(2);
+        d["accessors"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({ "componentType": 5126, "count": 4, "type": "VEC3" }));
+        let s = run(&d).unwrap();
+        assert!(s.mesh.vertices.iter().all(|v| v.normal == [0.0, 0.0, 1.0]), "{:?}", s.mesh.vertices);
         // A matrix's last row within 1e-6 of affine (exporters' rounding) is accepted.
         let mut d = base.clone();
         d["cameras"] = json!([{ "type": "perspective", "perspective": { "yfov": 0.8, "znear": 0.1 } }]);

@@ -171,7 +171,7 @@ pub(crate) struct KernelArgs {
     #[arg(long = "cull-tail")]
     cull_tail: bool,
     /// Where the kernel reads its lights from: `baked` compiles them into the pipeline as
-    /// specialisation constants (on lavapipe 1.2x to 4.7x faster at 64 lights, depending on the
+    /// specialisation constants (on lavapipe 1.2x to 3x faster at 64 lights, depending on the
     /// host, and faster to compile, but each light set compiles its own pipeline per chunk of 64 point
     /// lights); `uniform` reads uniform buffers, as a renderer whose lights change every frame does;
     /// `auto` bakes f32, unculled scenes of at most 8 chunks, unless --general or a light budget is

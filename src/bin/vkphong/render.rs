@@ -137,9 +137,9 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<(RenderScene, Option<
     let size = (hi - lo).length();
     if size < 1e-17 {
         eprintln!(
-            "vkphong: note: {}: the scene is {size:.1e} units across: points closer than 2^-63 (about 1e-19) \
-             count as coincident (docs/numerics.md), so point lights and the eye that near a surface light \
-             nothing there",
+            "vkphong: note: {}: the scene is {size:.1e} units across, within 100 times the 2^-63 (about \
+             1e-19) at which points count as coincident (docs/numerics.md): point lights and the eye that \
+             near a surface may light nothing there",
             path.display()
         );
     }
@@ -318,6 +318,11 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
     let mut progress = Progress::new();
     let (mut rs, aspect) = load(a, &mut progress)?;
     let (width, height) = output_size(a, aspect)?;
+    // The size limits that need no device (16384 per side is the CLI's documented limit; the device's
+    // own maxImageDimension2D is checked again below), before Vulkan starts.
+    RenderOptions { width, height, samples: a.samples, ..Default::default() }
+        .target_extent(16384)
+        .with_context(|| format!("--width {width} --height {height} --samples {}", a.samples))?;
     if let Some(sp) = &a.scene {
         let file = sp.display().to_string();
         let bytes = io::read_limited(sp, vkphong::model::MAX_SCENE_BYTES as u64)?;
