@@ -52,6 +52,13 @@ impl ShadingMode {
     }
 }
 
+/// The most a perspective camera's far plane may be farther than its near plane ([`View::view_proj`]).
+pub const MAX_DEPTH_RATIO: f64 = 1_099_511_627_776.0; // 2^40
+
+/// The least near plane [`View::fit_depth`] and [`View::refit_depth`] give a perspective camera, as a
+/// fraction of the far plane's distance: 2^-24, well within [`MAX_DEPTH_RATIO`].
+const FITTED_NEAR: f64 = 1.0 / 16_777_216.0;
+
 /// A camera: pose and projection.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct View {
@@ -83,18 +90,24 @@ impl View {
         // A near plane below 2^-100 of the far plane's distance would make depths denormal (a device
         // that flushes them writes 0, which fails the GREATER test against the cleared 0); a far
         // plane at infinity (a library View; the CLI fits one) projects with an infinite one.
-        let znear =
-            if self.zfar.is_finite() { self.znear.max(self.zfar * 2f64.powi(-100)) } else { self.znear };
+        // A perspective camera's far plane is at most 2^40 times its near plane's distance: lavapipe
+        // drops fragments whose reversed depth, about znear / distance, is below about 2^-40
+        // (measured: a cube 5 away from znear 1e-12 drew nothing, from 1e-11 it drew). A zfar of
+        // f32::MAX, a common stand-in for "none", comes down to that too.
+        let (znear, zfar) = match self.yfov {
+            Some(_) => (self.znear, self.zfar.min(self.znear * MAX_DEPTH_RATIO)),
+            None => (self.znear, self.zfar),
+        };
         let proj = match self.yfov {
-            Some(fov) if !self.zfar.is_finite() => DMat4::perspective_infinite_rh(fov, aspect, znear),
-            Some(fov) => DMat4::perspective_rh(fov, aspect, znear, self.zfar),
+            Some(fov) if !zfar.is_finite() => DMat4::perspective_infinite_rh(fov, aspect, znear),
+            Some(fov) => DMat4::perspective_rh(fov, aspect, znear, zfar),
             None => DMat4::orthographic_rh(
                 -self.ymag * aspect,
                 self.ymag * aspect,
                 -self.ymag,
                 self.ymag,
                 znear,
-                self.zfar,
+                zfar,
             ),
         };
         // y' = -y (Vulkan's framebuffer y points down) and z' = w - z (reversed depth).
@@ -104,15 +117,17 @@ impl View {
             glam::DVec4::new(0.0, 0.0, -1.0, 0.0),
             glam::DVec4::new(0.0, 0.0, 1.0, 1.0),
         );
-        // Scaled as a whole (which leaves every projected point where it is) so that clip
-        // coordinates are about 1 at any scene scale: a scene 1e-30 across would otherwise have
-        // clip-space depths below f32's normal range.
-        let scale = if self.zfar.is_finite() { 1.0 / self.zfar } else { 1.0 / znear };
-        flip * proj * view * scale
+        // Scaled as a whole (which leaves every projected point where it is) by a power of two (which
+        // leaves the f32 mantissas as they are) so that clip coordinates are about 1 at any scene
+        // scale: a scene 1e-30 across would otherwise have clip-space depths below f32's normal
+        // range. Bounded, so that no element overflows.
+        let reference = if zfar.is_finite() { zfar } else { znear };
+        let exponent = if reference > 0.0 { reference.log2().round().clamp(-100.0, 100.0) as i32 } else { 0 };
+        flip * proj * view * 2f64.powi(-exponent)
     }
 
-    /// Checks the projection: a perspective field of view in (0, pi) and 0 < znear < zfar (zfar may
-    /// be infinite); an orthographic half height > 0 and 0 <= znear < zfar, both finite; a finite
+    /// Checks the projection: a perspective field of view in (0, pi) and 0 < znear < zfar <= 2^40
+    /// znear (or zfar infinite: the far plane is then at 2^40 znear, [`MAX_DEPTH_RATIO`]); an orthographic half height > 0 and znear < zfar, both finite; a finite
     /// camera-to-world transform.
     pub fn check(&self) -> Result<()> {
         let bad = |what: String| Err(Error::Usage(format!("RenderScene::view: {what}")));
@@ -127,11 +142,15 @@ impl View {
             Some(_) if !(n.is_finite() && n > 0.0 && f > n) => {
                 bad(format!("a perspective camera needs 0 < znear < zfar, got {n} and {f}"))
             }
+            Some(_) if f.is_finite() && f > n * MAX_DEPTH_RATIO => bad(format!(
+                "zfar {f} is more than 2^40 times znear {n}: reversed f32 depth that small is lost (on \
+                 lavapipe); raise znear, or give zfar = infinity for no far plane"
+            )),
             None if !(self.ymag.is_finite() && self.ymag > 0.0) => {
                 bad(format!("ymag {} is not > 0", self.ymag))
             }
-            None if !(n.is_finite() && n >= 0.0 && f.is_finite() && f > n) => {
-                bad(format!("an orthographic camera needs 0 <= znear < zfar, both finite, got {n} and {f}"))
+            None if !(n.is_finite() && f.is_finite() && f > n) => {
+                bad(format!("an orthographic camera needs znear < zfar, both finite, got {n} and {f}"))
             }
             _ => Ok(()),
         }
@@ -180,19 +199,20 @@ impl View {
 
     /// Fits both depth planes to the bounding box `lo..hi` as seen from the current eye (after the
     /// camera moved): the far plane just beyond the box, the near plane just before it, at most
-    /// 2^40 times nearer than the far one (the eye may be inside the box; with reversed f32 depth a
+    /// 2^24 times nearer than the far one (the eye may be inside the box; with reversed f32 depth a
     /// near plane that close costs no resolution).
     pub fn refit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
         let (near, far) = self.box_depths(lo, hi);
         self.zfar = far.max(Self::radius(lo, hi) * 1e-3);
-        self.znear = near.max(self.zfar * 2f64.powi(-40));
+        self.znear = near.max(self.zfar * FITTED_NEAR);
         self
     }
 
     /// Fits the depth planes the camera leaves open to the bounding box, by the depths of its corners
     /// along the view axis: a camera without a far plane gets one just beyond the box, and a
     /// perspective `znear` of 0 (which exporters write, against the spec) becomes the box's near side,
-    /// or 2^-40 of the far plane's distance when the eye is inside the box. An orthographic camera's
+    /// or 2^-24 of the far plane's distance when the eye is inside the box (a given `znear` nearer than
+    /// that, with nothing of the box as near, is raised to it). An orthographic camera's
     /// planes also close in on the box where it lies within their range: its depth is linear, so a
     /// far plane at 1e9 would leave the scene a few distinct depths. That clips nothing the camera's
     /// own planes would keep. (A perspective camera's planes need no fitting: with reversed f32 depth
@@ -204,14 +224,19 @@ impl View {
         if self.yfov.is_some() {
             if !given_far {
                 self.zfar = box_far.max(given_near * 2.0).max(Self::radius(lo, hi) * 1e-3);
+            } else if box_far > given_near {
+                // Nothing lies beyond the box: a far plane there clips nothing the camera's keeps.
+                self.zfar = self.zfar.min(box_far);
             }
             if given_near <= 0.0 {
-                self.znear = box_near.max(self.zfar * 2f64.powi(-40));
+                self.znear = box_near.max(self.zfar * FITTED_NEAR);
                 if self.znear >= self.zfar {
-                    self.znear = self.zfar * 2f64.powi(-40);
+                    self.znear = self.zfar * FITTED_NEAR;
                 }
             } else {
-                self.znear = given_near;
+                // A near plane nearer than the fitted floor is raised to it: nothing of the box lies
+                // that close, and lavapipe cannot resolve depths that small (MAX_DEPTH_RATIO).
+                self.znear = given_near.max(self.zfar * FITTED_NEAR).min(given_near.max(box_near));
             }
         } else {
             let far = if given_far { self.zfar.min(box_far) } else { box_far };
@@ -220,9 +245,11 @@ impl View {
                 self.znear = near;
                 self.zfar = far;
             } else if !given_far {
-                // The box lies wholly before the near plane: nothing is visible either way.
+                // The box lies wholly before the near plane or behind the eye: nothing is visible
+                // either way.
                 self.znear = given_near;
-                self.zfar = given_near + 1.0f64.max(given_near);
+                self.zfar =
+                    if given_near > 0.0 { given_near * 2.0 } else { box_far.abs().max(Self::radius(lo, hi)) };
             }
         }
         self
@@ -391,7 +418,8 @@ pub struct Rendered {
     pub pixels: Vec<[f32; 4]>,
     /// The G-buffer as rendered (with `keep_gbuffer`), at width x samples by height x samples.
     pub gbuffer: Option<GBuffer>,
-    /// The world-to-clip transform the G-buffer was rendered with.
+    /// The world-to-clip transform the G-buffer was rendered with ([`View::view_proj`]: defined up to a
+    /// positive scale, so divide by w).
     pub view_proj: DMat4,
     /// The scene as shaded (eye and camera set, view lights included).
     pub scene: Scene,
@@ -1617,12 +1645,13 @@ mod tests {
         let o =
             View { view_to_world: side, yfov: None, ymag: 50.0, znear: 0.1, zfar: 100.0 }.fit_depth(slo, shi);
         assert!(inside(&o, slo, shi) && o.znear > 8.9 && o.zfar < 11.1, "{o:?}");
-        // A perspective camera keeps its own planes (reversed depth needs no fitting), also rotated.
+        // A perspective camera keeps its near plane (reversed depth needs no fitting); its far plane
+        // comes in to the box, which clips nothing. Also rotated.
         let turned =
             DMat4::from_translation(DVec3::new(0.0, 0.0, 10.0)) * DMat4::from_rotation_y(25f64.to_radians());
         let p = View { view_to_world: turned, yfov: Some(0.8), ymag: 1.0, znear: 0.1, zfar: 1000.0 }
             .fit_depth(lo, hi);
-        assert_eq!((p.znear, p.zfar), (0.1, 1000.0));
+        assert!(p.znear == 0.1 && p.zfar < 11.0 && inside(&p, lo, hi), "{p:?}");
         // ... and with znear 0, a near plane before the rotated box's nearest corner.
         let p = View { znear: 0.0, ..p }.fit_depth(lo, hi);
         assert!(inside(&p, lo, hi) && p.znear > 7.0, "{p:?}");
@@ -1630,7 +1659,11 @@ mod tests {
         let within = DMat4::from_translation(DVec3::new(0.0, 0.0, 0.5));
         let p = View { view_to_world: within, yfov: Some(0.8), ymag: 1.0, znear: 0.0, zfar: f64::INFINITY }
             .fit_depth(lo, hi);
-        assert!(p.znear > 0.0 && p.znear <= p.zfar * 2f64.powi(-39) && p.zfar > 1.5 && p.zfar < 1.6, "{p:?}");
+        assert!(p.znear > 0.0 && p.znear <= p.zfar * 2f64.powi(-23) && p.zfar > 1.5 && p.zfar < 1.6, "{p:?}");
+        // A given znear of 1e-12 five units from the box is raised to 2^-24 of the far plane.
+        let tiny = View { view_to_world: eye, yfov: Some(0.8), ymag: 1.0, znear: 1e-12, zfar: f64::INFINITY }
+            .fit_depth(lo, hi);
+        assert!(tiny.znear >= tiny.zfar * 2f64.powi(-24) && inside(&tiny, lo, hi), "{tiny:?}");
         // A moved camera (refit): 30 degrees off the box's direction, the whole box between the planes.
         let from = DVec3::new(8.0 * 30f64.to_radians().sin(), 0.0, 8.0 * 30f64.to_radians().cos());
         let moved = DMat4::from_translation(from);
@@ -1650,7 +1683,7 @@ mod tests {
             c.z / c.w
         };
         assert!((depth(vp, 4.9) - 1.0).abs() < 1e-9, "the near plane maps to 1");
-        assert!(depth(vp, 0.0) < depth(vp, 4.0) && depth(vp, -1e30) > 0.0, "decreasing, 0 only at infinity");
+        assert!(depth(vp, 0.0) < depth(vp, 4.0) && depth(vp, -1e10) > 0.0, "decreasing, > 0 to 2^40 znear");
         // A scene 1e-30 across, seen from 5e-30: clip coordinates about 1, not below f32's range.
         let tiny = View {
             view_to_world: DMat4::look_at_rh(DVec3::new(0.0, 0.0, 5e-30), DVec3::ZERO, DVec3::Y).inverse(),
@@ -1661,7 +1694,22 @@ mod tests {
         };
         let c = tiny.view_proj(1.0) * glam::DVec4::new(1e-30, 0.0, 0.0, 1.0);
         assert!(c.abs().max_element() > 1e-3 && c.abs().max_element() < 1e3, "{c}");
-        // Bad projections are refused.
+        // A far plane of f32::MAX (a stand-in for none): every corner of the box still projects
+        // within the depth range.
+        let huge = View { zfar: f32::MAX as f64, ..v };
+        let fitted = huge.fit_depth(DVec3::splat(-1.0), DVec3::splat(1.0));
+        assert!(fitted.check().is_ok(), "{fitted:?}");
+        let vp = fitted.view_proj(1.0);
+        let vp_raw = huge.view_proj(1.0);
+        for m in [vp, vp_raw] {
+            for z in [-1.0, 1.0] {
+                let d = depth(m, z);
+                assert!(d > 0.0 && d < 1.0 && d.is_finite(), "{z}: {d}");
+            }
+            assert!(m.as_mat4().is_finite());
+        }
+        // Bad projections are refused, a depth range lavapipe cannot resolve too.
+        assert!(View { znear: 1e-12, zfar: 100.0, ..v }.check().is_err());
         assert!(View { znear: 0.0, ..v }.check().is_err());
         assert!(View { yfov: None, zfar: f64::INFINITY, ..v }.check().is_err());
     }

@@ -222,7 +222,9 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<(RenderScene, Option<
                 }
                 io::gltf::Projection::Orthographic { xmag, ymag, znear, zfar } => {
                     aspect = Some((xmag / ymag).abs());
-                    View { view_to_world: c.view_to_world, yfov: None, ymag, znear, zfar }.fit_depth(lo, hi)
+                    // glTF says ymag should not be negative; as the aspect ratio, its size counts.
+                    View { view_to_world: c.view_to_world, yfov: None, ymag: ymag.abs(), znear, zfar }
+                        .fit_depth(lo, hi)
                 }
             }
         }
