@@ -52,12 +52,16 @@ impl ShadingMode {
     }
 }
 
-/// The most a perspective camera's far plane may be farther than its near plane ([`View::view_proj`]).
+/// How much farther than a perspective camera's near plane geometry may lie and still get a reversed
+/// depth (znear / distance) that lavapipe keeps: below about 2^-40 it drops the fragment (measured: a
+/// cube 5 away from znear 1e-12 drew nothing, from 1e-11 it drew). [`View::fit_depth`] keeps the
+/// scene within 2^32 of it.
 pub const MAX_DEPTH_RATIO: f64 = 1_099_511_627_776.0; // 2^40
 
 /// The least near plane [`View::fit_depth`] and [`View::refit_depth`] give a perspective camera, as a
-/// fraction of the far plane's distance: 2^-24, well within [`MAX_DEPTH_RATIO`].
-const FITTED_NEAR: f64 = 1.0 / 16_777_216.0;
+/// fraction of the scene's farthest depth: 2^-32, so that the farthest point's depth is at least
+/// 2^-32, well within [`MAX_DEPTH_RATIO`].
+const FITTED_NEAR: f64 = 1.0 / 4_294_967_296.0;
 
 /// A camera: pose and projection.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -81,33 +85,24 @@ impl View {
     }
 
     /// World-to-clip for Vulkan (y down in the framebuffer) at `aspect` = width / height, with
-    /// reversed depth: the near plane maps to 1 and the far plane to 0. With the f32 depth buffer
-    /// (compared GREATER) that keeps a depth resolution of about 2^-24 relative to the distance at any
-    /// distance, however small `znear` is, where depth 0 at the near plane loses nearly all of it
-    /// beyond a few times `znear` (faces of a closed mesh then fight).
+    /// reversed depth: the near plane maps to 1. A perspective camera projects with an infinite far
+    /// plane, so the depth at distance d is znear / d: with the f32 depth buffer (compared GREATER)
+    /// that keeps a resolution of about 2^-24 relative to the distance at any distance, and no point
+    /// gets a depth near 0 just for being near a far plane (a finite far plane puts the far side of a
+    /// scene at about (znear / zfar) x (margin / zfar), which lavapipe loses below about 2^-40).
+    /// `zfar` is not a clipping plane then; geometry beyond 2^40 znear ([`MAX_DEPTH_RATIO`]) is lost
+    /// on lavapipe. An orthographic camera's depth is linear from `znear` (1) to `zfar` (0).
     pub fn view_proj(&self, aspect: f64) -> DMat4 {
         let view = self.view_to_world.inverse();
-        // A near plane below 2^-100 of the far plane's distance would make depths denormal (a device
-        // that flushes them writes 0, which fails the GREATER test against the cleared 0); a far
-        // plane at infinity (a library View; the CLI fits one) projects with an infinite one.
-        // A perspective camera's far plane is at most 2^40 times its near plane's distance: lavapipe
-        // drops fragments whose reversed depth, about znear / distance, is below about 2^-40
-        // (measured: a cube 5 away from znear 1e-12 drew nothing, from 1e-11 it drew). A zfar of
-        // f32::MAX, a common stand-in for "none", comes down to that too.
-        let (znear, zfar) = match self.yfov {
-            Some(_) => (self.znear, self.zfar.min(self.znear * MAX_DEPTH_RATIO)),
-            None => (self.znear, self.zfar),
-        };
         let proj = match self.yfov {
-            Some(fov) if !zfar.is_finite() => DMat4::perspective_infinite_rh(fov, aspect, znear),
-            Some(fov) => DMat4::perspective_rh(fov, aspect, znear, zfar),
+            Some(fov) => DMat4::perspective_infinite_rh(fov, aspect, self.znear),
             None => DMat4::orthographic_rh(
                 -self.ymag * aspect,
                 self.ymag * aspect,
                 -self.ymag,
                 self.ymag,
-                znear,
-                zfar,
+                self.znear,
+                self.zfar,
             ),
         };
         // y' = -y (Vulkan's framebuffer y points down) and z' = w - z (reversed depth).
@@ -117,17 +112,20 @@ impl View {
             glam::DVec4::new(0.0, 0.0, -1.0, 0.0),
             glam::DVec4::new(0.0, 0.0, 1.0, 1.0),
         );
-        // Scaled as a whole (which leaves every projected point where it is) by a power of two (which
-        // leaves the f32 mantissas as they are) so that clip coordinates are about 1 at any scene
-        // scale: a scene 1e-30 across would otherwise have clip-space depths below f32's normal
-        // range. Bounded, so that no element overflows.
-        let reference = if zfar.is_finite() { zfar } else { znear };
-        let exponent = if reference > 0.0 { reference.log2().round().clamp(-100.0, 100.0) as i32 } else { 0 };
+        // A perspective projection is scaled as a whole (which leaves every projected point where it
+        // is) by a power of two (which leaves the f32 mantissas as they are) so that its clip depth,
+        // znear, is about 1 at any scene scale: a scene 1e-30 across would otherwise have clip
+        // coordinates below f32's normal range. An orthographic one has w = 1 and needs none.
+        let exponent = match self.yfov {
+            Some(_) if self.znear > 0.0 => self.znear.log2().round().clamp(-100.0, 100.0) as i32,
+            _ => 0,
+        };
         flip * proj * view * 2f64.powi(-exponent)
     }
 
-    /// Checks the projection: a perspective field of view in (0, pi) and 0 < znear < zfar <= 2^40
-    /// znear (or zfar infinite: the far plane is then at 2^40 znear, [`MAX_DEPTH_RATIO`]); an orthographic half height > 0 and znear < zfar, both finite; a finite
+    /// Checks the projection: a perspective field of view in (0, pi) and 0 < znear < zfar (zfar may
+    /// be infinite; it does not clip, see [`View::view_proj`]); an orthographic half height > 0 and
+    /// znear < zfar, both finite; a finite
     /// camera-to-world transform.
     pub fn check(&self) -> Result<()> {
         let bad = |what: String| Err(Error::Usage(format!("RenderScene::view: {what}")));
@@ -142,10 +140,6 @@ impl View {
             Some(_) if !(n.is_finite() && n > 0.0 && f > n) => {
                 bad(format!("a perspective camera needs 0 < znear < zfar, got {n} and {f}"))
             }
-            Some(_) if f.is_finite() && f > n * MAX_DEPTH_RATIO => bad(format!(
-                "zfar {f} is more than 2^40 times znear {n}: reversed f32 depth that small is lost (on \
-                 lavapipe); raise znear, or give zfar = infinity for no far plane"
-            )),
             None if !(self.ymag.is_finite() && self.ymag > 0.0) => {
                 bad(format!("ymag {} is not > 0", self.ymag))
             }
@@ -222,21 +216,21 @@ impl View {
         let given_far = self.zfar.is_finite() && self.zfar > self.znear.max(0.0);
         let given_near = if self.znear.is_nan() { 0.0 } else { self.znear.max(0.0) };
         if self.yfov.is_some() {
+            // zfar does not clip a perspective view (view_proj): it is kept, or set beyond the box.
             if !given_far {
                 self.zfar = box_far.max(given_near * 2.0).max(Self::radius(lo, hi) * 1e-3);
-            } else if box_far > given_near {
-                // Nothing lies beyond the box: a far plane there clips nothing the camera's keeps.
-                self.zfar = self.zfar.min(box_far);
             }
-            if given_near <= 0.0 {
-                self.znear = box_near.max(self.zfar * FITTED_NEAR);
-                if self.znear >= self.zfar {
-                    self.znear = self.zfar * FITTED_NEAR;
-                }
-            } else {
-                // A near plane nearer than the fitted floor is raised to it: nothing of the box lies
-                // that close, and lavapipe cannot resolve depths that small (MAX_DEPTH_RATIO).
-                self.znear = given_near.max(self.zfar * FITTED_NEAR).min(given_near.max(box_near));
+            // The near plane: the camera's, or (znear 0) the box's near side, and in both cases at
+            // least 2^-32 of the box's farthest depth, so that every point of the box keeps a depth
+            // lavapipe resolves. That clips geometry nearer than the floor only where the eye is
+            // inside (or at) the box: for a sky dome 1e6 away, what lies within 2.3e-4 of the eye.
+            let floor = box_far.max(0.0) * FITTED_NEAR;
+            let wanted = if given_near > 0.0 { given_near } else { box_near };
+            let znear = wanted.max(floor);
+            // (A box wholly behind the eye: nothing is visible; any positive plane does.)
+            self.znear = if znear > 0.0 { znear } else { Self::radius(lo, hi) * 1e-6 };
+            if self.znear >= self.zfar {
+                self.zfar = self.znear * 2.0;
             }
         } else {
             let far = if given_far { self.zfar.min(box_far) } else { box_far };
@@ -1645,13 +1639,13 @@ mod tests {
         let o =
             View { view_to_world: side, yfov: None, ymag: 50.0, znear: 0.1, zfar: 100.0 }.fit_depth(slo, shi);
         assert!(inside(&o, slo, shi) && o.znear > 8.9 && o.zfar < 11.1, "{o:?}");
-        // A perspective camera keeps its near plane (reversed depth needs no fitting); its far plane
-        // comes in to the box, which clips nothing. Also rotated.
+        // A perspective camera keeps its planes (its far plane does not clip, and reversed depth needs
+        // no fitting), also rotated.
         let turned =
             DMat4::from_translation(DVec3::new(0.0, 0.0, 10.0)) * DMat4::from_rotation_y(25f64.to_radians());
         let p = View { view_to_world: turned, yfov: Some(0.8), ymag: 1.0, znear: 0.1, zfar: 1000.0 }
             .fit_depth(lo, hi);
-        assert!(p.znear == 0.1 && p.zfar < 11.0 && inside(&p, lo, hi), "{p:?}");
+        assert_eq!((p.znear, p.zfar), (0.1, 1000.0));
         // ... and with znear 0, a near plane before the rotated box's nearest corner.
         let p = View { znear: 0.0, ..p }.fit_depth(lo, hi);
         assert!(inside(&p, lo, hi) && p.znear > 7.0, "{p:?}");
@@ -1659,11 +1653,11 @@ mod tests {
         let within = DMat4::from_translation(DVec3::new(0.0, 0.0, 0.5));
         let p = View { view_to_world: within, yfov: Some(0.8), ymag: 1.0, znear: 0.0, zfar: f64::INFINITY }
             .fit_depth(lo, hi);
-        assert!(p.znear > 0.0 && p.znear <= p.zfar * 2f64.powi(-23) && p.zfar > 1.5 && p.zfar < 1.6, "{p:?}");
-        // A given znear of 1e-12 five units from the box is raised to 2^-24 of the far plane.
+        assert!(p.znear > 0.0 && p.znear <= p.zfar * 2f64.powi(-31) && p.zfar > 1.5 && p.zfar < 1.6, "{p:?}");
+        // A given znear of 1e-12 five units from the box is raised to 2^-32 of the box's far side.
         let tiny = View { view_to_world: eye, yfov: Some(0.8), ymag: 1.0, znear: 1e-12, zfar: f64::INFINITY }
             .fit_depth(lo, hi);
-        assert!(tiny.znear >= tiny.zfar * 2f64.powi(-24) && inside(&tiny, lo, hi), "{tiny:?}");
+        assert!(tiny.znear >= tiny.zfar * 2f64.powi(-32) && inside(&tiny, lo, hi), "{tiny:?}");
         // A moved camera (refit): 30 degrees off the box's direction, the whole box between the planes.
         let from = DVec3::new(8.0 * 30f64.to_radians().sin(), 0.0, 8.0 * 30f64.to_radians().cos());
         let moved = DMat4::from_translation(from);
@@ -1708,8 +1702,7 @@ mod tests {
             }
             assert!(m.as_mat4().is_finite());
         }
-        // Bad projections are refused, a depth range lavapipe cannot resolve too.
-        assert!(View { znear: 1e-12, zfar: 100.0, ..v }.check().is_err());
+        // Bad projections are refused.
         assert!(View { znear: 0.0, ..v }.check().is_err());
         assert!(View { yfov: None, zfar: f64::INFINITY, ..v }.check().is_err());
     }

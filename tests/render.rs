@@ -566,11 +566,17 @@ fn an_orthographic_camera_shades_the_same_wherever_it_sits_on_its_axis() {
 /// A one-triangle glTF (corners `corners`, z = 0, seen from +Z) with one perspective camera, whose
 /// `aspectRatio` is `aspect` if given.
 fn one_triangle_gltf(path: &std::path::Path, corners: [[f32; 3]; 3], aspect: Option<f64>) {
-    one_triangle_gltf_near(path, corners, aspect, 0.1)
+    one_triangle_gltf_near(path, corners, aspect, 0.1, 3.0)
 }
 
-/// [`one_triangle_gltf`] with the camera's `znear`.
-fn one_triangle_gltf_near(path: &std::path::Path, corners: [[f32; 3]; 3], aspect: Option<f64>, znear: f64) {
+/// [`one_triangle_gltf`] with the camera's `znear` and its distance from the triangle.
+fn one_triangle_gltf_near(
+    path: &std::path::Path,
+    corners: [[f32; 3]; 3],
+    aspect: Option<f64>,
+    znear: f64,
+    distance: f64,
+) {
     let bytes: Vec<u8> = corners.iter().flatten().flat_map(|c| c.to_le_bytes()).collect();
     let b64 = {
         const T: &[u8] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
@@ -592,7 +598,7 @@ fn one_triangle_gltf_near(path: &std::path::Path, corners: [[f32; 3]; 3], aspect
 "bufferViews":[{{"buffer":0,"byteLength":36}}],"accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3"}}],
 "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}}}}]}}],
 "cameras":[{{"type":"perspective","perspective":{{"yfov":0.9,"znear":{znear:e}{aspect}}}}}],
-"nodes":[{{"mesh":0}},{{"camera":0,"translation":[0,0,3]}}],"scenes":[{{"nodes":[0,1]}}],"scene":0}}"#
+"nodes":[{{"mesh":0}},{{"camera":0,"translation":[0,0,{distance}]}}],"scenes":[{{"nodes":[0,1]}}],"scene":0}}"#
         ),
     )
     .expect("gltf");
@@ -646,24 +652,37 @@ fn the_output_size_follows_the_cameras_aspect_ratio_and_degenerate_scenes_are_re
 fn a_camera_with_a_tiny_near_plane_still_draws() {
     // znear 1e-12 three units from the triangle: reversed depth of about 3e-13, which lavapipe drops
     // (the first version of reversed depth drew nothing); the fitted near plane is 2^-24 of the far.
+    // Also a thin triangle 1000 away from znear 1e-4 (a far plane fitted tight to the box gave its
+    // depth 2^-42.7: a reviewer's case), and with a given far plane.
     let d = tmp("tiny_near");
-    let f = d.join("near.gltf");
-    one_triangle_gltf_near(&f, [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]], None, 1e-12);
     if device("tiny_near").is_none() {
         return;
     }
-    let out = d.join("out.exr");
-    let o = bin()
-        .arg("render")
-        .arg(&f)
-        .args(["--width", "32", "--height", "32", "--samples", "1"])
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .expect("run");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let (_, _, px) = vkphong::io::exr::read_rgba(&out).expect("exr");
-    let covered = px.iter().filter(|p| p[3] > 0.0).count();
-    println!("znear 1e-12: {covered} of {} pixels covered", px.len());
-    assert!(covered > 100, "only {covered} pixels covered");
+    for (znear, distance, yfov) in [(1e-12, 3.0, 0.9), (1e-4, 1000.0, 0.003)] {
+        let f = d.join("near.gltf");
+        one_triangle_gltf_near(
+            &f,
+            [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]],
+            None,
+            znear,
+            distance,
+        );
+        let text =
+            std::fs::read_to_string(&f).expect("gltf").replace("\"yfov\":0.9", &format!("\"yfov\":{yfov}"));
+        std::fs::write(&f, text).expect("gltf");
+        let out = d.join("out.exr");
+        let o = bin()
+            .arg("render")
+            .arg(&f)
+            .args(["--width", "32", "--height", "32", "--samples", "1"])
+            .arg("-o")
+            .arg(&out)
+            .output()
+            .expect("run");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (_, _, px) = vkphong::io::exr::read_rgba(&out).expect("exr");
+        let covered = px.iter().filter(|p| p[3] > 0.0).count();
+        println!("znear {znear}, {distance} away: {covered} of {} pixels covered", px.len());
+        assert!(covered > 100, "znear {znear}, {distance} away: only {covered} pixels covered");
+    }
 }
