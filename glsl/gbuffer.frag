@@ -24,7 +24,9 @@ layout(location = 2) out uint out_material;
 #define CULL_BACK_BIT 0x80000000u
 
 void main() {
-    if (!gl_FrontFacing && (v_material & CULL_BACK_BIT) != 0u) {
+    // eye.w: the depth of a perspective camera's far plane (znear / zfar; its projection has none), 0
+    // for none. Reversed depth: farther is smaller.
+    if (gl_FragCoord.z < pc.eye.w || (!gl_FrontFacing && (v_material & CULL_BACK_BIT) != 0u)) {
         discard;
     }
     vec3 n = v_normal;

@@ -123,6 +123,20 @@ impl View {
         flip * proj * view * 2f64.powi(-exponent)
     }
 
+    /// This view with a perspective near plane raised, where needed, to 2^-32 of the box's farthest
+    /// depth, so that every point of the box keeps a reversed depth lavapipe resolves
+    /// ([`MAX_DEPTH_RATIO`]).
+    pub fn with_resolvable_near(mut self, lo: DVec3, hi: DVec3) -> View {
+        if self.yfov.is_some() {
+            let (_, far) = self.box_depths(lo, hi);
+            self.znear = self.znear.max(far * FITTED_NEAR);
+            if self.zfar <= self.znear {
+                self.zfar = self.znear * 2.0;
+            }
+        }
+        self
+    }
+
     /// Checks the projection: a perspective field of view in (0, pi) and 0 < znear < zfar (zfar may
     /// be infinite; it does not clip, see [`View::view_proj`]); an orthographic half height > 0 and
     /// znear < zfar, both finite; a finite
@@ -193,7 +207,7 @@ impl View {
 
     /// Fits both depth planes to the bounding box `lo..hi` as seen from the current eye (after the
     /// camera moved): the far plane just beyond the box, the near plane just before it, at most
-    /// 2^24 times nearer than the far one (the eye may be inside the box; with reversed f32 depth a
+    /// 2^32 times nearer than the far one (the eye may be inside the box; with reversed f32 depth a
     /// near plane that close costs no resolution).
     pub fn refit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
         let (near, far) = self.box_depths(lo, hi);
@@ -205,12 +219,12 @@ impl View {
     /// Fits the depth planes the camera leaves open to the bounding box, by the depths of its corners
     /// along the view axis: a camera without a far plane gets one just beyond the box, and a
     /// perspective `znear` of 0 (which exporters write, against the spec) becomes the box's near side,
-    /// or 2^-24 of the far plane's distance when the eye is inside the box (a given `znear` nearer than
-    /// that, with nothing of the box as near, is raised to it). An orthographic camera's
+    /// and in both cases at least 2^-32 of the box's farthest depth (so a given `znear` nearer than
+    /// that is raised to it). An orthographic camera's
     /// planes also close in on the box where it lies within their range: its depth is linear, so a
     /// far plane at 1e9 would leave the scene a few distinct depths. That clips nothing the camera's
-    /// own planes would keep. (A perspective camera's planes need no fitting: with reversed f32 depth
-    /// the resolution is about 2^-24 relative to the distance whatever they are.)
+    /// own planes would keep. (A perspective camera's far plane does not clip in the projection;
+    /// the render cuts fragments beyond it by depth.)
     pub fn fit_depth(mut self, lo: DVec3, hi: DVec3) -> View {
         let (box_near, box_far) = self.box_depths(lo, hi);
         let given_far = self.zfar.is_finite() && self.zfar > self.znear.max(0.0);
@@ -1010,7 +1024,17 @@ impl Renderer {
         let gouraud = opts.shading == ShadingMode::Gouraud;
         self.ensure_targets(extent, opts.keep_gbuffer)?;
         let aspect = w as f64 / h as f64;
-        let view_proj = rs.view.view_proj(aspect);
+        // The near plane raised where the scene's farthest depth would otherwise be lost (as the
+        // CLI's fit_depth does), and the far plane as a depth cut.
+        let view = match rs.mesh.bounds() {
+            Some((lo, hi)) => rs.view.with_resolvable_near(lo, hi),
+            None => rs.view,
+        };
+        let view_proj = view.view_proj(aspect);
+        let far_cut = match view.yfov {
+            Some(_) if view.zfar.is_finite() => (view.znear / view.zfar) as f32,
+            _ => 0.0,
+        };
         let baked_materials =
             bake_materials.then(|| crate::shade::BakedMaterials::squares(&scene, opts.accuracy)).flatten();
         let desc = LightingPassDesc {
@@ -1051,7 +1075,7 @@ impl Renderer {
             ts.reset(cmd);
             ts.write(cmd, 0);
         }
-        let push = RasterPush::new(view_proj, scene.eye);
+        let push = RasterPush::new(view_proj, scene.eye, far_cut);
         let pass = if gouraud { self.vertex_pass.as_mut() } else { self.image_pass.as_mut() }
             .map(|(_, p)| p)
             .ok_or_else(|| Error::Usage("lighting pass missing".into()))?;
@@ -1313,10 +1337,12 @@ struct RasterPush {
 const _: () = assert!(std::mem::size_of::<RasterPush>() == 80);
 
 impl RasterPush {
-    fn new(view_proj: DMat4, eye: DVec3) -> Self {
+    /// `far_cut`: the depth below which fragments are discarded (znear / zfar: a perspective camera's
+    /// far plane, which its infinite projection does not clip), 0 for none.
+    fn new(view_proj: DMat4, eye: DVec3, far_cut: f32) -> Self {
         RasterPush {
             view_proj: view_proj.as_mat4().to_cols_array(),
-            eye: [eye.x as f32, eye.y as f32, eye.z as f32, 1.0],
+            eye: [eye.x as f32, eye.y as f32, eye.z as f32, far_cut],
         }
     }
 }
@@ -1649,7 +1675,7 @@ mod tests {
         // ... and with znear 0, a near plane before the rotated box's nearest corner.
         let p = View { znear: 0.0, ..p }.fit_depth(lo, hi);
         assert!(inside(&p, lo, hi) && p.znear > 7.0, "{p:?}");
-        // The eye inside the box, znear 0, no far plane: a near plane 2^-40 of the far one.
+        // The eye inside the box, znear 0, no far plane: a near plane 2^-32 of the box's far side.
         let within = DMat4::from_translation(DVec3::new(0.0, 0.0, 0.5));
         let p = View { view_to_world: within, yfov: Some(0.8), ymag: 1.0, znear: 0.0, zfar: f64::INFINITY }
             .fit_depth(lo, hi);

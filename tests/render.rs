@@ -651,7 +651,7 @@ fn the_output_size_follows_the_cameras_aspect_ratio_and_degenerate_scenes_are_re
 #[test]
 fn a_camera_with_a_tiny_near_plane_still_draws() {
     // znear 1e-12 three units from the triangle: reversed depth of about 3e-13, which lavapipe drops
-    // (the first version of reversed depth drew nothing); the fitted near plane is 2^-24 of the far.
+    // (the first version of reversed depth drew nothing); the near plane is raised to 2^-32 of the farthest depth.
     // Also a thin triangle 1000 away from znear 1e-4 (a far plane fitted tight to the box gave its
     // depth 2^-42.7: a reviewer's case), and with a given far plane.
     let d = tmp("tiny_near");
@@ -685,4 +685,62 @@ fn a_camera_with_a_tiny_near_plane_still_draws() {
         println!("znear {znear}, {distance} away: {covered} of {} pixels covered", px.len());
         assert!(covered > 100, "znear {znear}, {distance} away: only {covered} pixels covered");
     }
+}
+
+#[test]
+fn a_perspective_far_plane_still_clips() {
+    // The projection has an infinite far plane (depth = znear / distance); zfar cuts by depth. A unit
+    // square at 3 and a large backdrop at 53: with zfar 10 only the square is drawn, with zfar 100 both.
+    let Some(mut r) = renderer("far_clip") else { return };
+    let m = Material {
+        name: None,
+        ka: DVec3::splat(0.2),
+        kd: DVec3::splat(0.5),
+        ks: DVec3::ZERO,
+        shininess: 1.0,
+    };
+    let mut mesh = square_facing_z();
+    let mut backdrop = square_facing_z();
+    for v in &mut backdrop.vertices {
+        v.position = [v.position[0] * 100.0, v.position[1] * 100.0, -50.0];
+    }
+    mesh.append(backdrop);
+    let mut covered = Vec::new();
+    for zfar in [10.0, 100.0] {
+        let mut view = look(DVec3::new(0.0, 0.0, 3.0), DVec3::ZERO, 60.0);
+        view.zfar = zfar;
+        let rs = RenderScene {
+            mesh: mesh.clone(),
+            scene: scene_of(vec![m.clone()], vec![directional(DVec3::NEG_Z, DVec3::ONE, DVec3::ZERO)]),
+            view,
+            cull_back_faces: Vec::new(),
+        };
+        for shading in [ShadingMode::Phong, ShadingMode::Gouraud] {
+            let opts = RenderOptions { width: 32, height: 32, samples: 1, shading, ..Default::default() };
+            let out = r.render(&rs, &opts).expect("render");
+            let n = out.pixels.iter().filter(|p| p[3] > 0.0).count();
+            println!("zfar {zfar}, {shading:?}: {n} of 1024 pixels covered");
+            covered.push(n);
+        }
+    }
+    assert!(covered[0] > 100 && covered[0] < 600, "zfar 10 drew the backdrop: {covered:?}");
+    assert_eq!(covered[0], covered[1], "Gouraud cuts at the far plane too: {covered:?}");
+    assert_eq!(covered[2], 1024, "zfar 100 keeps the backdrop: {covered:?}");
+    assert_eq!(covered[3], 1024, "{covered:?}");
+    // A library View with a near plane lavapipe cannot resolve the scene's depths from (znear 1e-12):
+    // raised to 2^-32 of the farthest depth, so the scene is drawn.
+    let mut view = look(DVec3::new(0.0, 0.0, 3.0), DVec3::ZERO, 60.0);
+    view.znear = 1e-12;
+    let rs = RenderScene {
+        mesh: square_facing_z(),
+        scene: scene_of(vec![m], vec![directional(DVec3::NEG_Z, DVec3::ONE, DVec3::ZERO)]),
+        view,
+        cull_back_faces: Vec::new(),
+    };
+    let out = r
+        .render(&rs, &RenderOptions { width: 32, height: 32, samples: 1, ..Default::default() })
+        .expect("render");
+    let n = out.pixels.iter().filter(|p| p[3] > 0.0).count();
+    assert!(n > 200, "znear 1e-12: {n} pixels covered");
+    assert_no_validation_messages(r.device());
 }
