@@ -386,9 +386,12 @@ void main() {
 
     uint n_key = abs_bits_max(N_raw);
     bool valid = is_surface(P_raw, n_key, coded_valid);
-    vec3 P32 = valid ? P_raw : vec3(0.0);
-    vec3 N32 = valid ? N_raw : vec3(0.0, 0.0, 1.0);
-    n_key = valid ? n_key : 0x3f800000u; // |N32|'s largest component, as bits: finite and nonzero
+    // A background pixel is shaded like any other and its result dropped at the store (`valid`): the
+    // test then stays off the dependency chain from the G-buffer fetch to the lighting, which decides
+    // the time at a few lights. Its values cannot slow the arithmetic down: they give infinities and
+    // NaNs, never denormals (the attenuation and exp2 flushes hold for any input).
+    vec3 P32 = P_raw;
+    vec3 N32 = N_raw;
     uint m = SINGLE_MATERIAL ? 0u : min(material, pc.material_max);
 
     Surface s;

@@ -115,12 +115,29 @@ impl View {
         // A perspective projection is scaled as a whole (which leaves every projected point where it
         // is) by a power of two (which leaves the f32 mantissas as they are) so that its clip depth,
         // znear, is about 1 at any scene scale: a scene 1e-30 across would otherwise have clip
-        // coordinates below f32's normal range. An orthographic one has w = 1 and needs none.
-        let exponent = match self.yfov {
-            Some(_) if self.znear > 0.0 => self.znear.log2().round().clamp(-100.0, 100.0) as i32,
-            _ => 0,
+        // coordinates below f32's normal range. An orthographic one has w = 1 and needs none. Either
+        // way the scale keeps the matrix's largest entry at most 2^120, within f32: a focal factor
+        // of 2^28.6 (a field of view of 5e-9) with a near plane of 2^-110 would otherwise overflow.
+        let m = flip * proj * view;
+        let largest = m.to_cols_array().iter().fold(0.0f64, |a, e| a.max(e.abs()));
+        let mut exponent = match self.yfov {
+            Some(_) if self.znear > 0.0 => self.znear.log2().round().min(100.0),
+            _ => 0.0,
         };
-        flip * proj * view * 2f64.powi(-exponent)
+        if largest > 0.0 && largest.is_finite() {
+            exponent = exponent.max(largest.log2().ceil() - 120.0);
+        }
+        m * 2f64.powi(-(exponent.clamp(-1000.0, 1000.0) as i32))
+    }
+
+    /// The reversed depth below which the raster shaders discard fragments: znear / zfar for a
+    /// perspective camera with a finite far plane (its projection has none, so the far plane cuts by
+    /// depth), else 0 (no cut; an orthographic camera's far plane is in its projection).
+    pub(crate) fn far_cut(&self) -> f32 {
+        match self.yfov {
+            Some(_) if self.zfar.is_finite() => (self.znear / self.zfar) as f32,
+            _ => 0.0,
+        }
     }
 
     /// This view with a perspective near plane raised, where needed, to 2^-32 of the box's farthest
@@ -1031,10 +1048,7 @@ impl Renderer {
             None => rs.view,
         };
         let view_proj = view.view_proj(aspect);
-        let far_cut = match view.yfov {
-            Some(_) if view.zfar.is_finite() => (view.znear / view.zfar) as f32,
-            _ => 0.0,
-        };
+        let far_cut = view.far_cut();
         let baked_materials =
             bake_materials.then(|| crate::shade::BakedMaterials::squares(&scene, opts.accuracy)).flatten();
         let desc = LightingPassDesc {
@@ -1714,11 +1728,12 @@ mod tests {
         };
         let c = tiny.view_proj(1.0) * glam::DVec4::new(1e-30, 0.0, 0.0, 1.0);
         assert!(c.abs().max_element() > 1e-3 && c.abs().max_element() < 1e3, "{c}");
-        // A far plane of f32::MAX (a stand-in for none): every corner of the box still projects
-        // within the depth range.
+        // A far plane of f32::MAX (a stand-in for none) keeps the camera's near plane (it once pushed
+        // it past the scene), and every corner of the box still projects within the depth range.
         let huge = View { zfar: f32::MAX as f64, ..v };
         let fitted = huge.fit_depth(DVec3::splat(-1.0), DVec3::splat(1.0));
         assert!(fitted.check().is_ok(), "{fitted:?}");
+        assert_eq!(fitted.znear, 0.1, "{fitted:?}");
         let vp = fitted.view_proj(1.0);
         let vp_raw = huge.view_proj(1.0);
         for m in [vp, vp_raw] {
@@ -1728,6 +1743,23 @@ mod tests {
             }
             assert!(m.as_mat4().is_finite());
         }
+        // A field of view of 5e-9 (a focal factor of about 2^28.6) with a near plane of 2^-110, over a
+        // scene 2^-100 away: the matrix stays within f32, and the scene's centre projects to the
+        // image's centre with a depth of about 2^-10.
+        let narrow = View {
+            view_to_world: DMat4::look_at_rh(DVec3::new(0.0, 0.0, 2f64.powi(-100)), DVec3::ZERO, DVec3::Y)
+                .inverse(),
+            yfov: Some(5e-9),
+            ymag: 1.0,
+            znear: 2f64.powi(-110),
+            zfar: f64::INFINITY,
+        };
+        let m = narrow.view_proj(1.0);
+        assert!(m.as_mat4().is_finite(), "{m}");
+        let c = m.as_mat4() * glam::Vec4::new(0.0, 0.0, 0.0, 1.0);
+        assert!(c.is_finite() && c.w > 0.0, "{c}");
+        let (x, y, z) = (c.x / c.w, c.y / c.w, c.z / c.w);
+        assert!(x.abs() < 1e-6 && y.abs() < 1e-6 && (z - 2f32.powi(-10)).abs() < 1e-6, "{c}");
         // Bad projections are refused.
         assert!(View { znear: 0.0, ..v }.check().is_err());
         assert!(View { yfov: None, zfar: f64::INFINITY, ..v }.check().is_err());
@@ -1747,6 +1779,10 @@ mod tests {
         let (front, behind) = (depth(1.0), depth(1.0 - 1e-5));
         assert!(front > behind, "nearer must be greater: {front} against {behind}");
         assert!((depth(5.0 - 1e-6) - 1.0).abs() < 1e-3, "the near plane maps to 1");
-        assert!(depth(-1.0) > 0.0, "the box lies before the far plane");
+        // The far plane cuts by depth (the raster shaders discard depths below znear / zfar): the box's
+        // far side, 6 away, is kept, and a point 150 away is cut.
+        let far_cut = v.far_cut();
+        assert!(depth(-1.0) > far_cut, "the box lies before the far plane");
+        assert!(depth(-145.0) < far_cut, "a point beyond the far plane is cut");
     }
 }

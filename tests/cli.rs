@@ -713,20 +713,36 @@ fn material_data_is_explained_and_a_table_too_large_to_bake_is_refused() {
         v.extend(extra.iter().map(std::ffi::OsString::from));
         run(&v)
     };
-    // The test scene's two materials (shininess 32 and 96) are baked; squaring up to 96 would cost
-    // more than exp2/log2. With 96 replaced by 16 the power is squared.
-    let small = d.join("small.json");
-    std::fs::write(&small, SCENE.replace(r#""shininess": 96"#, r#""shininess": 16"#)).expect("scene");
+    // The test scene's two materials (shininess 32 and 96) are baked. With its two lights (one point,
+    // one directional: few enough for one light's dependency chain to decide) the power is squared;
+    // with a third light squaring up to 96 would cost more operations than exp2/log2, and with 96
+    // replaced by 16 fewer. A fraction is never squared.
+    let third = r#""lights": [{"type": "directional", "direction": [0, 0, -1], "diffuse": [0.1, 0.1, 0.1]},"#;
+    let three = d.join("three.json");
+    std::fs::write(&three, SCENE.replacen(r#""lights": ["#, third, 1)).expect("scene");
+    let three_small = d.join("three-small.json");
+    let text = SCENE.replacen(r#""lights": ["#, third, 1).replace(r#""shininess": 96"#, r#""shininess": 16"#);
+    std::fs::write(&three_small, text).expect("scene");
+    let fraction = d.join("fraction.json");
+    std::fs::write(&fraction, SCENE.replace(r#""shininess": 96"#, r#""shininess": 96.5"#)).expect("scene");
     for extra in [&[][..], &["--material-data", "baked"][..]] {
         let o = shade(&sp, extra);
         let text = String::from_utf8_lossy(&o.stdout);
         assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
         assert!(text.contains("materials: 2 baked into the pipeline"), "{text}");
-        assert!(text.contains("specular power: exp2/log2 (the shininess values"), "{text}");
-        let o = shade(&small, extra);
+        assert!(text.contains("specular power: by repeated squaring") && text.contains("32, 96"), "{text}");
+        assert!(text.contains("with at most 2 lights its dependency chain is the shorter one"), "{text}");
+        for exp2 in [&three, &fraction] {
+            let o = shade(exp2, extra);
+            let text = String::from_utf8_lossy(&o.stdout);
+            assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
+            assert!(text.contains("specular power: exp2/log2 (the shininess values"), "{text}");
+        }
+        let o = shade(&three_small, extra);
         let text = String::from_utf8_lossy(&o.stdout);
         assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
         assert!(text.contains("specular power: by repeated squaring") && text.contains("32, 16"), "{text}");
+        assert!(text.contains("fewer operations than exp2/log2"), "{text}");
     }
     let o = shade(&sp, &["--material-data", "table"]);
     let text = String::from_utf8_lossy(&o.stdout);

@@ -540,7 +540,11 @@ fn extremes_table() {
             let chunks = vkphong::shade::ChunkPlan::for_scene(&case.scene).chunks.len();
             let auto_bakes = bake_lights && chunks <= vkphong::shade::AUTO_BAKE_MAX_CHUNKS;
             assert_eq!(out.baked_lights, auto_bakes, "{}: {chunks} chunk(s)", case.name);
-            let squaring = vkphong::shade::integer_exponents(&case.scene.materials).is_some();
+            let squaring = vkphong::shade::integer_exponents(
+                &case.scene.materials,
+                vkphong::shade::shaded_lights(&case.scene),
+            )
+            .is_some();
             assert_eq!(out.baked_materials, bake_lights.then_some(squaring), "{}", case.name);
             let variant = format!(
                 "{} {}{}",

@@ -201,7 +201,9 @@ fn check(e: &mut Engine, case: &Case) -> Result<(), TestCaseError> {
     rounded.materials[0].shininess = alpha;
     let opts = ShadeOptions { material_data: MaterialData::Baked, ..Default::default() };
     let out = e.shade(&case.g, &rounded, &opts).expect("shade baked materials");
-    let squaring = vkphong::shade::integer_exponents(&rounded.materials).is_some();
+    let squaring =
+        vkphong::shade::integer_exponents(&rounded.materials, vkphong::shade::shaded_lights(&rounded))
+            .is_some();
     prop_assert_eq!(out.baked_materials, Some(squaring));
     prop_assert!(out.pixels.iter().all(|px| px.iter().all(|v| v.is_finite())), "baked: non-finite");
     let reference_r = vkphong::reference::shade(&case.g, &rounded).expect("reference");

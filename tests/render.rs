@@ -247,7 +247,11 @@ fn baked_materials_render_what_the_material_table_renders() {
             .render(&rs, &RenderOptions { material_data: MaterialData::Baked, ..opts })
             .expect("render baked");
         // Squared where the default scene's shininess values make that cheaper than exp2/log2.
-        let squaring = vkphong::shade::integer_exponents(&baked.scene.materials).is_some();
+        let squaring = vkphong::shade::integer_exponents(
+            &baked.scene.materials,
+            vkphong::shade::shaded_lights(&baked.scene),
+        )
+        .is_some();
         assert_eq!(baked.baked_materials, Some(squaring));
         // Two evaluations of the power, each within a few ulp: within the f32 bar of each other
         // (Gouraud has no f64 reference of its own, so this is its check).

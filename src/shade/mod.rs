@@ -10,8 +10,8 @@ pub use pass::{
     OutputKind, OutputTarget, RecordInfo, MAX_FRAMES_IN_FLIGHT, MAX_VIEWS,
 };
 pub use variant::{
-    cull_radius, explain, integer_exponents, max_contribution, BakedMaterials, Chunk, ChunkPlan, Epsilon,
-    KernelSpec, LightBudget, LightData, MaterialData, Precision, SceneTerms, SpecularAccuracy,
-    AUTO_BAKE_MAX_CHUNKS, INTEGER_POWER_LIMIT, MAX_CULLED_PER_CHUNK, MAX_DIR_PER_CHUNK, MAX_POINT_PER_CHUNK,
-    MAX_SPOT_PER_CHUNK,
+    cull_radius, explain, integer_exponents, max_contribution, shaded_lights, BakedMaterials, Chunk,
+    ChunkPlan, Epsilon, KernelSpec, LightBudget, LightData, MaterialData, Precision, SceneTerms,
+    SpecularAccuracy, AUTO_BAKE_MAX_CHUNKS, FEW_LIGHTS, INTEGER_POWER_LIMIT, MAX_CULLED_PER_CHUNK,
+    MAX_DIR_PER_CHUNK, MAX_POINT_PER_CHUNK, MAX_SPOT_PER_CHUNK,
 };

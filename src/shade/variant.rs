@@ -373,14 +373,31 @@ pub const INTEGER_POWER_LIMIT: u32 = 1 << 14;
 /// throughput; so the count, which is what a light costs, decides.
 const ACCURATE_POWER_OPS: u32 = 52;
 
+/// Scenes with at most this many point, spot and directional lights are bound by the latency of one
+/// light's dependency chain, not by the throughput of the arithmetic (`integer_exponents`).
+pub const FEW_LIGHTS: usize = 2;
+
+/// The highest exponent bit the squarings take for a scene of [`FEW_LIGHTS`]: 12 squarings are a chain
+/// of about 72 cycles (a subtraction and a multiplication each), against about 85 for exp2 and log2.
+const FEW_LIGHTS_HIGHEST_BIT: u32 = 12;
+
 /// The exponents for computing x^alpha by repeated squaring (`integer_power_1m` in
-/// `glsl/include/mathx.glsl`), when that costs less than the accurate exp2/log2: every material's
-/// shininess is an integer below [`INTEGER_POWER_LIMIT`], and the squarings up to the highest bit
-/// (8 operations each: the complement's step, the power taken from it, the square, the flush and the
-/// two selects), the products of each exponent's set bits (1 each), one select per material and 2
-/// more come to fewer than `ACCURATE_POWER_OPS`. In practice that means shininess values below 64
-/// (five squarings). `None` otherwise, and for an empty table.
-pub fn integer_exponents(materials: &[Material]) -> Option<Vec<u32>> {
+/// `glsl/include/mathx.glsl`), when that is faster than the accurate exp2/log2. Every material's
+/// shininess must be an integer below [`INTEGER_POWER_LIMIT`]. Then `lights`, the scene's point, spot
+/// and directional lights, decides what counts:
+/// - with many lights the kernel is bound by the throughput of its arithmetic (each light's chain
+///   overlaps the others'), so the operations decide: the squarings up to the highest bit (8
+///   operations each: the complement's step, the power taken from it, the square, the flush and the
+///   two selects), the products of each exponent's set bits (1 each), one select per material and 2
+///   more must come to fewer than `ACCURATE_POWER_OPS`. In practice that means shininess values
+///   below 64 (five squarings);
+/// - with at most [`FEW_LIGHTS`] lights one light's dependency chain decides, since nothing else
+///   overlaps it, and the squarings' chain is the shorter one up to 12 squarings (shininess below
+///   8192). Measured on lavapipe (2026-12-15, the synthetic scene): the squarings were 1.2x faster
+///   than the table and exp2/log2 at one light and 1.4x slower at 64.
+///
+/// `None` otherwise, and for an empty table.
+pub fn integer_exponents(materials: &[Material], lights: usize) -> Option<Vec<u32>> {
     let exponents = materials
         .iter()
         .map(|m| {
@@ -389,9 +406,17 @@ pub fn integer_exponents(materials: &[Material]) -> Option<Vec<u32>> {
         })
         .collect::<Option<Vec<u32>>>()?;
     let highest = exponents.iter().map(|&e| 31u32.saturating_sub(e.leading_zeros())).max()?;
+    if lights <= FEW_LIGHTS {
+        return (highest <= FEW_LIGHTS_HIGHEST_BIT).then_some(exponents);
+    }
     let products: u32 = exponents.iter().map(|e| e.count_ones().saturating_sub(1)).sum();
     let ops = 8 * highest + products + exponents.len() as u32 + 2;
     (ops < ACCURATE_POWER_OPS).then_some(exponents)
+}
+
+/// The point, spot and directional lights of `scene` (what [`integer_exponents`] counts).
+pub fn shaded_lights(scene: &Scene) -> usize {
+    scene.lights.iter().filter(|l| !matches!(l, crate::model::Light::Ambient(_))).count()
 }
 
 /// A material table baked into the kernel ([`MaterialData::Baked`]).
@@ -410,7 +435,7 @@ impl BakedMaterials {
     /// squares).
     fn exponents(scene: &Scene, accuracy: SpecularAccuracy) -> Option<Vec<u32>> {
         if accuracy == SpecularAccuracy::Accurate {
-            integer_exponents(&scene.materials)
+            integer_exponents(&scene.materials, shaded_lights(scene))
         } else {
             None
         }
@@ -710,14 +735,20 @@ pub fn explain(
     if terms.specular && accuracy == SpecularAccuracy::Accurate {
         line(match baked_table {
             Some(true) => format!(
-                "specular power: by repeated squaring (every shininess is an integer below {}: {})",
+                "specular power: by repeated squaring (every shininess is an integer below {}: {}; {})",
                 INTEGER_POWER_LIMIT,
-                scene.materials.iter().map(|m| format!("{}", m.shininess)).collect::<Vec<_>>().join(", ")
+                scene.materials.iter().map(|m| format!("{}", m.shininess)).collect::<Vec<_>>().join(", "),
+                if shaded_lights(scene) <= FEW_LIGHTS {
+                    format!("with at most {FEW_LIGHTS} lights its dependency chain is the shorter one")
+                } else {
+                    "fewer operations than exp2/log2".to_string()
+                }
             ),
             Some(false) => format!(
                 "specular power: exp2/log2 (the shininess values are not all integers below {}, or squaring \
-                 them would cost more)",
-                INTEGER_POWER_LIMIT
+                 them would take longer: with more than {} lights, more operations; with fewer, past {} \
+                 squarings)",
+                INTEGER_POWER_LIMIT, FEW_LIGHTS, FEW_LIGHTS_HIGHEST_BIT
             ),
             None => "specular power: exp2/log2 (repeated squaring needs baked materials)".into(),
         });
@@ -742,25 +773,53 @@ mod tests {
 
     #[test]
     fn integer_exponents_only_where_squaring_is_cheaper() {
+        // With many lights the operation count decides.
+        const MANY: usize = FEW_LIGHTS + 1;
         // The synthetic scene: 7 squarings, no products, 4 materials: 56 + 0 + 4 + 2 = 62.
-        assert_eq!(integer_exponents(&materials(&[8.0, 32.0, 64.0, 128.0])), None);
+        assert_eq!(integer_exponents(&materials(&[8.0, 32.0, 64.0, 128.0]), MANY), None);
         // 0 (x^0 = 1) alone costs 3; 0, 1, 3 and 40: 40 + 2 + 4 + 2 = 48; 2 to 32: 40 + 0 + 5 + 2 = 47.
-        assert_eq!(integer_exponents(&materials(&[0.0])), Some(vec![0]));
-        assert_eq!(integer_exponents(&materials(&[0.0, 1.0, 3.0, 40.0])), Some(vec![0, 1, 3, 40]));
-        assert_eq!(integer_exponents(&materials(&[2.0, 4.0, 8.0, 16.0, 32.0])), Some(vec![2, 4, 8, 16, 32]));
+        assert_eq!(integer_exponents(&materials(&[0.0]), MANY), Some(vec![0]));
+        assert_eq!(integer_exponents(&materials(&[0.0, 1.0, 3.0, 40.0]), MANY), Some(vec![0, 1, 3, 40]));
+        assert_eq!(
+            integer_exponents(&materials(&[2.0, 4.0, 8.0, 16.0, 32.0]), MANY),
+            Some(vec![2, 4, 8, 16, 32])
+        );
         // 10^4 needs 13 squarings: 104 + ..., more than exp2/log2.
-        assert_eq!(integer_exponents(&materials(&[1e4, 1.0])), None);
+        assert_eq!(integer_exponents(&materials(&[1e4, 1.0]), MANY), None);
         // Fractions, 2^14 and beyond, negative zero's sign aside, and NaN are not integer exponents.
         for bad in [8.5, 16384.0, 1e6, f64::NAN, f64::INFINITY, -1.0] {
-            assert_eq!(integer_exponents(&materials(&[8.0, bad])), None, "{bad}");
+            assert_eq!(integer_exponents(&materials(&[8.0, bad]), MANY), None, "{bad}");
         }
-        assert_eq!(integer_exponents(&[]), None);
+        assert_eq!(integer_exponents(&[], MANY), None);
         // 2^14 - 1 alone: 104 + 13 + 1 + 2; 63 alone: 40 + 5 + 1 + 2 = 48; 64 alone: 48 + 0 + 1 + 2 = 51;
         // 128 alone: 56 + 0 + 1 + 2 = 59.
-        assert_eq!(integer_exponents(&materials(&[16383.0])), None);
-        assert!(integer_exponents(&materials(&[63.0])).is_some());
-        assert!(integer_exponents(&materials(&[64.0])).is_some());
-        assert_eq!(integer_exponents(&materials(&[128.0])), None);
+        assert_eq!(integer_exponents(&materials(&[16383.0]), MANY), None);
+        assert!(integer_exponents(&materials(&[63.0]), MANY).is_some());
+        assert!(integer_exponents(&materials(&[64.0]), MANY).is_some());
+        assert_eq!(integer_exponents(&materials(&[128.0]), MANY), None);
+        // With few lights the chain's length decides: up to 12 squarings, whatever the products.
+        for lights in 0..=FEW_LIGHTS {
+            let synthetic = materials(&[8.0, 32.0, 64.0, 128.0]);
+            assert_eq!(integer_exponents(&synthetic, lights), Some(vec![8, 32, 64, 128]));
+            assert_eq!(integer_exponents(&materials(&[8191.0, 1.0]), lights), Some(vec![8191, 1]));
+            assert_eq!(integer_exponents(&materials(&[8192.0]), lights), None);
+            assert_eq!(integer_exponents(&materials(&[1e4]), lights), None);
+            assert_eq!(integer_exponents(&materials(&[8.0, 8.5]), lights), None);
+            assert_eq!(integer_exponents(&[], lights), None);
+        }
+    }
+
+    #[test]
+    fn shaded_lights_leave_ambient_out() {
+        let mut scene = crate::synthetic::scene(3, 1, 16.0 / 9.0);
+        assert_eq!(shaded_lights(&scene), 4);
+        scene.lights.push(crate::model::Light::Ambient(glam::DVec3::splat(0.1)));
+        assert_eq!(shaded_lights(&scene), 4);
+        // The synthetic table squares at one light, and takes exp2/log2 at 64.
+        let one = crate::synthetic::scene(1, 0, 1.0);
+        assert_eq!(BakedMaterials::squares(&one, SpecularAccuracy::Accurate), Some(true));
+        let many = crate::synthetic::scene(64, 1, 1.0);
+        assert_eq!(BakedMaterials::squares(&many, SpecularAccuracy::Accurate), Some(false));
     }
 
     #[test]
