@@ -413,7 +413,8 @@ fn main() -> anyhow::Result<()> {
     // The shaders. A real renderer brings its own G-buffer shaders; this example borrows the ones
     // vkphong embeds for its `render` command (SPIR-V in `vkphong::shaders::ALL`). Their interface:
     // vertex input `vkphong::mesh::Vertex` (vec3 position, vec3 normal, uint material; 28 bytes),
-    // push constants { mat4 view_proj; vec4 eye; } for both stages, outputs position, normal, material.
+    // push constants { mat4 view_proj; vec4 eye; } for both stages (eye.w: a depth below which
+    // fragments are discarded, for reversed depth; 0 for none), outputs position, normal, material.
     let spirv = |name: &str| {
         vkphong::shaders::ALL
             .iter()
@@ -594,7 +595,8 @@ fn main() -> anyhow::Result<()> {
     // written into vkphong's frame-1 buffers) while frame 0 may still run on the GPU.
     let push = RasterPush {
         view_proj: view_proj.as_mat4().to_cols_array(),
-        eye: [eye.x as f32, eye.y as f32, eye.z as f32, 1.0],
+        // eye.w = 0: no depth cut (this example's depth buffer is not reversed; see vkphong::shaders).
+        eye: [eye.x as f32, eye.y as f32, eye.z as f32, 0.0],
     };
     let t_frames = Instant::now();
     let mut record_us = [0.0f64; FRAMES];
@@ -779,6 +781,11 @@ fn main() -> anyhow::Result<()> {
         vkphong::io::png::write(&path, WIDTH, HEIGHT, &pixels, Default::default())?;
         let covered = lit.iter().filter(|p| p[3] > 0.0).count();
         println!("wrote {} ({covered} lit pixels)", path.display());
+        // The spheres and the floor cover most of the frame: a frame with less than a tenth covered
+        // drew (or shaded) wrongly, and the example is part of the test suite.
+        if covered * 10 < lit.len() {
+            anyhow::bail!("{}: only {covered} of {} pixels are covered", path.display(), lit.len());
+        }
     }
     println!(
         "timings: setup {setup_ms:.1} ms (pass + kernels); record {:.1} us (frame 0), {:.1} us (frame 1)",
@@ -883,7 +890,8 @@ unsafe extern "system" fn on_validation_message(
     vk::FALSE
 }
 
-/// Push constants of the G-buffer shaders: `mat4 view_proj; vec4 eye;` (80 bytes).
+/// Push constants of the G-buffer shaders: `mat4 view_proj; vec4 eye;` (80 bytes; `eye.w` is the
+/// depth cut, see `vkphong::shaders`).
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct RasterPush {

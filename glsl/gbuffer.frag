@@ -23,7 +23,18 @@ layout(location = 2) out uint out_material;
 
 #define CULL_BACK_BIT 0x80000000u
 
+// v scaled so that its largest component is +-1 (0 stays 0): the cross product of two such vectors
+// neither underflows (a scene 1e-30 across has derivatives near 1e-32) nor overflows.
+vec3 unit_max(vec3 v) {
+    float m = max(max(abs(v.x), abs(v.y)), abs(v.z));
+    return m > 0.0 ? v / m : vec3(0.0);
+}
+
 void main() {
+    // The derivatives first, while every invocation of the quad is still running (they are undefined
+    // after a discard that differs between its pixels).
+    vec3 dx = dFdx(v_position);
+    vec3 dy = dFdy(v_position);
     // eye.w: the depth of a perspective camera's far plane (znear / zfar; its projection has none), 0
     // for none. Reversed depth: farther is smaller.
     if (gl_FragCoord.z < pc.eye.w || (!gl_FrontFacing && (v_material & CULL_BACK_BIT) != 0u)) {
@@ -31,7 +42,7 @@ void main() {
     }
     vec3 n = v_normal;
     if (FLAT) {
-        n = cross(dFdx(v_position), dFdy(v_position));
+        n = cross(unit_max(dx), unit_max(dy));
         // The derivative cross product points at or away from the eye depending on screen orientation;
         // a visible face's normal points to the eye's side.
         n = dot(n, pc.eye.xyz - v_position) < 0.0 ? -n : n;

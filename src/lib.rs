@@ -101,6 +101,13 @@ pub mod synthetic;
 pub mod tradeoff;
 
 /// The SPIR-V of every shader variant, compiled from `glsl/` by `build.rs`.
+///
+/// The G-buffer raster shaders (`gbuffer.vert`, `gbuffer.frag`) that `vkphong render` uses can serve a
+/// host renderer too (`examples/deferred.rs` does). Their vertex input is [`mesh::Vertex`]; their push
+/// constants, for both stages, are `{ mat4 view_proj; vec4 eye; }` (80 bytes): world-to-clip, and the
+/// eye position in `eye.xyz` with, in `eye.w`, a depth cut: fragments whose depth is below it are
+/// discarded (a perspective camera's far plane with reversed depth, znear / zfar). Set `eye.w` to 0
+/// for no cut, always so with a standard (non-reversed) depth buffer.
 pub mod shaders {
     include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
 }

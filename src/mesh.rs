@@ -59,9 +59,16 @@ impl Mesh {
         self.indices.len() / 3
     }
 
-    /// The axis-aligned bounds (min, max) of all vertex positions, or `None` for a mesh without vertices.
+    /// The axis-aligned bounds (min, max) of the vertices the triangles use, or `None` for a mesh
+    /// without triangles. A vertex no triangle names is not drawn, so it does not count: a stray one
+    /// far away would otherwise move the camera's framing and depth planes.
     pub fn bounds(&self) -> Option<(DVec3, DVec3)> {
-        let mut it = self.vertices.iter().map(|v| DVec3::from(v.position.map(f64::from)));
+        let mut it = self
+            .indices
+            .chunks_exact(3)
+            .flatten()
+            .filter_map(|&i| self.vertices.get(i as usize))
+            .map(|v| DVec3::from(v.position.map(f64::from)));
         let first = it.next()?;
         Some(it.fold((first, first), |(lo, hi), p| (lo.min(p), hi.max(p))))
     }
@@ -478,6 +485,19 @@ mod tests {
         // And the result does not depend on the order the faces come in.
         let swapped = to_f64(vertex_normals(&p, &[0, 3, 4, 0, 1, 2])[0]);
         assert!((swapped - n).length() < 1e-7);
+    }
+
+    #[test]
+    fn bounds_count_only_the_vertices_triangles_use() {
+        let mut m = plane([0.0; 3], 1.0, 0);
+        let before = m.bounds().expect("bounds");
+        // A vertex no index names, 1e12 away (legal in glTF), and an incomplete index triple.
+        m.vertices.push(Vertex { position: [0.0, 0.0, -1e12], normal: [0.0, 0.0, 1.0], material: 0 });
+        assert_eq!(m.bounds(), Some(before));
+        m.indices.push(m.vertices.len() as u32 - 1);
+        assert_eq!(m.bounds(), Some(before));
+        let no_triangles = Mesh { vertices: m.vertices.clone(), indices: Vec::new() };
+        assert_eq!(no_triangles.bounds(), None);
     }
 
     #[test]

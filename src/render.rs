@@ -90,7 +90,8 @@ impl View {
     /// that keeps a resolution of about 2^-24 relative to the distance at any distance, and no point
     /// gets a depth near 0 just for being near a far plane (a finite far plane puts the far side of a
     /// scene at about (znear / zfar) x (margin / zfar), which lavapipe loses below about 2^-40).
-    /// `zfar` is not a clipping plane then; geometry beyond 2^40 znear ([`MAX_DEPTH_RATIO`]) is lost
+    /// `zfar` is not a plane of the projection then (`Renderer::render` cuts by depth beyond it,
+    /// [`View::far_cut`]); geometry beyond 2^40 znear ([`MAX_DEPTH_RATIO`]) is lost
     /// on lavapipe. An orthographic camera's depth is linear from `znear` (1) to `zfar` (0).
     pub fn view_proj(&self, aspect: f64) -> DMat4 {
         let view = self.view_to_world.inverse();
@@ -133,29 +134,27 @@ impl View {
     /// The reversed depth below which the raster shaders discard fragments: znear / zfar for a
     /// perspective camera with a finite far plane (its projection has none, so the far plane cuts by
     /// depth), else 0 (no cut; an orthographic camera's far plane is in its projection).
-    pub(crate) fn far_cut(&self) -> f32 {
+    pub fn far_cut(&self) -> f32 {
         match self.yfov {
             Some(_) if self.zfar.is_finite() => (self.znear / self.zfar) as f32,
             _ => 0.0,
         }
     }
 
-    /// This view with a perspective near plane raised, where needed, to 2^-32 of the box's farthest
-    /// depth, so that every point of the box keeps a reversed depth lavapipe resolves
-    /// ([`MAX_DEPTH_RATIO`]).
+    /// This view with a perspective near plane raised, where needed, to 2^-32 of the farthest depth
+    /// it draws (the box's far side, or the far plane where that is nearer: what lies beyond it is
+    /// cut), so that every point drawn keeps a reversed depth lavapipe resolves ([`MAX_DEPTH_RATIO`]).
+    /// An orthographic view is returned as it is. A valid view stays valid: the floor is below zfar.
     pub fn with_resolvable_near(mut self, lo: DVec3, hi: DVec3) -> View {
         if self.yfov.is_some() {
             let (_, far) = self.box_depths(lo, hi);
-            self.znear = self.znear.max(far * FITTED_NEAR);
-            if self.zfar <= self.znear {
-                self.zfar = self.znear * 2.0;
-            }
+            self.znear = self.znear.max(far.min(self.zfar) * FITTED_NEAR);
         }
         self
     }
 
     /// Checks the projection: a perspective field of view in (0, pi) and 0 < znear < zfar (zfar may
-    /// be infinite; it does not clip, see [`View::view_proj`]); an orthographic half height > 0 and
+    /// be infinite: no far cut, see [`View::view_proj`]); an orthographic half height > 0 and
     /// znear < zfar, both finite; a finite
     /// camera-to-world transform.
     pub fn check(&self) -> Result<()> {
@@ -247,21 +246,29 @@ impl View {
         let given_far = self.zfar.is_finite() && self.zfar > self.znear.max(0.0);
         let given_near = if self.znear.is_nan() { 0.0 } else { self.znear.max(0.0) };
         if self.yfov.is_some() {
-            // zfar does not clip a perspective view (view_proj): it is kept, or set beyond the box.
+            // A perspective zfar is not in the projection (view_proj) but cuts by depth: it is kept,
+            // or set beyond the box.
             if !given_far {
                 self.zfar = box_far.max(given_near * 2.0).max(Self::radius(lo, hi) * 1e-3);
             }
             // The near plane: the camera's, or (znear 0) the box's near side, and in both cases at
-            // least 2^-32 of the box's farthest depth, so that every point of the box keeps a depth
-            // lavapipe resolves. That clips geometry nearer than the floor only where the eye is
-            // inside (or at) the box: for a sky dome 1e6 away, what lies within 2.3e-4 of the eye.
-            let floor = box_far.max(0.0) * FITTED_NEAR;
+            // least 2^-32 of the farthest depth drawn (the box's far side, or the far plane where
+            // that is nearer: beyond it fragments are cut), so that every point drawn keeps a depth
+            // lavapipe resolves. That clips geometry nearer than the floor: for a sky dome 1e6 away
+            // and no far plane, what lies within 2.3e-4 of the eye.
+            let floor = box_far.min(self.zfar).max(0.0) * FITTED_NEAR;
             let wanted = if given_near > 0.0 { given_near } else { box_near };
             let znear = wanted.max(floor);
             // (A box wholly behind the eye: nothing is visible; any positive plane does.)
             self.znear = if znear > 0.0 { znear } else { Self::radius(lo, hi) * 1e-6 };
             if self.znear >= self.zfar {
-                self.zfar = self.znear * 2.0;
+                if given_far {
+                    // The box lies wholly beyond the camera's far plane (znear 0 was fitted to its
+                    // near side): nothing is drawn, and the far plane stays.
+                    self.znear = self.zfar * FITTED_NEAR;
+                } else {
+                    self.zfar = self.znear * 2.0;
+                }
             }
         } else {
             let far = if given_far { self.zfar.min(box_far) } else { box_far };
@@ -1011,7 +1018,10 @@ impl Renderer {
     }
 
     /// Renders `rs`. The first call with a new size or shading mode also creates render targets and
-    /// compiles pipelines (`timings.setup_ms`).
+    /// compiles pipelines (`timings.setup_ms`). The view is checked ([`View::check`]); a perspective
+    /// view's near plane is raised where lavapipe could not resolve the scene's depths
+    /// ([`View::with_resolvable_near`]), and its `zfar`, if finite, cuts what lies beyond by depth
+    /// ([`View::far_cut`]).
     pub fn render(&mut self, rs: &RenderScene, opts: &RenderOptions) -> Result<Rendered> {
         self.device.check_usable()?;
         let t_setup = Instant::now();
@@ -1679,7 +1689,7 @@ mod tests {
         let o =
             View { view_to_world: side, yfov: None, ymag: 50.0, znear: 0.1, zfar: 100.0 }.fit_depth(slo, shi);
         assert!(inside(&o, slo, shi) && o.znear > 8.9 && o.zfar < 11.1, "{o:?}");
-        // A perspective camera keeps its planes (its far plane does not clip, and reversed depth needs
+        // A perspective camera keeps its planes (its far plane is not in the projection, and reversed depth needs
         // no fitting), also rotated.
         let turned =
             DMat4::from_translation(DVec3::new(0.0, 0.0, 10.0)) * DMat4::from_rotation_y(25f64.to_radians());

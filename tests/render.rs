@@ -737,7 +737,7 @@ fn a_perspective_far_plane_still_clips() {
     view.znear = 1e-12;
     let rs = RenderScene {
         mesh: square_facing_z(),
-        scene: scene_of(vec![m], vec![directional(DVec3::NEG_Z, DVec3::ONE, DVec3::ZERO)]),
+        scene: scene_of(vec![m.clone()], vec![directional(DVec3::NEG_Z, DVec3::ONE, DVec3::ZERO)]),
         view,
         cull_back_faces: Vec::new(),
     };
@@ -746,5 +746,78 @@ fn a_perspective_far_plane_still_clips() {
         .expect("render");
     let n = out.pixels.iter().filter(|p| p[3] > 0.0).count();
     assert!(n > 200, "znear 1e-12: {n} pixels covered");
+    // A backdrop 1e12 away behind a far plane of 1000: the near-plane floor is 2^-32 of the farthest
+    // depth drawn, the far plane, not of the backdrop (which put it at 233, past the square at 3).
+    let mut far_mesh = square_facing_z();
+    let mut sky = square_facing_z();
+    for v in &mut sky.vertices {
+        v.position = [v.position[0] * 1e12, v.position[1] * 1e12, -1e12];
+    }
+    far_mesh.append(sky);
+    let mut view = look(DVec3::new(0.0, 0.0, 3.0), DVec3::ZERO, 60.0);
+    (view.znear, view.zfar) = (0.01, 1000.0);
+    let lights = vec![directional(DVec3::NEG_Z, DVec3::ONE, DVec3::ZERO)];
+    let rs = RenderScene {
+        mesh: far_mesh,
+        scene: scene_of(vec![m.clone()], lights.clone()),
+        view,
+        cull_back_faces: Vec::new(),
+    };
+    let out = r
+        .render(&rs, &RenderOptions { width: 32, height: 32, samples: 1, ..Default::default() })
+        .expect("render");
+    let n = out.pixels.iter().filter(|p| p[3] > 0.0).count();
+    assert!(n > 100 && n < 600, "a sky beyond zfar: {n} pixels covered (the square alone is about 300)");
+    // Flat shading of a scene 1e-30 across: the face normal's cross product of derivatives near 1e-32
+    // underflowed to 0 (background) before they were scaled.
+    let mut tiny = square_facing_z();
+    for v in &mut tiny.vertices {
+        v.position = v.position.map(|c| c * 1e-30);
+    }
+    let mut view = look(DVec3::new(0.0, 1e-30, 3e-30), DVec3::ZERO, 60.0);
+    (view.znear, view.zfar) = (1e-31, 1e-29);
+    let rs = RenderScene { mesh: tiny, scene: scene_of(vec![m], lights), view, cull_back_faces: Vec::new() };
+    for shading in [ShadingMode::Flat, ShadingMode::Phong] {
+        let opts = RenderOptions { width: 32, height: 32, samples: 1, shading, ..Default::default() };
+        let out = r.render(&rs, &opts).expect("render");
+        let n = out.pixels.iter().filter(|p| p[3] > 0.0).count();
+        assert!(n > 100, "{shading:?}, a scene 1e-30 across: {n} pixels covered");
+    }
     assert_no_validation_messages(r.device());
+}
+
+#[test]
+fn a_gltf_far_plane_cuts_from_an_overlay_eye_too() {
+    // A triangle at the origin, a camera with zfar 10. An overlay eye 30 away: the triangle lies
+    // beyond the camera's far plane and is cut (the refit once replaced zfar by the scene's far side);
+    // 3 away it is drawn.
+    let d = tmp("overlay_zfar");
+    if device("overlay_zfar").is_none() {
+        return;
+    }
+    let f = d.join("cut.gltf");
+    one_triangle_gltf_near(&f, [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]], None, 0.1, 5.0);
+    let text = std::fs::read_to_string(&f).expect("gltf").replace("\"znear\":", "\"zfar\":10,\"znear\":");
+    std::fs::write(&f, text).expect("gltf");
+    let mut covered = Vec::new();
+    for z in [30.0, 3.0] {
+        let scene = d.join(format!("eye{z}.json"));
+        std::fs::write(&scene, format!(r#"{{"eye": [0, 0, {z}]}}"#)).expect("scene");
+        let out = d.join("out.exr");
+        let o = bin()
+            .arg("render")
+            .arg(&f)
+            .args(["--width", "32", "--height", "32", "--samples", "1", "--scene"])
+            .arg(&scene)
+            .arg("-o")
+            .arg(&out)
+            .output()
+            .expect("run");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (_, _, px) = vkphong::io::exr::read_rgba(&out).expect("exr");
+        covered.push(px.iter().filter(|p| p[3] > 0.0).count());
+    }
+    println!("eye 30 and 3 away, zfar 10: {covered:?} pixels covered");
+    assert_eq!(covered[0], 0, "beyond the far plane: {covered:?}");
+    assert!(covered[1] > 100, "{covered:?}");
 }

@@ -122,10 +122,14 @@ fn output_size(a: &RenderArgs, aspect: Option<f64>) -> Result<(u32, u32)> {
     Ok(size)
 }
 
-fn load(a: &RenderArgs, progress: &mut Progress) -> Result<(RenderScene, Option<f64>)> {
+/// The scene, the aspect ratio the camera asks for, and the glTF camera's view as the file gives it
+/// (before its depth planes are fitted; `None` for the automatic framing and the built-in scene).
+type Loaded = (RenderScene, Option<f64>, Option<View>);
+
+fn load(a: &RenderArgs, progress: &mut Progress) -> Result<Loaded> {
     let Some(path) = &a.input else {
         progress.stage("built-in default scene");
-        return Ok((default_scene(), None));
+        return Ok((default_scene(), None, None));
     };
     progress.stage(&format!("loading {}", path.display()));
     let opts = io::gltf::ImportOptions { exposure: a.exposure, ..Default::default() };
@@ -218,17 +222,17 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<(RenderScene, Option<
                         znear,
                         zfar: zfar.unwrap_or(f64::INFINITY),
                     }
-                    .fit_depth(lo, hi)
                 }
                 io::gltf::Projection::Orthographic { xmag, ymag, znear, zfar } => {
                     aspect = Some((xmag / ymag).abs());
                     // glTF says ymag should not be negative; as the aspect ratio, its size counts.
                     View { view_to_world: c.view_to_world, yfov: None, ymag: ymag.abs(), znear, zfar }
-                        .fit_depth(lo, hi)
                 }
             }
         }
     };
+    let camera = (!g.cameras.is_empty()).then_some(view);
+    let view = if camera.is_some() { view.fit_depth(lo, hi) } else { view };
     let mut lights = g.lights;
     if lights.is_empty() {
         lights = default_rig();
@@ -248,6 +252,7 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<(RenderScene, Option<
             cull_back_faces: g.double_sided.iter().map(|d| !d).collect(),
         },
         aspect,
+        camera,
     ))
 }
 
@@ -318,7 +323,7 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         }
     }
     let mut progress = Progress::new();
-    let (mut rs, aspect) = load(a, &mut progress)?;
+    let (mut rs, aspect, camera) = load(a, &mut progress)?;
     let (width, height) = output_size(a, aspect)?;
     // The size limits that need no device (16384 per side is the CLI's documented limit; the device's
     // own maxImageDimension2D is checked again below), before Vulkan starts.
@@ -351,8 +356,12 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
             (None, None) => None,
         };
         if let (Some(view_to_world), Some((lo, hi))) = (moved, rs.mesh.bounds()) {
-            rs.view.view_to_world = view_to_world;
-            rs.view = rs.view.refit_depth(lo, hi);
+            rs.view = match camera {
+                // A glTF camera's own planes (a far plane that cuts, say) stay; those it leaves open
+                // are fitted from the new position.
+                Some(given) => View { view_to_world, ..given }.fit_depth(lo, hi),
+                None => View { view_to_world, ..rs.view }.refit_depth(lo, hi),
+            };
         }
     }
     // Checked here so that an error names the file (lights scaled by --exposure beyond f32, say).
