@@ -401,9 +401,13 @@ void main() {
 #else
     s.N = rvec3(unit_normal_f32(N32, n_key));
 #endif
-    s.V = rvec3(normalize0(offset_from(frame.eye.xyz, gvec3(frame.eye_lo.xyz), s.P)));
+    // V = normalize0(eye - P), written out so that t_min reuses its test instead of forming |V|^2.
+    gvec3 to_eye = offset_from(frame.eye.xyz, gvec3(frame.eye_lo.xyz), s.P);
+    greal eye_d2 = dot(to_eye, to_eye);
+    bool eye_apart = eye_d2 >= greal(COINCIDENT_D2);
+    s.V = rvec3(eye_apart ? to_eye * inversesqrt(eye_d2) : gvec3(0.0));
     real n_dot_v = dot(s.N, s.V);
-    s.t_min = dot(s.V, s.V) > real(0.0) ? real(0.0) : real(1.0);
+    s.t_min = eye_apart ? real(0.0) : real(1.0);
     s.Rv = real(2.0) * n_dot_v * s.N - s.V;
     s.material = m;
     Material mat;

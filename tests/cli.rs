@@ -731,18 +731,18 @@ fn material_data_is_explained_and_a_table_too_large_to_bake_is_refused() {
         assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
         assert!(text.contains("materials: 2 baked into the pipeline"), "{text}");
         assert!(text.contains("specular power: by repeated squaring") && text.contains("32, 96"), "{text}");
-        assert!(text.contains("with at most 2 lights its dependency chain is the shorter one"), "{text}");
+        assert!(text.contains("shininess 32, 96: integers below 512; with at most 2 lights"), "{text}");
         for exp2 in [&three, &fraction] {
             let o = shade(exp2, extra);
             let text = String::from_utf8_lossy(&o.stdout);
             assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
-            assert!(text.contains("specular power: exp2/log2 (the shininess values"), "{text}");
+            assert!(text.contains("specular power: exp2/log2 (with "), "{text}");
         }
         let o = shade(&three_small, extra);
         let text = String::from_utf8_lossy(&o.stdout);
         assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
         assert!(text.contains("specular power: by repeated squaring") && text.contains("32, 16"), "{text}");
-        assert!(text.contains("fewer operations than exp2/log2"), "{text}");
+        assert!(text.contains("below 16384, in fewer operations than exp2/log2"), "{text}");
     }
     let o = shade(&sp, &["--material-data", "table"]);
     let text = String::from_utf8_lossy(&o.stdout);

@@ -787,37 +787,50 @@ fn a_perspective_far_plane_still_clips() {
 }
 
 #[test]
-fn a_gltf_far_plane_cuts_from_an_overlay_eye_too() {
-    // A triangle at the origin, a camera with zfar 10. An overlay eye 30 away: the triangle lies
-    // beyond the camera's far plane and is cut (the refit once replaced zfar by the scene's far side);
-    // 3 away it is drawn.
-    let d = tmp("overlay_zfar");
-    if device("overlay_zfar").is_none() {
+fn a_gltf_far_plane_cuts_and_an_overlay_eye_refits_the_planes() {
+    // A triangle at the origin. A camera 30 away with zfar 10 draws nothing (the far plane cuts by
+    // depth); one 100 away with tight planes (znear 95, zfar 105) draws it. An overlay eye fits both
+    // planes to the scene again from where it stands (README, "Overrides"): 30 away with zfar 10, or
+    // 10 away from the tight camera, the triangle is drawn.
+    let d = tmp("overlay_planes");
+    if device("overlay_planes").is_none() {
         return;
     }
-    let f = d.join("cut.gltf");
-    one_triangle_gltf_near(&f, [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]], None, 0.1, 5.0);
-    let text = std::fs::read_to_string(&f).expect("gltf").replace("\"znear\":", "\"zfar\":10,\"znear\":");
-    std::fs::write(&f, text).expect("gltf");
-    let mut covered = Vec::new();
-    for z in [30.0, 3.0] {
-        let scene = d.join(format!("eye{z}.json"));
-        std::fs::write(&scene, format!(r#"{{"eye": [0, 0, {z}]}}"#)).expect("scene");
+    let corners = [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]];
+    let render = |f: &std::path::Path, eye: Option<f64>| {
         let out = d.join("out.exr");
-        let o = bin()
-            .arg("render")
-            .arg(&f)
-            .args(["--width", "32", "--height", "32", "--samples", "1", "--scene"])
-            .arg(&scene)
+        let mut c = bin();
+        c.arg("render")
+            .arg(f)
+            .args(["--width", "32", "--height", "32", "--samples", "1"])
             .arg("-o")
-            .arg(&out)
-            .output()
-            .expect("run");
+            .arg(&out);
+        if let Some(z) = eye {
+            let scene = d.join(format!("eye{z}.json"));
+            std::fs::write(&scene, format!(r#"{{"eye": [0, 0, {z}]}}"#)).expect("scene");
+            c.arg("--scene").arg(&scene);
+        }
+        let o = c.output().expect("run");
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let (_, _, px) = vkphong::io::exr::read_rgba(&out).expect("exr");
-        covered.push(px.iter().filter(|p| p[3] > 0.0).count());
-    }
-    println!("eye 30 and 3 away, zfar 10: {covered:?} pixels covered");
-    assert_eq!(covered[0], 0, "beyond the far plane: {covered:?}");
-    assert!(covered[1] > 100, "{covered:?}");
+        px.iter().filter(|p| p[3] > 0.0).count()
+    };
+    let cut = d.join("cut.gltf");
+    one_triangle_gltf_near(&cut, corners, None, 0.1, 30.0);
+    let text = std::fs::read_to_string(&cut).expect("gltf").replace("\"znear\":", "\"zfar\":10,\"znear\":");
+    std::fs::write(&cut, text.replace("\"yfov\":0.9", "\"yfov\":0.1")).expect("gltf");
+    let tight = d.join("tight.gltf");
+    one_triangle_gltf_near(&tight, corners, None, 95.0, 100.0);
+    let text =
+        std::fs::read_to_string(&tight).expect("gltf").replace("\"znear\":", "\"zfar\":105,\"znear\":");
+    std::fs::write(&tight, text.replace("\"yfov\":0.9", "\"yfov\":0.03")).expect("gltf");
+    let covered =
+        [render(&cut, None), render(&cut, Some(30.0)), render(&tight, None), render(&tight, Some(10.0))];
+    println!(
+        "zfar 10 from 30, with an overlay eye at 30; znear 95 from 100, an overlay eye at 10: {covered:?}"
+    );
+    assert_eq!(covered[0], 0, "zfar 10 cuts a triangle 30 away: {covered:?}");
+    assert!(covered[1] > 100, "an overlay eye refits the far plane: {covered:?}");
+    assert!(covered[2] > 100, "tight planes around the triangle: {covered:?}");
+    assert!(covered[3] > 0, "an overlay eye refits the near plane: {covered:?}");
 }

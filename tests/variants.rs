@@ -669,6 +669,49 @@ fn baked_materials_match_the_reference_and_follow_every_change_of_the_table() {
     let out = e.shade(&g, &bright, &baked).expect("bright");
     assert_eq!(out.baked_materials, Some(true));
     shade_and_check(&mut e, "bright specular, baked", &g, &bright, &baked, bound(&[40.0]));
+    // At most two lights (FEW_LIGHTS), one light's dependency chain decides: integer shininess values
+    // up to 8 squarings (below 512) are squared whatever the operations, past that exp2/log2. Each
+    // against the reference, with one point light and with one directional light.
+    let few: [(&[f64], bool); 4] = [
+        (&[3.0, 100.0, 255.0, 511.0], true),
+        (&[8.0, 32.0, 64.0, 128.0], true), // the bench's table: exp2/log2 with more lights (above)
+        (&[512.0, 2.0], false),
+        (&[100.5, 2.0], false),
+    ];
+    for (shininess, squaring) in few {
+        let (g, mut scene) = striped(shininess);
+        for kind in ["point", "directional"] {
+            let mut one = scene.clone();
+            let keep = one.lights.iter().position(|l| match kind {
+                "point" => matches!(l, Light::Point(_)),
+                _ => matches!(l, Light::Directional(_)),
+            });
+            one.lights = vec![one.lights[keep.expect("a light of the kind")].clone()];
+            let name = format!("one {kind} light, baked {shininess:?}");
+            let out = e.shade(&g, &one, &baked).expect("shade");
+            assert_eq!(out.baked_materials, Some(squaring), "{name}");
+            shade_and_check(&mut e, &name, &g, &one, &baked, bound(shininess));
+        }
+        // The squared power is flushed below 2^-60 as exp2's results are, so att x spec stays a
+        // normal number: with kd = ka = 0, ks = 1 and a directional light of colour 1 (att = 1) the
+        // output is the power itself, and never lies in (0, 2^-60).
+        scene.ambient = DVec3::ZERO;
+        for m in &mut scene.materials {
+            (m.ka, m.kd, m.ks) = (DVec3::ZERO, DVec3::ZERO, DVec3::ONE);
+        }
+        scene.lights.retain(|l| matches!(l, Light::Directional(_)));
+        scene.lights.truncate(1);
+        for l in &mut scene.lights {
+            if let Light::Directional(d) = l {
+                (d.diffuse, d.specular) = (DVec3::ONE, DVec3::ONE);
+            }
+        }
+        let out = e.shade(&g, &scene, &baked).expect("shade");
+        assert_eq!(out.baked_materials, Some(squaring));
+        let tiny =
+            out.pixels.iter().flat_map(|p| &p[..3]).filter(|&&v| v > 0.0 && v < 2f32.powi(-60)).count();
+        assert_eq!(tiny, 0, "{shininess:?}: {tiny} powers below 2^-60 were not flushed");
+    }
     // Every material of a full table reaches its own pixels: changing material 7 changes only the
     // last eighth of the columns, and the new image is still right.
     let (g, scene) = striped(&[8.0, 16.0, 24.0, 32.0, 40.0, 48.0, 56.0, 64.0]);
@@ -704,39 +747,34 @@ fn baked_materials_match_the_reference_and_follow_every_change_of_the_table() {
     assert_no_validation_messages(e.device());
 }
 
-/// The squared power is the code that runs where `baked_materials` says so, told apart from exp2/log2
-/// by a result only it produces. x = R.V = 2^-8 and shininess 9 give x^9 = 2^-72: exp2/log2 flush
-/// any power below 2^-60 to 0 (mathx.glsl), while squaring forms 2^-8 * 2^-64 from powers that are
-/// all >= 2^-60. A specular intensity of 2^72 makes that power the pixel's value, about 1, so the
-/// squared kernel must match the reference and the table's kernel (exp2/log2) must give exactly 0.
+/// The squared power is the code that runs where `baked_materials` says so. Both ways of computing
+/// x^alpha flush results below 2^-60 and are accurate to a few ulp, so they are told apart by their
+/// rounding: over a striped image, the squared kernel differs from the table's kernel (exp2/log2) in
+/// some pixels' last bits, within the bar, while a baked table whose power is exp2/log2 (shininess
+/// values that are not integers) computes exactly what the table's kernel computes.
 #[test]
 fn the_squared_power_is_the_code_that_ran() {
     use vkphong::shade::MaterialData;
     let Some(mut e) = engine("squared_power") else { return };
-    // N = V = Rv = +z (the eye straight above P) and L = -normalize(direction) = (1, 0, 2^-8) / |.|.
-    let g = one_pixel([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]);
-    let specular = DVec3::splat(2f64.powi(72));
-    let light = directional(DVec3::new(-1.0, 0.0, -2f64.powi(-8)), DVec3::ZERO, specular);
-    let m = vkphong::model::Material {
-        name: None,
-        ka: DVec3::ZERO,
-        kd: DVec3::ZERO,
-        ks: DVec3::ONE,
-        shininess: 9.0,
-    };
-    let s = scene(m, vec![light], DVec3::new(0.0, 0.0, 1.0));
-    let reference = vkphong::reference::shade(&g, &s).expect("reference")[0][0];
-    assert!((0.99..1.0).contains(&reference), "the reference is x^9 2^72 = 1 - 9 2^-17: {reference}");
     let baked = ShadeOptions { material_data: MaterialData::Baked, ..Default::default() };
-    let squared = e.shade(&g, &s, &baked).expect("baked");
-    assert_eq!(squared.baked_materials, Some(true), "shininess 9 is squared");
-    // x carries the rounding of the unit vectors, a few ulp of 1 (2^-22) against x = 2^-8, so x^9 is
-    // within about 9 * 2^-14 of the reference, relatively.
-    let got = squared.pixels[0][0] as f64;
-    println!("squared: {got:e}, reference {reference:e}");
-    assert!((got - reference).abs() <= 2f64.powi(-10) * reference, "squared power {got} against {reference}");
-    let table = e.shade(&g, &s, &ShadeOptions::default()).expect("table");
-    assert_eq!(table.baked_materials, None);
-    assert_eq!(table.pixels[0][..3], [0.0; 3], "exp2/log2 flush 2^-72 to 0");
+    let mut differences = Vec::new();
+    for (shininess, squaring) in [(&[9.0, 37.0][..], true), (&[9.5, 37.5][..], false)] {
+        let (g, mut scene) = striped(shininess);
+        scene.lights.truncate(1);
+        let b = e.shade(&g, &scene, &baked).expect("baked");
+        assert_eq!(b.baked_materials, Some(squaring), "{shininess:?}");
+        let t = e.shade(&g, &scene, &ShadeOptions::default()).expect("table");
+        assert_eq!(t.baked_materials, None);
+        let differ = b.pixels.iter().zip(&t.pixels).filter(|(x, y)| x != y).count();
+        let d = max_rel_difference(&b.pixels, &t.pixels, 3);
+        println!("{shininess:?}: {differ} of {} pixels differ, by at most {d:e}", b.pixels.len());
+        assert!(d <= 2f32.powi(-16), "{shininess:?}: {d}");
+        differences.push(differ);
+    }
+    assert!(differences[0] > 0, "the squared kernel computed what exp2/log2 computes: {differences:?}");
+    assert_eq!(
+        differences[1], 0,
+        "a baked table with exp2/log2 computes what the table does: {differences:?}"
+    );
     assert_no_validation_messages(e.device());
 }

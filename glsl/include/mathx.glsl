@@ -108,7 +108,9 @@ greal integer_power_1m(greal t, uint m) {
         p = ((k) == 0 || m == uint(k)) ? r : p; \
     }
     BAKED_MATERIAL_SLOTS(POW_PICK)
-    return p;
+    // The product of several powers can still fall below 2^-60 (down to 2^-120): flushed like exp2's
+    // results, so that att x spec stays >= 2^-120, a normal number.
+    return p < greal(FLUSH_LIMIT) ? greal(0.0) : p;
 }
 #endif
 

@@ -12,6 +12,6 @@ pub use pass::{
 pub use variant::{
     cull_radius, explain, integer_exponents, max_contribution, shaded_lights, BakedMaterials, Chunk,
     ChunkPlan, Epsilon, KernelSpec, LightBudget, LightData, MaterialData, Precision, SceneTerms,
-    SpecularAccuracy, AUTO_BAKE_MAX_CHUNKS, FEW_LIGHTS, INTEGER_POWER_LIMIT, MAX_CULLED_PER_CHUNK,
-    MAX_DIR_PER_CHUNK, MAX_POINT_PER_CHUNK, MAX_SPOT_PER_CHUNK,
+    SpecularAccuracy, AUTO_BAKE_MAX_CHUNKS, FEW_LIGHTS, FEW_LIGHTS_HIGHEST_BIT, INTEGER_POWER_LIMIT,
+    MAX_CULLED_PER_CHUNK, MAX_DIR_PER_CHUNK, MAX_POINT_PER_CHUNK, MAX_SPOT_PER_CHUNK,
 };

@@ -377,9 +377,10 @@ const ACCURATE_POWER_OPS: u32 = 52;
 /// light's dependency chain, not by the throughput of the arithmetic (`integer_exponents`).
 pub const FEW_LIGHTS: usize = 2;
 
-/// The highest exponent bit the squarings take for a scene of [`FEW_LIGHTS`]: 12 squarings are a chain
-/// of about 72 cycles (a subtraction and a multiplication each), against about 85 for exp2 and log2.
-const FEW_LIGHTS_HIGHEST_BIT: u32 = 12;
+/// The highest exponent bit the squarings take for a scene of [`FEW_LIGHTS`] (8: shininess below 512).
+/// Measured at one light on lavapipe (2026-12-18): 7 squarings (shininess 128) were faster than
+/// exp2/log2, 13 (shininess 8191) about 1.08x slower; 8 stays on the side of the measured gain.
+pub const FEW_LIGHTS_HIGHEST_BIT: u32 = 8;
 
 /// The exponents for computing x^alpha by repeated squaring (`integer_power_1m` in
 /// `glsl/include/mathx.glsl`), when that is faster than the accurate exp2/log2. Every material's
@@ -392,9 +393,9 @@ const FEW_LIGHTS_HIGHEST_BIT: u32 = 12;
 ///   more must come to fewer than `ACCURATE_POWER_OPS`. In practice that means shininess values
 ///   below 64 (five squarings);
 /// - with at most [`FEW_LIGHTS`] lights one light's dependency chain decides, since nothing else
-///   overlaps it, and the squarings' chain is the shorter one up to 12 squarings (shininess below
-///   8192). Measured on lavapipe (2026-12-15, the synthetic scene): the squarings were 1.2x faster
-///   than the table and exp2/log2 at one light and 1.4x slower at 64.
+///   overlaps it, and the squarings' chain is the shorter one up to [`FEW_LIGHTS_HIGHEST_BIT`]
+///   squarings (shininess below 512). Measured on lavapipe (2026-12-15, the synthetic scene): the
+///   squarings were 1.2x faster than the table and exp2/log2 at one light and 1.4x slower at 64.
 ///
 /// `None` otherwise, and for an empty table.
 pub fn integer_exponents(materials: &[Material], lights: usize) -> Option<Vec<u32>> {
@@ -735,20 +736,27 @@ pub fn explain(
     if terms.specular && accuracy == SpecularAccuracy::Accurate {
         line(match baked_table {
             Some(true) => format!(
-                "specular power: by repeated squaring (every shininess is an integer below {}: {}; {})",
-                INTEGER_POWER_LIMIT,
+                "specular power: by repeated squaring (shininess {}: {})",
                 scene.materials.iter().map(|m| format!("{}", m.shininess)).collect::<Vec<_>>().join(", "),
                 if shaded_lights(scene) <= FEW_LIGHTS {
-                    format!("with at most {FEW_LIGHTS} lights its dependency chain is the shorter one")
+                    format!(
+                        "integers below {}; with at most {FEW_LIGHTS} lights the squarings' dependency chain \
+                         is the shorter one",
+                        2u32 << FEW_LIGHTS_HIGHEST_BIT
+                    )
                 } else {
-                    "fewer operations than exp2/log2".to_string()
+                    format!("integers below {INTEGER_POWER_LIMIT}, in fewer operations than exp2/log2")
                 }
             ),
+            Some(false) if shaded_lights(scene) <= FEW_LIGHTS => format!(
+                "specular power: exp2/log2 (with at most {FEW_LIGHTS} lights, repeated squaring takes \
+                 integer shininess values below {}, and these are not all such)",
+                2u32 << FEW_LIGHTS_HIGHEST_BIT
+            ),
             Some(false) => format!(
-                "specular power: exp2/log2 (the shininess values are not all integers below {}, or squaring \
-                 them would take longer: with more than {} lights, more operations; with fewer, past {} \
-                 squarings)",
-                INTEGER_POWER_LIMIT, FEW_LIGHTS, FEW_LIGHTS_HIGHEST_BIT
+                "specular power: exp2/log2 (with more than {FEW_LIGHTS} lights, repeated squaring takes integer \
+                 shininess values below {INTEGER_POWER_LIMIT} where it costs fewer operations, and these are \
+                 not such)"
             ),
             None => "specular power: exp2/log2 (repeated squaring needs baked materials)".into(),
         });
@@ -797,12 +805,13 @@ mod tests {
         assert!(integer_exponents(&materials(&[63.0]), MANY).is_some());
         assert!(integer_exponents(&materials(&[64.0]), MANY).is_some());
         assert_eq!(integer_exponents(&materials(&[128.0]), MANY), None);
-        // With few lights the chain's length decides: up to 12 squarings, whatever the products.
+        // With few lights the chain's length decides: up to 8 squarings, whatever the products.
         for lights in 0..=FEW_LIGHTS {
             let synthetic = materials(&[8.0, 32.0, 64.0, 128.0]);
             assert_eq!(integer_exponents(&synthetic, lights), Some(vec![8, 32, 64, 128]));
-            assert_eq!(integer_exponents(&materials(&[8191.0, 1.0]), lights), Some(vec![8191, 1]));
-            assert_eq!(integer_exponents(&materials(&[8192.0]), lights), None);
+            assert_eq!(integer_exponents(&materials(&[511.0, 1.0]), lights), Some(vec![511, 1]));
+            assert_eq!(integer_exponents(&materials(&[512.0]), lights), None);
+            assert_eq!(integer_exponents(&materials(&[8191.0, 1.0]), lights), None);
             assert_eq!(integer_exponents(&materials(&[1e4]), lights), None);
             assert_eq!(integer_exponents(&materials(&[8.0, 8.5]), lights), None);
             assert_eq!(integer_exponents(&[], lights), None);

@@ -180,9 +180,10 @@ pub(crate) struct KernelArgs {
     pub(crate) light_data: LightDataArg,
     /// Where the kernel reads the material table from: `baked` compiles a table of at most 8
     /// materials into the pipeline (each pixel picks its entry with selects instead of fetching it, and
-    /// where every shininess is a small integer and the squarings cost fewer operations than
-    /// exp2/log2, below about 64 for a few materials (`--explain` shows it), x^alpha is computed by
-    /// repeated squaring; each table compiles its own pipelines); `table`
+    /// where every shininess is a small integer, x^alpha is computed by repeated squaring: with at
+    /// most 2 lights below 512, with more where the squarings cost fewer operations than exp2/log2,
+    /// below about 64 for a few materials; `--explain` shows it; each table compiles its own
+    /// pipelines); `table`
     /// reads the table per pixel; `auto` bakes f32 tables of at most 8 materials, unless --general is
     /// asked for.
     #[arg(long = "material-data", value_enum, default_value = "auto")]

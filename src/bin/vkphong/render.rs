@@ -122,14 +122,10 @@ fn output_size(a: &RenderArgs, aspect: Option<f64>) -> Result<(u32, u32)> {
     Ok(size)
 }
 
-/// The scene, the aspect ratio the camera asks for, and the glTF camera's view as the file gives it
-/// (before its depth planes are fitted; `None` for the automatic framing and the built-in scene).
-type Loaded = (RenderScene, Option<f64>, Option<View>);
-
-fn load(a: &RenderArgs, progress: &mut Progress) -> Result<Loaded> {
+fn load(a: &RenderArgs, progress: &mut Progress) -> Result<(RenderScene, Option<f64>)> {
     let Some(path) = &a.input else {
         progress.stage("built-in default scene");
-        return Ok((default_scene(), None, None));
+        return Ok((default_scene(), None));
     };
     progress.stage(&format!("loading {}", path.display()));
     let opts = io::gltf::ImportOptions { exposure: a.exposure, ..Default::default() };
@@ -231,8 +227,8 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<Loaded> {
             }
         }
     };
-    let camera = (!g.cameras.is_empty()).then_some(view);
-    let view = if camera.is_some() { view.fit_depth(lo, hi) } else { view };
+    // The camera's planes fitted to the scene where it leaves them open (the framing fits its own).
+    let view = if g.cameras.is_empty() { view } else { view.fit_depth(lo, hi) };
     let mut lights = g.lights;
     if lights.is_empty() {
         lights = default_rig();
@@ -252,7 +248,6 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<Loaded> {
             cull_back_faces: g.double_sided.iter().map(|d| !d).collect(),
         },
         aspect,
-        camera,
     ))
 }
 
@@ -323,7 +318,7 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
         }
     }
     let mut progress = Progress::new();
-    let (mut rs, aspect, camera) = load(a, &mut progress)?;
+    let (mut rs, aspect) = load(a, &mut progress)?;
     let (width, height) = output_size(a, aspect)?;
     // The size limits that need no device (16384 per side is the CLI's documented limit; the device's
     // own maxImageDimension2D is checked again below), before Vulkan starts.
@@ -356,12 +351,9 @@ pub(crate) fn cmd_render(a: &RenderArgs) -> Result<()> {
             (None, None) => None,
         };
         if let (Some(view_to_world), Some((lo, hi))) = (moved, rs.mesh.bounds()) {
-            rs.view = match camera {
-                // A glTF camera's own planes (a far plane that cuts, say) stay; those it leaves open
-                // are fitted from the new position.
-                Some(given) => View { view_to_world, ..given }.fit_depth(lo, hi),
-                None => View { view_to_world, ..rs.view }.refit_depth(lo, hi),
-            };
+            // The camera's planes were chosen for where it stood: both are fitted to the scene from the
+            // new position (a far plane that cut the scene there would cut something else here).
+            rs.view = View { view_to_world, ..rs.view }.refit_depth(lo, hi);
         }
     }
     // Checked here so that an error names the file (lights scaled by --exposure beyond f32, say).
