@@ -67,15 +67,22 @@ float pow_1m_f32(float t, float alpha, float zero_pow) {
 // for x = 0; t >= 1 gives 0. The exponents are specialisation constants: every test of a bit folds
 // away, and NIR drops the squarings and powers no exponent needs.
 
-// x^e as the product of the powers y_j = x^(2^j) of e's set bits j.
+// x^e as the product of the powers y_j = x^(2^j) of e's set bits j. A y_j may be as small as 2^-120
+// (the square of one just above the flush), so with several set bits both factors of every product
+// are flushed below 2^-60 first, and every product is then >= 2^-120, a normal number, or 0. That
+// changes no result: a product with a factor below 2^-60 is below 2^-60 too, and integer_power_1m
+// flushes its result there anyway.
 greal power_product(int e, greal y0, greal y1, greal y2, greal y3, greal y4, greal y5, greal y6,
                     greal y7, greal y8, greal y9, greal y10, greal y11, greal y12, greal y13) {
     greal acc = greal(1.0);
     bool any = false;
+    bool several = bitCount(e) > 1;
 #define POW_BIT(j) \
     if ((e & (1 << (j))) != 0) { \
-        greal next = acc * y##j; \
-        acc = any ? next : y##j; \
+        greal yj = several && y##j < greal(FLUSH_LIMIT) ? greal(0.0) : y##j; \
+        greal product = acc * yj; \
+        greal next = product < greal(FLUSH_LIMIT) ? greal(0.0) : product; \
+        acc = any ? next : yj; \
         any = true; \
     }
     POW_BIT(0) POW_BIT(1) POW_BIT(2) POW_BIT(3) POW_BIT(4) POW_BIT(5) POW_BIT(6)
@@ -90,8 +97,8 @@ greal integer_power_1m(greal t, uint m) {
 // (Both candidates are formed first: a select of two plain values stays a select, where glslang
 // would turn a select of expressions into a branch.) A y below 2^-60 is flushed to 0 before it is
 // squared, as exp2_f32 flushes: its square would be a denormal, and every operation on a denormal costs
-// about 100 cycles on x86 (measured: without the flush the kernel was slower than with exp2/log2). Any
-// product of the y that are left stays >= 2^-120, a normal number.
+// about 100 cycles on x86 (measured: without the flush the kernel was slower than with exp2/log2). So
+// every y is >= 2^-120 or 0, and power_product keeps its products normal the same way.
 #define POW_SQUARE(j, i) \
     c = c * (greal(2.0) - c); \
     greal from_c##j = greal(1.0) - c; \
@@ -108,8 +115,8 @@ greal integer_power_1m(greal t, uint m) {
         p = ((k) == 0 || m == uint(k)) ? r : p; \
     }
     BAKED_MATERIAL_SLOTS(POW_PICK)
-    // The product of several powers can still fall below 2^-60 (down to 2^-120): flushed like exp2's
-    // results, so that att x spec stays >= 2^-120, a normal number.
+    // Flushed below 2^-60 like exp2's results (a single power can be as small as 2^-120), so that
+    // att x spec stays >= 2^-120, a normal number.
     return p < greal(FLUSH_LIMIT) ? greal(0.0) : p;
 }
 #endif
