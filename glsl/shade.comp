@@ -390,16 +390,14 @@ void main() {
     // test then stays off the dependency chain from the G-buffer fetch to the lighting, which decides
     // the time at a few lights. Its values cannot slow the arithmetic down: they give infinities and
     // NaNs, never denormals (the attenuation and exp2 flushes hold for any input).
-    vec3 P32 = P_raw;
-    vec3 N32 = N_raw;
     uint m = SINGLE_MATERIAL ? 0u : min(material, pc.material_max);
 
     Surface s;
-    s.P = gvec3(P32);
+    s.P = gvec3(P_raw);
 #if defined(PRECISION_F64)
-    s.N = rvec3(safe_normalize(gvec3(N32)));
+    s.N = rvec3(safe_normalize(gvec3(N_raw)));
 #else
-    s.N = rvec3(unit_normal_f32(N32, n_key));
+    s.N = rvec3(unit_normal_f32(N_raw, n_key));
 #endif
     // V = normalize0(eye - P), written out so that t_min reuses its test instead of forming |V|^2.
     gvec3 to_eye = offset_from(frame.eye.xyz, gvec3(frame.eye_lo.xyz), s.P);
@@ -450,7 +448,7 @@ void main() {
     zero_bins();
 #endif
     barrier();
-    reduce_bounds(inside && valid, P32, P32);
+    reduce_bounds(inside && valid, P_raw, P_raw);
     barrier();
     vec3 lo = vec3(key_float(tile_min[0]), key_float(tile_min[1]), key_float(tile_min[2]));
     vec3 hi = vec3(key_float(tile_max[0]), key_float(tile_max[1]), key_float(tile_max[2]));

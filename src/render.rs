@@ -256,11 +256,12 @@ impl View {
             // that is nearer: beyond it fragments are cut), so that every point drawn keeps a depth
             // lavapipe resolves. That clips geometry nearer than the floor: for a sky dome 1e6 away
             // and no far plane, what lies within 2.3e-4 of the eye.
-            let floor = box_far.min(self.zfar).max(0.0) * FITTED_NEAR;
-            let wanted = if given_near > 0.0 { given_near } else { box_near };
-            let znear = wanted.max(floor);
+            self.znear = if given_near > 0.0 { given_near } else { box_near };
+            self = self.with_resolvable_near(lo, hi);
             // (A box wholly behind the eye: nothing is visible; any positive plane does.)
-            self.znear = if znear > 0.0 { znear } else { Self::radius(lo, hi) * 1e-6 };
+            if self.znear.is_nan() || self.znear <= 0.0 {
+                self.znear = Self::radius(lo, hi) * 1e-6;
+            }
             if self.znear >= self.zfar {
                 if given_far {
                     // The box lies wholly beyond the camera's far plane (znear 0 was fitted to its

@@ -417,7 +417,8 @@ pub fn integer_exponents(materials: &[Material], lights: usize) -> Option<Vec<u3
 
 /// The point, spot and directional lights of `scene` (what [`integer_exponents`] counts).
 pub fn shaded_lights(scene: &Scene) -> usize {
-    scene.lights.iter().filter(|l| !matches!(l, crate::model::Light::Ambient(_))).count()
+    let c = scene.light_counts();
+    c.point + c.directional + c.spot
 }
 
 /// A material table baked into the kernel ([`MaterialData::Baked`]).
@@ -734,24 +735,24 @@ pub fn explain(
         }
     ));
     if terms.specular && accuracy == SpecularAccuracy::Accurate {
+        let few = shaded_lights(scene) <= FEW_LIGHTS;
+        let few_limit = 2u32 << FEW_LIGHTS_HIGHEST_BIT;
         line(match baked_table {
             Some(true) => format!(
                 "specular power: by repeated squaring (shininess {}: {})",
                 scene.materials.iter().map(|m| format!("{}", m.shininess)).collect::<Vec<_>>().join(", "),
-                if shaded_lights(scene) <= FEW_LIGHTS {
+                if few {
                     format!(
-                        "integers below {}; with at most {FEW_LIGHTS} lights the squarings' dependency chain \
-                         is the shorter one",
-                        2u32 << FEW_LIGHTS_HIGHEST_BIT
+                        "integers below {few_limit}; with at most {FEW_LIGHTS} lights the squarings' dependency \
+                         chain is the shorter one"
                     )
                 } else {
                     format!("integers below {INTEGER_POWER_LIMIT}, in fewer operations than exp2/log2")
                 }
             ),
-            Some(false) if shaded_lights(scene) <= FEW_LIGHTS => format!(
+            Some(false) if few => format!(
                 "specular power: exp2/log2 (with at most {FEW_LIGHTS} lights, repeated squaring takes \
-                 integer shininess values below {}, and these are not all such)",
-                2u32 << FEW_LIGHTS_HIGHEST_BIT
+                 integer shininess values below {few_limit}, and these are not all such)"
             ),
             Some(false) => format!(
                 "specular power: exp2/log2 (with more than {FEW_LIGHTS} lights, repeated squaring takes integer \

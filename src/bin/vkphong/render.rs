@@ -218,17 +218,17 @@ fn load(a: &RenderArgs, progress: &mut Progress) -> Result<(RenderScene, Option<
                         znear,
                         zfar: zfar.unwrap_or(f64::INFINITY),
                     }
+                    .fit_depth(lo, hi)
                 }
                 io::gltf::Projection::Orthographic { xmag, ymag, znear, zfar } => {
                     aspect = Some((xmag / ymag).abs());
                     // glTF says ymag should not be negative; as the aspect ratio, its size counts.
                     View { view_to_world: c.view_to_world, yfov: None, ymag: ymag.abs(), znear, zfar }
+                        .fit_depth(lo, hi)
                 }
             }
         }
     };
-    // The camera's planes fitted to the scene where it leaves them open (the framing fits its own).
-    let view = if g.cameras.is_empty() { view } else { view.fit_depth(lo, hi) };
     let mut lights = g.lights;
     if lights.is_empty() {
         lights = default_rig();
