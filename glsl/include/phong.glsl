@@ -42,17 +42,20 @@ void accumulate(inout avec3 sum, inout avec3 comp, avec3 v) {
     }
 }
 
-// Length-safe normalisation of a finite, nonzero v (the G-buffer normal, once the background test has
-// passed), given m_bits, the bit pattern of max|v_i| (abs_bits_max in shade.comp). It scales by a power
-// of two near 1/max|v_i| first (exact, integer ops only), so lengths from 1e-38 to 3e38 neither
-// underflow nor overflow. Having the maximum as bits from the background test saves the float max and
-// the zero test.
-vec3 unit_normal_f32(vec3 v, uint m_bits) {
+// Length-safe scaling of a finite, nonzero v (the G-buffer normal, once the background test has
+// passed) before it is normalised, given m_bits, the bit pattern of max|v_i| (abs_bits_max in
+// shade.comp): v times a power of two near 1/max|v_i| (exact, integer ops only), so that lengths from
+// 1e-38 to 3e38 neither underflow nor overflow. Having the maximum as bits from the background test
+// saves the float max and the zero test. Returns u with max |u_i| in [1, 4), so |u|^2 lies in [1, 48).
+vec3 scaled_normal_f32(vec3 v, uint m_bits) {
     int e = clamp(int(m_bits >> 23), 1, 253);
-    vec3 u = v * uintBitsToFloat(uint(254 - e) << 23); // v * 2^(127 - e): max |u_i| in [1, 4)
-    // A device that flushes denormals (Vulkan allows it without DenormPreserve) makes a denormal
-    // normal's u zero: N = 0 then (ambient only) rather than 0 x inf = NaN.
-    float l2 = dot(u, u);
+    return v * uintBitsToFloat(uint(254 - e) << 23); // v * 2^(127 - e)
+}
+
+// The unit normal from u = scaled_normal_f32(...) and l2 = |u|^2. A device that flushes denormals
+// (Vulkan allows it without DenormPreserve) makes a denormal normal's u zero: N = 0 then (ambient only)
+// rather than 0 x inf = NaN.
+vec3 unit_normal_f32(vec3 u, float l2) {
     return l2 > 0.0 ? u * inversesqrt(l2) : vec3(0.0);
 }
 
