@@ -56,6 +56,10 @@ layout(constant_id = 15) const bool INTEGER_POWER = false;
 // Some point or spot light's colours arrive divided by its colour scale s (diffuse.w, a power of two;
 // layout::colour_scale): its attenuation is then s / den. Without, every s is 1 and is not read.
 layout(constant_id = 16) const bool COLOUR_SCALE = true;
+// Some light can be bright (attenuation or directional specular colour of 2^40 or more): its specular
+// powers are then kept down to 2^-126 where it is (power_min in phong.glsl). Without, every power below
+// 2^-60 is flushed, as no light can lose more than 2^-20 by it.
+layout(constant_id = 17) const bool BRIGHT = true;
 
 #define MAX_POINT 64
 #define MAX_DIR 16
@@ -87,7 +91,8 @@ struct PointLight {
     gvec4 position_lo; // xyz: light position - position.xyz, the rounding residual (0 in f64)
 };
 struct DirLight {
-    gvec4 direction;   // xyz: unit vector towards the light (-normalize(travel direction))
+    gvec4 direction;   // xyz: unit vector towards the light (-normalize(travel direction)); w: the
+                       // power's flush (power_min in phong.glsl; layout::dir_power_min)
     gvec4 diffuse;
     gvec4 specular;
 };
@@ -218,11 +223,16 @@ void point_light(PointLight l, gvec4 att_coef, Surface s, inout Sums acc) {
     gvec3 Lg;
     point_geometry(l.position, l.position_lo, coef, scale, s.P, L, Lg, att);
     // One colour read per light when specular == diffuse (scalar uniform reads cost ~5 instructions each).
-    add_light(s, L, att, l.diffuse.xyz, SAME_COLORS ? l.diffuse.xyz : l.specular.xyz, acc);
+    add_light(s, L, att, l.diffuse.xyz, SAME_COLORS ? l.diffuse.xyz : l.specular.xyz, power_min(att), acc);
 }
 
 void dir_light(DirLight l, Surface s, inout Sums acc) {
-    add_light(s, rvec3(l.direction.xyz), greal(1.0), l.diffuse.xyz, l.specular.xyz, acc);
+#if defined(PRECISION_F64)
+    greal p_min = greal(0.0);
+#else
+    greal p_min = BRIGHT ? l.direction.w : greal(FLUSH_LIMIT); // 2^-126 for a bright light (power_min)
+#endif
+    add_light(s, rvec3(l.direction.xyz), greal(1.0), l.diffuse.xyz, l.specular.xyz, p_min, acc);
 }
 
 void spot_light(SpotLight l, gvec4 att_coef, Surface s, inout Sums acc) {
@@ -233,7 +243,8 @@ void spot_light(SpotLight l, gvec4 att_coef, Surface s, inout Sums acc) {
     gvec3 Lg;
     point_geometry(l.light.position, l.light.position_lo, coef, scale, s.P, L, Lg, att);
     att *= spot_falloff(Lg, l.axis, l.cone);
-    add_light(s, L, att, l.light.diffuse.xyz, SAME_COLORS ? l.light.diffuse.xyz : l.light.specular.xyz, acc);
+    add_light(s, L, att, l.light.diffuse.xyz, SAME_COLORS ? l.light.diffuse.xyz : l.light.specular.xyz,
+              power_min(att), acc);
 }
 
 // The largest |v_i| as its bit pattern. The bits of |x| order as unsigned integers the way |x| does,
@@ -367,7 +378,8 @@ void aggregate(uint b, Surface s, vec3 x, inout vec3 d_sum, inout vec3 s_sum) {
     if (SPECULAR) {
         vec3 L = normalize0(r);
         vec3 sp = vec3(agg_s[3u * b], agg_s[3u * b + 1u], agg_s[3u * b + 2u]);
-        s_sum += sp * (scale * specular_factor(s, L, dot(s.N, L)));
+        greal p = specular_factor(s, L, dot(s.N, L));
+        s_sum += sp * (scale * (p < greal(FLUSH_LIMIT) ? greal(0.0) : p)); // aggregates: a plain 2^-60 flush
     }
 }
 #endif

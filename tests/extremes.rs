@@ -753,6 +753,67 @@ fn bright_lights_at_tiny_attenuation_are_not_flushed_in_any_kernel() {
     }
 }
 
+#[test]
+fn bright_lights_keep_their_specular_tails_in_every_power_path() {
+    // A light of specular colour 1e30 on purely specular materials: where x^alpha falls below 2^-60
+    // the term is still up to 1e30 x 2^-60 = 8.7e11. The power's flush used to drop it there whatever
+    // the light's brightness (max error 1.0 relative to the result); a bright light now keeps its
+    // powers down to 2^-126 (power_min in phong.glsl). Shininess 127 (seven set bits) and 128 are
+    // squared at one light, 100.5 and 1000 use exp2/log2; the table kernel uses exp2/log2 for all.
+    let Some(mut e) = engine("bright lights, specular tails") else { return };
+    let mut g = GBuffer::new(48, 48).expect("g-buffer");
+    for (i, (p, n)) in g.position.iter_mut().zip(&mut g.normal).enumerate() {
+        // A plane 40 wide seen from 4 above: R.V from 1 down to about 0.1.
+        *p = [((i % 48) as f32 - 23.5) * 0.85, ((i / 48) as f32 - 23.5) * 0.85, 0.0];
+        *n = [0.0, 0.0, 1.0];
+    }
+    let specular =
+        |shininess| Material { name: None, ka: DVec3::ZERO, kd: DVec3::ZERO, ks: DVec3::ONE, shininess };
+    let directional = Light::Directional(vkphong::model::DirectionalLight {
+        direction: DVec3::new(0.3, 0.2, -1.0),
+        diffuse: DVec3::splat(1e30),
+        specular: DVec3::splat(1e30),
+        space: Space::World,
+    });
+    let point = point_at(DVec3::new(1.0, -0.5, 3.0), 1e30, Attenuation { a: 0.02, b: 0.1, c: 1.0 });
+    let baked = ShadeOptions {
+        material_data: MaterialData::Baked,
+        light_data: LightData::Baked,
+        ..Default::default()
+    };
+    let table = ShadeOptions { light_data: LightData::Uniform, ..Default::default() };
+    for light in [directional, point] {
+        for shininess in [127.0, 128.0, 100.5, 1000.0] {
+            let mut scene = scene1(
+                specular(shininess),
+                vec![light.clone()],
+                DVec3::new(0.0, 0.0, 4.0),
+                SpecularModel::Phong,
+            );
+            scene.ambient = DVec3::ZERO;
+            if matches!(light, Light::Directional(_)) {
+                // att = 1: the output is 1e30 x^alpha, so these pixels have x^alpha below 2^-60.
+                let reference = vkphong::reference::shade(&g, &scene).expect("reference");
+                let tails = reference.iter().filter(|r| r[0] > 1.0 && r[0] < 1e30 * 2f64.powi(-60)).count();
+                assert!(tails >= 5, "{shininess}: only {tails} pixels in the tail below 2^-60");
+            }
+            // The bar of tests/variants.rs: 2^-16 plus the power's error, alpha x 2^-22 (f32 R.V).
+            let tol = 2f64.powi(-16) + shininess.min(128.0) * 2f64.powi(-22);
+            for (name, opts) in [("baked", &baked), ("table", &table)] {
+                let name = format!("{name}, shininess {shininess}, {light:?}");
+                let out = e.shade(&g, &scene, opts).unwrap_or_else(|err| panic!("{name}: {err}"));
+                if opts.material_data == MaterialData::Baked {
+                    let squared = shininess.fract() == 0.0 && shininess < 512.0;
+                    assert_eq!(out.baked_materials, Some(squared), "{name}: the power's path");
+                } else {
+                    assert_ne!(out.baked_materials, Some(true), "{name}: the power's path");
+                }
+                shade_and_check(&mut e, &name, &g, &scene, opts, tol);
+            }
+        }
+    }
+}
+
 fn run(e: &mut Engine, case: &Case, opts: &ShadeOptions) -> vkphong::Shaded {
     e.shade(&case.g, &case.scene, opts).unwrap_or_else(|err| panic!("{}: {err}", case.name))
 }

@@ -4,13 +4,16 @@
 // None of these contain control flow: lavapipe turns any branch around the light code into per-lane
 // gathers of the light data (see docs/design.md), so every choice below is a select.
 
-// 2^-60: exp2 results below this are returned as exactly 0. The contribution they would make is at most
-// 2^-60 * |ks * is * att|, far below f32 resolution, and it keeps denormals (100x slower on x86) away.
-#define EXP2_FLUSH -60.0
+// exp2 results below 2^-60 are returned as exactly 0 (2^-125 where some light is bright, BRIGHT), so
+// that every result is a normal f32 and att x power stays one (denormals cost ~100 cycles an operation
+// on x86). With BRIGHT the caller flushes further, relative to the light's brightness (phong.glsl,
+// power_min).
+#define EXP2_FLUSH (BRIGHT ? -125.0 : -60.0)
 
 // ---------------------------------------------------------------------------------------------- f32
 
-// 2^y for y <= 0 (larger y is not needed: x^alpha with x <= 1). Relative error ~2 ulp for y >= -60.
+// 2^y for y <= 0 (larger y is not needed: x^alpha with x <= 1). Relative error ~2 ulp for y >= -125;
+// results are >= 2^-125.5 (normal) or 0 (EXP2_FLUSH).
 float exp2_f32(float y) {
     float yc = max(y, EXP2_FLUSH);
     float n = floor(yc + 0.5);
@@ -67,22 +70,20 @@ float pow_1m_f32(float t, float alpha, float zero_pow) {
 // for x = 0; t >= 1 gives 0. The exponents are specialisation constants: every test of a bit folds
 // away, and NIR drops the squarings and powers no exponent needs.
 
-// x^e as the product of the powers y_j = x^(2^j) of e's set bits j. A y_j may be as small as 2^-120
-// (the square of one just above the flush), so with several set bits both factors of every product
-// are flushed below 2^-60 first, and every product is then >= 2^-120, a normal number, or 0. That
-// changes no result: a product with a factor below 2^-60 is below 2^-60 too, and integer_power_1m
-// flushes its result there anyway.
+// x^e as the product of the powers y_j = x^(2^j) of e's set bits j. Every y_j is >= 2^-126 (normal) or
+// 0, and so is every product: one is kept only when its factors' biased exponents sum to at least 128,
+// which makes it >= 2^-126 (the test runs beside the multiplication, on the factors' bits). A product
+// that fails it is below 2^-124 and becomes 0; so does every later product, all factors being <= 1.
 greal power_product(int e, greal y0, greal y1, greal y2, greal y3, greal y4, greal y5, greal y6,
                     greal y7, greal y8, greal y9, greal y10, greal y11, greal y12, greal y13) {
     greal acc = greal(1.0);
     bool any = false;
-    bool several = bitCount(e) > 1;
 #define POW_BIT(j) \
     if ((e & (1 << (j))) != 0) { \
-        greal yj = several && y##j < greal(FLUSH_LIMIT) ? greal(0.0) : y##j; \
-        greal product = acc * yj; \
-        greal next = product < greal(FLUSH_LIMIT) ? greal(0.0) : product; \
-        acc = any ? next : yj; \
+        greal product = acc * y##j; \
+        bool normal = (floatBitsToInt(acc) >> 23) + (floatBitsToInt(y##j) >> 23) >= 128; \
+        greal next = normal ? product : greal(0.0); \
+        acc = any ? next : y##j; \
         any = true; \
     }
     POW_BIT(0) POW_BIT(1) POW_BIT(2) POW_BIT(3) POW_BIT(4) POW_BIT(5) POW_BIT(6)
@@ -95,15 +96,16 @@ greal integer_power_1m(greal t, uint m) {
     greal c = min(t, greal(1.0));
     greal y0 = greal(1.0) - c;
 // (Both candidates are formed first: a select of two plain values stays a select, where glslang
-// would turn a select of expressions into a branch.) A y below 2^-60 is flushed to 0 before it is
-// squared, as exp2_f32 flushes: its square would be a denormal, and every operation on a denormal costs
-// about 100 cycles on x86 (measured: without the flush the kernel was slower than with exp2/log2). So
-// every y is >= 2^-120 or 0, and power_product keeps its products normal the same way.
+// would turn a select of expressions into a branch.) A y below 2^-63 is not squared (its square is 0):
+// the square would be a denormal, and every operation on a denormal costs about 100 cycles on x86
+// (measured: without a flush the kernel was slower than with exp2/log2). So every y is >= 2^-126 or 0,
+// and power_product keeps its products normal the same way. (Without BRIGHT the limit is 2^-60, the
+// result's own flush, which changes no result and needs one constant fewer.)
 #define POW_SQUARE(j, i) \
     c = c * (greal(2.0) - c); \
     greal from_c##j = greal(1.0) - c; \
     greal product##j = y##i * y##i; \
-    greal squared##j = y##i < greal(FLUSH_LIMIT) ? greal(0.0) : product##j; \
+    greal squared##j = y##i < greal(BRIGHT ? POWER_SQUARE_LIMIT : FLUSH_LIMIT) ? greal(0.0) : product##j; \
     greal y##j = c < greal(0.5) ? from_c##j : squared##j;
     POW_SQUARE(1, 0) POW_SQUARE(2, 1) POW_SQUARE(3, 2) POW_SQUARE(4, 3) POW_SQUARE(5, 4)
     POW_SQUARE(6, 5) POW_SQUARE(7, 6) POW_SQUARE(8, 7) POW_SQUARE(9, 8) POW_SQUARE(10, 9)
@@ -115,9 +117,9 @@ greal integer_power_1m(greal t, uint m) {
         p = ((k) == 0 || m == uint(k)) ? r : p; \
     }
     BAKED_MATERIAL_SLOTS(POW_PICK)
-    // Flushed below 2^-60 like exp2's results (a single power can be as small as 2^-120), so that
-    // att x spec stays >= 2^-120, a normal number.
-    return p < greal(FLUSH_LIMIT) ? greal(0.0) : p;
+    // >= 2^-126 or 0; without BRIGHT flushed below 2^-60 like exp2_f32's results, so that att x power
+    // stays a normal number (with BRIGHT the caller flushes: power_min).
+    return BRIGHT || p >= greal(FLUSH_LIMIT) ? p : greal(0.0);
 }
 #endif
 

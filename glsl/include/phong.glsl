@@ -137,7 +137,7 @@ greal specular_factor(Surface s, rvec3 L, real n_dot_l) {
 
 // Attenuation factors below FLUSH_LIMIT (2^-60) are flushed to zero. x86 without flush-to-zero spends
 // ~100 cycles on every denormal operation, which made a far-light scene 5x slower on lavapipe; with
-// att >= 2^-60 and exp2 flushed below 2^-60 (mathx.glsl), att * spec stays >= 2^-120, a normal number.
+// att >= 2^-60 and the power flushed by power_min, att * spec stays a normal number.
 // The dropped contribution is at most 2^-60 * |colour| per light (docs/numerics.md). f16 needs none:
 // lavapipe evaluates f16 in f32 registers, where an f16 denormal is a normal number.
 greal flush_att(greal att) {
@@ -188,14 +188,33 @@ void point_geometry(gvec4 light_pos, gvec4 light_lo, gvec4 att_coef, greal scale
     }
 }
 
+// The power below which a point or spot light's specular power is flushed to 0, given its attenuation
+// (colour-scaled: the light's colours are at most 2, layout::colour_scale). Powers are >= 2^-126 or 0
+// (mathx.glsl), and att >= 2^-60 or 0 (flush_att). A light with att < 2^40 flushes its powers below
+// 2^-60: it drops at most 2^-60 x att x is < 2^-19 per light and att x power stays >= 2^-120, a normal
+// number. A brighter one keeps them down to 2^-126, so that it drops at most 2^-126 x att x is (2^-25
+// for att up to 2^100), where a flush at 2^-60 dropped up to 2^-60 x att x is -- a specular tail of
+// 1e11 under a light of colour 1e30. Directional lights carry theirs in direction.w (the host sets
+// 2^-126 where the specular colour reaches 2^40). In f64 nothing needs flushing (exp2 stops at 2^-600).
+greal power_min(greal att) {
+#if defined(PRECISION_F64)
+    return greal(0.0);
+#else
+    return BRIGHT && att >= greal(BRIGHT_ATTENUATION) ? greal(POWER_FLOOR) : greal(FLUSH_LIMIT);
+#endif
+}
+
 // Adds one light's terms. Magnitudes (attenuation, colours, sums) stay in greal/areal even in the f16
-// variant, so no product can leave f16's range; only the unit-vector math is in f16.
-void add_light(Surface s, rvec3 L, greal att, gvec3 id, gvec3 is, inout Sums acc) {
+// variant, so no product can leave f16's range; only the unit-vector math is in f16. p_min: powers
+// below it are flushed (power_min).
+void add_light(Surface s, rvec3 L, greal att, gvec3 id, gvec3 is, greal p_min, inout Sums acc) {
     real n_dot_l = dot(s.N, L);
     greal w = max(greal(n_dot_l), greal(0.0)) * att;
     accumulate(acc.diffuse, acc.diffuse_c, avec3(id * w));
     if (SPECULAR) {
-        greal ws = specular_factor(s, L, n_dot_l) * att;
+        greal p = specular_factor(s, L, n_dot_l);
+        // Without BRIGHT the accurate powers arrive flushed below 2^-60 already (mathx.glsl).
+        greal ws = (BRIGHT && p < p_min ? greal(0.0) : p) * att;
         accumulate(acc.specular, acc.specular_c, avec3(is * ws));
     }
 }

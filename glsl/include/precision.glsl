@@ -57,9 +57,18 @@
 #define COINCIDENT_D2 1.1754943508222875e-38
 
 // Attenuation below this is flushed to zero (denormal guard, see phong.glsl): 2^-60 in f32 and f16,
-// 2^-400 in f64 (whose own denormals start at 2^-1022).
+// 2^-400 in f64 (whose own denormals start at 2^-1022). In f32 and f16 it is also the power's flush for
+// lights that are not bright (see power_min in phong.glsl).
 #if defined(PRECISION_F64)
 #define FLUSH_LIMIT 3.872591914849318e-121LF
 #else
 #define FLUSH_LIMIT 8.673617379884035e-19
 #endif
+
+// f32 powers (x^alpha, greal in f32 and f16): 2^-126, the smallest normal f32, below which every power
+// is returned as 0; 2^-63, below which a power is not squared (its square would be a denormal); and
+// 2^40, the attenuation (colour-scaled: see layout::colour_scale) from which a light is bright and its
+// powers are kept down to 2^-126 instead of 2^-60 (phong.glsl, power_min).
+#define POWER_FLOOR 1.1754943508222875e-38
+#define POWER_SQUARE_LIMIT 1.0842021724855044e-19
+#define BRIGHT_ATTENUATION 1099511627776.0

@@ -185,6 +185,25 @@ pub fn colour_scale(diffuse: DVec3, specular: DVec3) -> f64 {
     }
 }
 
+/// A light is bright, for the kernel's flush of tiny specular powers, from 2^40: a point or spot
+/// light whose (colour-scaled) attenuation reaches it, a directional light whose specular colour does
+/// (mirrors BRIGHT_ATTENUATION in glsl/include/precision.glsl).
+pub const BRIGHT: f64 = 1099511627776.0;
+
+/// The power below which a directional light's specular power is flushed to 0 (its block's
+/// direction.w; point and spot lights get theirs from their attenuation, `power_min` in
+/// glsl/include/phong.glsl): 2^-60, or 2^-126 for a light whose specular colour reaches [`BRIGHT`].
+/// The flush keeps denormals (about 100 cycles an operation on x86) out of the kernel and drops at
+/// most 2^-60 x is per light, below 2^-20 for is < 2^40; a brighter light keeps its powers down to
+/// 2^-126, the smallest normal f32, and drops at most 2^-126 x is. (f64 kernels read no flush.)
+pub fn dir_power_min(specular: DVec3) -> f64 {
+    if specular.max_element() >= BRIGHT {
+        2f64.powi(-126)
+    } else {
+        2f64.powi(-60)
+    }
+}
+
 /// Packs every chunk's lights. `uniform_align` is minUniformBufferOffsetAlignment. `plan` is the
 /// scene's ([`ChunkPlan::new`] of its light counts); a chunk's range past the scene's lights packs
 /// only the lights that exist.
@@ -206,7 +225,7 @@ pub fn pack_lights(scene: &Scene, plan: &ChunkPlan, p: Precision, uniform_align:
         }
         dirs.pad_to(ci * dir_stride as usize);
         for l in clamped(&lights.dirs, &chunk.dirs) {
-            dirs.v3(-crate::model::unit_direction(l.direction), 0.0);
+            dirs.v3(-crate::model::unit_direction(l.direction), dir_power_min(l.specular));
             dirs.v3(l.diffuse, 0.0);
             dirs.v3(l.specular, 0.0);
         }
@@ -793,8 +812,20 @@ mod tests {
             assert_eq!(get(BAKE_BASE + 17), Some(residual(DVec3::splat(0.1), Precision::F32).y as f32));
             // The directional light: L = -normalize(direction), in the chunk that holds it.
             assert_eq!(get(BAKE_DIR_BASE + 2), (!chunk.dirs.is_empty()).then_some(1.0));
+            // direction.w: the power's flush, 2^-60 for a light of specular colour below 2^40.
+            assert_eq!(get(BAKE_DIR_BASE + 3), (!chunk.dirs.is_empty()).then_some(2f32.powi(-60)));
             assert!(c.iter().all(|(id, _)| *id >= BAKE_BASE && *id < BAKE_END));
         }
+    }
+
+    #[test]
+    fn a_directional_light_is_bright_from_a_specular_colour_of_2_40() {
+        // The kernel's BRIGHT_ATTENUATION is the same number.
+        let glsl = include_str!("../../glsl/include/precision.glsl");
+        assert!(glsl.contains(&format!("#define BRIGHT_ATTENUATION {BRIGHT:.1}")));
+        assert_eq!(dir_power_min(DVec3::new(0.0, 1.0, 2f64.powi(40) * 0.99)), 2f64.powi(-60));
+        assert_eq!(dir_power_min(DVec3::new(0.0, 2f64.powi(40), 0.0)), 2f64.powi(-126));
+        assert_eq!(dir_power_min(DVec3::ZERO), 2f64.powi(-60));
     }
 
     #[test]

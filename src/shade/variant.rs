@@ -487,6 +487,12 @@ pub struct SceneTerms {
     /// Some point or spot light has a colour of 2 or more, which goes to the kernel divided by its
     /// colour scale ([`crate::shade::layout::colour_scale`]): the kernel then reads each light's scale.
     pub colour_scale: bool,
+    /// Some light can be bright ([`crate::shade::layout::BRIGHT`], 2^40): a point or spot light whose
+    /// largest attenuation s/c reaches it (c = 0 counts as infinite), or a directional light whose
+    /// specular colour does. The kernel then keeps such a light's specular powers down to 2^-126
+    /// instead of flushing them below 2^-60 (`power_min` in glsl/include/phong.glsl), which costs two
+    /// operations per light.
+    pub bright: bool,
 }
 
 impl SceneTerms {
@@ -526,6 +532,16 @@ impl SceneTerms {
             Light::Spot(s) => super::layout::colour_scale(s.diffuse, s.specular) != 1.0,
             _ => false,
         });
+        let can_reach_bright = |diffuse, specular, a: crate::model::Attenuation| {
+            let s = super::layout::colour_scale(diffuse, specular);
+            a.c <= 0.0 || s / a.c >= super::layout::BRIGHT
+        };
+        let bright = scene.lights.iter().any(|l| match l {
+            Light::Point(p) => can_reach_bright(p.diffuse, p.specular, p.attenuation),
+            Light::Spot(s) => can_reach_bright(s.diffuse, s.specular, s.attenuation),
+            Light::Directional(d) => d.specular.max_element() >= super::layout::BRIGHT,
+            Light::Ambient(_) => false,
+        });
         SceneTerms {
             specular: any_ks && any_is,
             blinn: scene.specular == SpecularModel::BlinnPhong,
@@ -535,6 +551,7 @@ impl SceneTerms {
             same_colors,
             same_attenuation,
             colour_scale,
+            bright,
         }
     }
 
@@ -550,6 +567,7 @@ impl SceneTerms {
             same_colors: false,
             same_attenuation: false,
             colour_scale: true,
+            bright: true,
         }
     }
 }
@@ -599,6 +617,7 @@ impl KernelSpec {
             .set(14, self.materials.as_ref().map_or(0, |m| m.count))
             .set_bool(15, self.materials.as_ref().is_some_and(|m| m.integer_power))
             .set_bool(16, self.terms.colour_scale)
+            .set_bool(17, self.terms.bright)
             .extend(self.baked.as_deref().unwrap_or(&[]))
             .extend(self.materials.as_ref().map_or(&[][..], |m| &m.constants[..]))
     }
@@ -706,6 +725,14 @@ pub fn explain(
             "colour scale: some light's colour is 2 or more, so each light's colours arrive divided by a \
              power of two s and its attenuation is s/den (the flush of tiny attenuations then never drops \
              a bright light)"
+                .into(),
+        );
+    }
+    if c.point + c.spot + c.directional > 0 && terms.bright && terms.specular {
+        line(
+            "bright lights: some light's attenuation or directional specular colour can reach 2^40, so \
+             specular powers are kept down to 2^-126 where a light is that bright (elsewhere they are \
+             flushed below 2^-60, which drops at most 2^-59 of a light's colour-scaled brightness)"
                 .into(),
         );
     }
