@@ -379,7 +379,9 @@ void aggregate(uint b, Surface s, vec3 x, inout vec3 d_sum, inout vec3 s_sum) {
         vec3 L = normalize0(r);
         vec3 sp = vec3(agg_s[3u * b], agg_s[3u * b + 1u], agg_s[3u * b + 2u]);
         greal p = specular_factor(s, L, dot(s.N, L));
-        s_sum += sp * (scale * (p < greal(FLUSH_LIMIT) ? greal(0.0) : p)); // aggregates: a plain 2^-60 flush
+        // With BRIGHT the accurate powers arrive unflushed (down to 2^-126): the aggregates, whose
+        // colours are not colour-scaled, flush them below 2^-60 as they were before.
+        s_sum += sp * (scale * (BRIGHT && p < greal(FLUSH_LIMIT) ? greal(0.0) : p));
     }
 }
 #endif

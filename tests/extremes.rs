@@ -769,20 +769,35 @@ fn bright_lights_keep_their_specular_tails_in_every_power_path() {
     }
     let specular =
         |shininess| Material { name: None, ka: DVec3::ZERO, kd: DVec3::ZERO, ks: DVec3::ONE, shininess };
+    // Mixed components: a bright directional light's 0.5 keeps is x power normal (dir_power_min).
     let directional = Light::Directional(vkphong::model::DirectionalLight {
         direction: DVec3::new(0.3, 0.2, -1.0),
         diffuse: DVec3::splat(1e30),
-        specular: DVec3::splat(1e30),
+        specular: DVec3::new(1e30, 1e30, 0.5),
         space: Space::World,
     });
-    let point = point_at(DVec3::new(1.0, -0.5, 3.0), 1e30, Attenuation { a: 0.02, b: 0.1, c: 1.0 });
+    let att = Attenuation { a: 0.02, b: 0.1, c: 1.0 };
+    let point = point_at(DVec3::new(1.0, -0.5, 3.0), 1e30, att);
+    let spot = Light::Spot(vkphong::model::SpotLight {
+        position: DVec3::new(-1.0, 0.5, 3.0),
+        direction: DVec3::new(0.1, -0.1, -1.0),
+        diffuse: DVec3::splat(1e30),
+        specular: DVec3::splat(1e30),
+        attenuation: att,
+        inner_cone: 0.6,
+        outer_cone: 1.2,
+        range: None,
+        space: Space::World,
+    });
     let baked = ShadeOptions {
         material_data: MaterialData::Baked,
         light_data: LightData::Baked,
         ..Default::default()
     };
     let table = ShadeOptions { light_data: LightData::Uniform, ..Default::default() };
-    for light in [directional, point] {
+    let culled =
+        ShadeOptions { cull_epsilon: 1e-30, cull_always: true, light_data: LightData::Uniform, ..baked };
+    for light in [directional, point, spot] {
         for shininess in [127.0, 128.0, 100.5, 1000.0] {
             let mut scene = scene1(
                 specular(shininess),
@@ -797,18 +812,29 @@ fn bright_lights_keep_their_specular_tails_in_every_power_path() {
                 let tails = reference.iter().filter(|r| r[0] > 1.0 && r[0] < 1e30 * 2f64.powi(-60)).count();
                 assert!(tails >= 5, "{shininess}: only {tails} pixels in the tail below 2^-60");
             }
-            // The bar of tests/variants.rs: 2^-16 plus the power's error, alpha x 2^-22 (f32 R.V).
-            let tol = 2f64.powi(-16) + shininess.min(128.0) * 2f64.powi(-22);
-            for (name, opts) in [("baked", &baked), ("table", &table)] {
+            // On outputs far above 1 the error is relative to the output, and the power's f32
+            // conditioning sets it: alpha times R.V's rounding (measured up to about alpha x 4e-7, see
+            // docs/numerics.md), so the bound is 2^-16 + alpha x 2^-21. The flush's loss was 1.0.
+            let tol = 2f64.powi(-16) + shininess * 2f64.powi(-21);
+            let mut kernels = vec![("baked", baked), ("table", table)];
+            if matches!(light, Light::Point(_)) {
+                kernels.push(("culled", culled));
+            }
+            for (name, opts) in kernels {
                 let name = format!("{name}, shininess {shininess}, {light:?}");
-                let out = e.shade(&g, &scene, opts).unwrap_or_else(|err| panic!("{name}: {err}"));
+                let out = e.shade(&g, &scene, &opts).unwrap_or_else(|err| panic!("{name}: {err}"));
                 if opts.material_data == MaterialData::Baked {
                     let squared = shininess.fract() == 0.0 && shininess < 512.0;
                     assert_eq!(out.baked_materials, Some(squared), "{name}: the power's path");
                 } else {
                     assert_ne!(out.baked_materials, Some(true), "{name}: the power's path");
                 }
-                shade_and_check(&mut e, &name, &g, &scene, opts, tol);
+                shade_and_check(&mut e, &name, &g, &scene, &opts, tol);
+            }
+            if shininess == 127.0 {
+                let mut blinn = scene.clone();
+                blinn.specular = SpecularModel::BlinnPhong;
+                shade_and_check(&mut e, &format!("Blinn-Phong, {light:?}"), &g, &blinn, &baked, tol);
             }
         }
     }

@@ -70,19 +70,33 @@ float pow_1m_f32(float t, float alpha, float zero_pow) {
 // for x = 0; t >= 1 gives 0. The exponents are specialisation constants: every test of a bit folds
 // away, and NIR drops the squarings and powers no exponent needs.
 
-// x^e as the product of the powers y_j = x^(2^j) of e's set bits j. Every y_j is >= 2^-126 (normal) or
-// 0, and so is every product: one is kept only when its factors' biased exponents sum to at least 128,
-// which makes it >= 2^-126 (the test runs beside the multiplication, on the factors' bits). A product
-// that fails it is below 2^-124 and becomes 0; so does every later product, all factors being <= 1.
+// x^e as the product of the powers y_j = x^(2^j) of e's set bits j. No product may be a denormal, so
+// each factor is tested before it is multiplied:
+//   * without BRIGHT (every y_j >= 2^-120 or 0): with several set bits both factors of every product
+//     are flushed below 2^-60 first, and every product is then >= 2^-120, or 0. That changes no
+//     result: a product with a factor below 2^-60 is below 2^-60 too, and integer_power_1m flushes
+//     its result there anyway.
+//   * with BRIGHT (every y_j >= 2^-126 or 0): a factor is used only where the two factors' biased
+//     exponents sum to at least 128, which makes the product >= 2^-126; else it is replaced by 0. A
+//     product dropped so is below 2^-125 (one in [2^-126, 2^-125) can be dropped too), and so is every
+//     later one, all factors being <= 1.
 greal power_product(int e, greal y0, greal y1, greal y2, greal y3, greal y4, greal y5, greal y6,
                     greal y7, greal y8, greal y9, greal y10, greal y11, greal y12, greal y13) {
     greal acc = greal(1.0);
     bool any = false;
+    bool several = bitCount(e) > 1;
 #define POW_BIT(j) \
     if ((e & (1 << (j))) != 0) { \
-        greal product = acc * y##j; \
-        bool normal = (floatBitsToInt(acc) >> 23) + (floatBitsToInt(y##j) >> 23) >= 128; \
-        greal next = normal ? product : greal(0.0); \
+        greal next; \
+        if (BRIGHT) { \
+            bool normal = (floatBitsToInt(acc) >> 23) + (floatBitsToInt(y##j) >> 23) >= 128; \
+            greal factor = normal ? y##j : greal(0.0); \
+            next = acc * factor; \
+        } else { \
+            greal yj = several && y##j < greal(FLUSH_LIMIT) ? greal(0.0) : y##j; \
+            greal product = acc * yj; \
+            next = product < greal(FLUSH_LIMIT) ? greal(0.0) : product; \
+        } \
         acc = any ? next : y##j; \
         any = true; \
     }

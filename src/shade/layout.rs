@@ -192,16 +192,21 @@ pub const BRIGHT: f64 = 1099511627776.0;
 
 /// The power below which a directional light's specular power is flushed to 0 (its block's
 /// direction.w; point and spot lights get theirs from their attenuation, `power_min` in
-/// glsl/include/phong.glsl): 2^-60, or 2^-126 for a light whose specular colour reaches [`BRIGHT`].
-/// The flush keeps denormals (about 100 cycles an operation on x86) out of the kernel and drops at
-/// most 2^-60 x is per light, below 2^-20 for is < 2^40; a brighter light keeps its powers down to
-/// 2^-126, the smallest normal f32, and drops at most 2^-126 x is. (f64 kernels read no flush.)
+/// glsl/include/phong.glsl). The flush keeps denormals (about 100 cycles an operation on x86) out of
+/// the kernel: 2^-60, which drops at most 2^-60 x is per light (below 2^-20 for is < 2^40). A light
+/// whose specular colour reaches [`BRIGHT`] keeps its powers down to the least power of two p with
+/// p x c >= 2^-126 for its smallest non-zero component c (a directional light's colours are not
+/// colour-scaled, and is x p must stay a normal number too), at least 2^-126 and at most 2^-60: it then
+/// drops at most that p x is. (f64 kernels read no flush.)
 pub fn dir_power_min(specular: DVec3) -> f64 {
-    if specular.max_element() >= BRIGHT {
-        2f64.powi(-126)
-    } else {
-        2f64.powi(-60)
+    const DIM: f64 = 8.673617379884035e-19; // 2^-60
+    if specular.max_element() < BRIGHT {
+        return DIM;
     }
+    let smallest = specular.to_array().into_iter().filter(|&c| c > 0.0).fold(f64::INFINITY, f64::min);
+    // 2^ceil(log2(2^-126 / smallest)), within [2^-126, 2^-60] (smallest is at most f32::MAX).
+    let e = (-126.0 - smallest.log2()).ceil().clamp(-126.0, -60.0);
+    2f64.powi(e as i32)
 }
 
 /// Packs every chunk's lights. `uniform_align` is minUniformBufferOffsetAlignment. `plan` is the
@@ -826,6 +831,16 @@ mod tests {
         assert_eq!(dir_power_min(DVec3::new(0.0, 1.0, 2f64.powi(40) * 0.99)), 2f64.powi(-60));
         assert_eq!(dir_power_min(DVec3::new(0.0, 2f64.powi(40), 0.0)), 2f64.powi(-126));
         assert_eq!(dir_power_min(DVec3::ZERO), 2f64.powi(-60));
+        // A smaller component raises the flush so that p x c stays normal: 0.5 needs p >= 2^-125, 0.3
+        // 2^-124 (0.3 x 2^-125 < 2^-126), 1e-30 at most 2^-60.
+        assert_eq!(dir_power_min(DVec3::new(2e12, 0.5, 0.5)), 2f64.powi(-125));
+        assert_eq!(dir_power_min(DVec3::new(2e12, 0.3, 1.0)), 2f64.powi(-124));
+        assert_eq!(dir_power_min(DVec3::new(1e30, 1e-30, 1.0)), 2f64.powi(-60));
+        for c in [0.3, 0.5, 0.7, 1.0, 3.0, 1e-10] {
+            let p = dir_power_min(DVec3::new(1e13, c, 1e13));
+            assert!(p * c >= 2f64.powi(-126) || p == 2f64.powi(-60), "{c}: {p}");
+            assert!(p / 2.0 * c < 2f64.powi(-126) || p == 2f64.powi(-126), "{c}: {p} is not the least");
+        }
     }
 
     #[test]
