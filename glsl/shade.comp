@@ -57,7 +57,7 @@ layout(constant_id = 15) const bool INTEGER_POWER = false;
 // layout::colour_scale): its attenuation is then s / den. Without, every s is 1 and is not read.
 layout(constant_id = 16) const bool COLOUR_SCALE = true;
 // Some light can be bright (attenuation or directional specular colour of 2^40 or more): its specular
-// powers are then kept down to 2^-126 where it is (power_min in phong.glsl). Without, every power below
+// powers are then kept down to 2^-125 where it is (power_min in phong.glsl). Without, every power below
 // 2^-60 is flushed, as no light can lose more than 2^-20 by it.
 layout(constant_id = 17) const bool BRIGHT = true;
 
@@ -230,7 +230,7 @@ void dir_light(DirLight l, Surface s, inout Sums acc) {
 #if defined(PRECISION_F64)
     greal p_min = greal(0.0);
 #else
-    greal p_min = BRIGHT ? l.direction.w : greal(FLUSH_LIMIT); // 2^-126 for a bright light (power_min)
+    greal p_min = BRIGHT ? l.direction.w : greal(FLUSH_LIMIT); // layout::dir_power_min
 #endif
     add_light(s, rvec3(l.direction.xyz), greal(1.0), l.diffuse.xyz, l.specular.xyz, p_min, acc);
 }

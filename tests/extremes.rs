@@ -769,11 +769,12 @@ fn bright_lights_keep_their_specular_tails_in_every_power_path() {
     }
     let specular =
         |shininess| Material { name: None, ka: DVec3::ZERO, kd: DVec3::ZERO, ks: DVec3::ONE, shininess };
-    // Mixed components: a bright directional light's 0.5 keeps is x power normal (dir_power_min).
+    // Mixed components: the directional light's flush follows its 1e30, not its 1e-4 (a flush that
+    // kept 1e-4 x power normal, 2^-112, would drop up to 1e30 x 2^-112 = 1.9e-4: dir_power_min).
     let directional = Light::Directional(vkphong::model::DirectionalLight {
         direction: DVec3::new(0.3, 0.2, -1.0),
         diffuse: DVec3::splat(1e30),
-        specular: DVec3::new(1e30, 1e30, 0.5),
+        specular: DVec3::new(1e30, 1e30, 1e-4),
         space: Space::World,
     });
     let att = Attenuation { a: 0.02, b: 0.1, c: 1.0 };
@@ -806,11 +807,14 @@ fn bright_lights_keep_their_specular_tails_in_every_power_path() {
                 SpecularModel::Phong,
             );
             scene.ambient = DVec3::ZERO;
-            if matches!(light, Light::Directional(_)) {
-                // att = 1: the output is 1e30 x^alpha, so these pixels have x^alpha below 2^-60.
+            // Directional: att = 1 and the output is 1e30 x^alpha, so these pixels have x^alpha below
+            // 2^-60. Point and spot lights: att is at least 1/16 over the plane (at most 1), so these
+            // have att x^alpha below 2^-60 and x^alpha below 2^-56 (at shininess 1000 the point and
+            // spot lights' tails fall between pixels).
+            if shininess < 1000.0 || matches!(light, Light::Directional(_)) {
                 let reference = vkphong::reference::shade(&g, &scene).expect("reference");
                 let tails = reference.iter().filter(|r| r[0] > 1.0 && r[0] < 1e30 * 2f64.powi(-60)).count();
-                assert!(tails >= 5, "{shininess}: only {tails} pixels in the tail below 2^-60");
+                assert!(tails >= 5, "{shininess}: only {tails} pixels in the tail below 2^-60, {light:?}");
             }
             // On outputs far above 1 the error is relative to the output, and the power's f32
             // conditioning sets it: alpha times R.V's rounding (measured up to about alpha x 4e-7, see
@@ -823,6 +827,7 @@ fn bright_lights_keep_their_specular_tails_in_every_power_path() {
             for (name, opts) in kernels {
                 let name = format!("{name}, shininess {shininess}, {light:?}");
                 let out = e.shade(&g, &scene, &opts).unwrap_or_else(|err| panic!("{name}: {err}"));
+                assert_eq!(out.culling.is_some_and(|c| c.1), opts.cull_always, "{name}: the culling kernel");
                 if opts.material_data == MaterialData::Baked {
                     let squared = shininess.fract() == 0.0 && shininess < 512.0;
                     assert_eq!(out.baked_materials, Some(squared), "{name}: the power's path");

@@ -190,12 +190,13 @@ void point_geometry(gvec4 light_pos, gvec4 light_lo, gvec4 att_coef, greal scale
 
 // The power below which a point or spot light's specular power is flushed to 0, given its attenuation
 // (colour-scaled: the light's colours are at most 2, layout::colour_scale). Powers are >= 2^-126 or 0
-// (mathx.glsl), and att >= 2^-60 or 0 (flush_att). A light with att < 2^40 flushes its powers below
-// 2^-60: it drops at most 2^-60 x att x is < 2^-19 per light and att x power stays >= 2^-120, a normal
-// number. A brighter one keeps them down to 2^-126, so that it drops at most 2^-126 x att x is (2^-25
-// for att up to 2^100), where a flush at 2^-60 dropped up to 2^-60 x att x is -- a specular tail of
-// 1e11 under a light of colour 1e30. Directional lights carry theirs in direction.w (the host sets
-// 2^-126 where the specular colour reaches 2^40). In f64 nothing needs flushing (exp2 stops at 2^-600).
+// (mathx.glsl; exp2's >= 2^-125.5), and in f32 att >= 2^-60 or 0 (flush_att). A light with att < 2^40
+// flushes its powers below 2^-60: it drops at most 2^-60 x att x is < 2^-19 per light and att x power
+// stays >= 2^-120, a normal number. A brighter one keeps them down to 2^-126 (exp2 and power_product
+// return 0 below 2^-125), so that it drops at most 2^-125 x att x is (2^-24 for att up to 2^100),
+// where a flush at 2^-60 dropped up to 2^-60 x att x is -- a specular tail of 1e11 under a light of
+// colour 1e30. Directional lights carry theirs in direction.w (layout::dir_power_min). In f64 nothing
+// needs flushing (exp2 stops at 2^-600).
 greal power_min(greal att) {
 #if defined(PRECISION_F64)
     return greal(0.0);

@@ -68,7 +68,7 @@
 // f32 powers (x^alpha, greal in f32 and f16): 2^-126, the smallest normal f32, below which every power
 // is returned as 0; 2^-63, below which a power is not squared (its square would be a denormal); and
 // 2^40, the attenuation (colour-scaled: see layout::colour_scale) from which a light is bright and its
-// powers are kept down to 2^-126 instead of 2^-60 (phong.glsl, power_min).
+// powers are kept down to 2^-126 (2^-125 for exp2) instead of 2^-60 (phong.glsl, power_min).
 #define POWER_FLOOR 1.1754943508222875e-38
 #define POWER_SQUARE_LIMIT 1.0842021724855044e-19
 #define BRIGHT_ATTENUATION 1099511627776.0

@@ -194,19 +194,24 @@ pub const BRIGHT: f64 = 1099511627776.0;
 /// direction.w; point and spot lights get theirs from their attenuation, `power_min` in
 /// glsl/include/phong.glsl). The flush keeps denormals (about 100 cycles an operation on x86) out of
 /// the kernel: 2^-60, which drops at most 2^-60 x is per light (below 2^-20 for is < 2^40). A light
-/// whose specular colour reaches [`BRIGHT`] keeps its powers down to the least power of two p with
-/// p x c >= 2^-126 for its smallest non-zero component c (a directional light's colours are not
-/// colour-scaled, and is x p must stay a normal number too), at least 2^-126 and at most 2^-60: it then
-/// drops at most that p x is. (f64 kernels read no flush.)
+/// whose specular colour reaches [`BRIGHT`] (largest component M) keeps its powers lower: down to the
+/// least power of two p with p x c >= 2^-126 for its smallest non-zero component c, so that is x p
+/// stays a normal number too (a directional light's colours are not colour-scaled), but never above
+/// 2^-30 / M, so that it drops at most max(2^-30, 2^-125 x M) -- accuracy first: a dim component far
+/// below M (1e-30 beside 1e30) then meets denormals, which cost time, not accuracy. Always within
+/// [2^-126, 2^-60]. (f64 kernels read no flush.)
 pub fn dir_power_min(specular: DVec3) -> f64 {
     const DIM: f64 = 8.673617379884035e-19; // 2^-60
-    if specular.max_element() < BRIGHT {
+    let largest = specular.max_element();
+    if largest < BRIGHT {
         return DIM;
     }
     let smallest = specular.to_array().into_iter().filter(|&c| c > 0.0).fold(f64::INFINITY, f64::min);
-    // 2^ceil(log2(2^-126 / smallest)), within [2^-126, 2^-60] (smallest is at most f32::MAX).
-    let e = (-126.0 - smallest.log2()).ceil().clamp(-126.0, -60.0);
-    2f64.powi(e as i32)
+    // 2^ceil(log2(2^-126 / smallest)), capped at 2^floor(log2(2^-30 / largest)); both <= 2^-70 here
+    // (largest >= 2^40), and at least 2^-126 (the components are at most f32::MAX).
+    let normal = (-126.0 - smallest.log2()).ceil();
+    let accurate = (-30.0 - largest.log2()).floor();
+    2f64.powi(normal.min(accurate).clamp(-126.0, -60.0) as i32)
 }
 
 /// Packs every chunk's lights. `uniform_align` is minUniformBufferOffsetAlignment. `plan` is the
@@ -832,14 +837,23 @@ mod tests {
         assert_eq!(dir_power_min(DVec3::new(0.0, 2f64.powi(40), 0.0)), 2f64.powi(-126));
         assert_eq!(dir_power_min(DVec3::ZERO), 2f64.powi(-60));
         // A smaller component raises the flush so that p x c stays normal: 0.5 needs p >= 2^-125, 0.3
-        // 2^-124 (0.3 x 2^-125 < 2^-126), 1e-30 at most 2^-60.
+        // 2^-124 (0.3 x 2^-125 < 2^-126); but never so far that p x M exceeds 2^-30: beside 1e30 even
+        // 1e-4 keeps 2^-126, and 1e-30 beside 2e12 (2^40.9) gets 2^-71.
         assert_eq!(dir_power_min(DVec3::new(2e12, 0.5, 0.5)), 2f64.powi(-125));
         assert_eq!(dir_power_min(DVec3::new(2e12, 0.3, 1.0)), 2f64.powi(-124));
-        assert_eq!(dir_power_min(DVec3::new(1e30, 1e-30, 1.0)), 2f64.powi(-60));
-        for c in [0.3, 0.5, 0.7, 1.0, 3.0, 1e-10] {
-            let p = dir_power_min(DVec3::new(1e13, c, 1e13));
-            assert!(p * c >= 2f64.powi(-126) || p == 2f64.powi(-60), "{c}: {p}");
-            assert!(p / 2.0 * c < 2f64.powi(-126) || p == 2f64.powi(-126), "{c}: {p} is not the least");
+        assert_eq!(dir_power_min(DVec3::new(1e30, 1e30, 1e-4)), 2f64.powi(-126));
+        assert_eq!(dir_power_min(DVec3::new(2e12, 1e-30, 1.0)), 2f64.powi(-71));
+        for m in [2f64.powi(40), 1e13, 1e20, 1e30, f32::MAX as f64] {
+            for c in [0.3, 0.5, 0.7, 1.0, 3.0, 1e-10, 1e-30] {
+                let p = dir_power_min(DVec3::new(m, c, m));
+                assert!((2f64.powi(-126)..=2f64.powi(-70)).contains(&p), "{m}, {c}: {p}");
+                // Accurate: the dropped term stays below 2^-30, or 2^-125 of the light.
+                assert!(p * m <= 2f64.powi(-30).max(2f64.powi(-125) * m), "{m}, {c}: {p} drops too much");
+                // The least such flush that keeps p x c normal, where accuracy allows it.
+                if p * m < 2f64.powi(-31) && p > 2f64.powi(-126) {
+                    assert!(p * c >= 2f64.powi(-126) && p / 2.0 * c < 2f64.powi(-126), "{m}, {c}: {p}");
+                }
+            }
         }
     }
 

@@ -731,7 +731,7 @@ pub fn explain(
     if c.point + c.spot + c.directional > 0 && terms.bright && terms.specular {
         line(
             "bright lights: some light's attenuation or directional specular colour can reach 2^40, so \
-             specular powers are kept down to 2^-126 where a light is that bright (elsewhere they are \
+             specular powers are kept down to 2^-125 where a light is that bright (elsewhere they are \
              flushed below 2^-60, which drops at most 2^-59 of a light's colour-scaled brightness)"
                 .into(),
         );
