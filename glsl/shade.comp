@@ -230,7 +230,7 @@ void dir_light(DirLight l, Surface s, inout Sums acc) {
 #if defined(PRECISION_F64)
     greal p_min = greal(0.0);
 #else
-    greal p_min = BRIGHT ? l.direction.w : greal(FLUSH_LIMIT); // layout::dir_power_min
+    greal p_min = l.direction.w; // layout::dir_power_min (read only with BRIGHT: add_light)
 #endif
     add_light(s, rvec3(l.direction.xyz), greal(1.0), l.diffuse.xyz, l.specular.xyz, p_min, acc);
 }
@@ -429,7 +429,7 @@ void main() {
     // gives k = 0 and Rv = -V, as N = 0 does.
     {
         float inv_u2 = u2 > 0.0 ? 1.0 / u2 : 0.0;
-        float inv_w = eye_apart ? inversesqrt(eye_d2) : 0.0;
+        float inv_w = eye_apart ? inversesqrt(eye_d2) : 0.0; // V's, shared after CSE
         float k = 2.0 * dot(u, to_eye) * (inv_w * inv_u2);
         s.Rv = k * u - s.V;
     }

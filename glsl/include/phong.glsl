@@ -201,7 +201,7 @@ greal power_min(greal att) {
 #if defined(PRECISION_F64)
     return greal(0.0);
 #else
-    return BRIGHT && att >= greal(BRIGHT_ATTENUATION) ? greal(POWER_FLOOR) : greal(FLUSH_LIMIT);
+    return att >= greal(BRIGHT_ATTENUATION) ? greal(POWER_FLOOR) : greal(FLUSH_LIMIT); // used with BRIGHT
 #endif
 }
 
