@@ -69,6 +69,12 @@ layout(constant_id = 17) const bool BRIGHT = true;
 const int POINT_LOOP = POINT_COUNT < MAX_POINT ? POINT_COUNT : MAX_POINT;
 const int DIR_LOOP = DIR_COUNT < MAX_DIR ? DIR_COUNT : MAX_DIR;
 const int SPOT_LOOP = SPOT_COUNT < MAX_SPOT ? SPOT_COUNT : MAX_SPOT;
+// One light in the dispatch (no culling): its power and weight are kept apart (Sums, phong.glsl).
+#if defined(CULL)
+const bool ONE_LIGHT = false;
+#else
+const bool ONE_LIGHT = POINT_LOOP + DIR_LOOP + SPOT_LOOP == 1 && !COMPENSATED;
+#endif
 #if defined(PRECISION_F64)
 #define MAX_MATERIALS 512
 #else
@@ -471,6 +477,8 @@ void main() {
     acc.specular = avec3(0.0);
     acc.diffuse_c = avec3(0.0);
     acc.specular_c = avec3(0.0);
+    acc.power = greal(0.0);
+    acc.spec_weight = avec3(0.0);
 #if defined(CULL)
     // 1. The tile's world-space bounds: a workgroup reduction over its covered pixels.
     init_bounds();
@@ -579,7 +587,13 @@ void main() {
         color += avec3(mat.ambient.xyz);
     }
     if (SPECULAR) {
-        color += avec3(mat.ks.xyz) * min(acc.specular, avec3(GREAL_MAX));
+        if (ONE_LIGHT) {
+            // Both clamps keep the weight finite, so power x weight is never 0 x inf.
+            avec3 k = min(avec3(mat.ks.xyz) * min(acc.spec_weight, avec3(GREAL_MAX)), avec3(GREAL_MAX));
+            color += areal(acc.power) * k;
+        } else {
+            color += avec3(mat.ks.xyz) * min(acc.specular, avec3(GREAL_MAX));
+        }
     }
 #if defined(CULL_TAIL)
     color += tail;

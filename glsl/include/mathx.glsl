@@ -70,12 +70,9 @@ float pow_1m_f32(float t, float alpha, float zero_pow) {
 // for x = 0; t >= 1 gives 0. The exponents are specialisation constants: every test of a bit folds
 // away, and NIR drops the squarings and powers no exponent needs.
 
-// x^e as the product of the powers y_j = x^(2^j) of e's set bits j. No product may be a denormal, so
-// each factor is tested before it is multiplied:
-//   * without BRIGHT (every y_j >= 2^-120 or 0): with several set bits both factors of every product
-//     are flushed below 2^-60 first, and every product is then >= 2^-120, or 0. That changes no
-//     result: a product with a factor below 2^-60 is below 2^-60 too, and integer_power_1m flushes
-//     its result there anyway.
+// x^e as the product of the powers y_j = x^(2^j) of e's set bits j. No product may be a denormal:
+//   * without BRIGHT every y_j is >= 2^-60 or 0 (integer_power_1m), so every product is >= 2^-120 or
+//     0, and one below 2^-60 is flushed: x^e is then >= 2^-60 or 0, as exp2_f32's results are.
 //   * with BRIGHT (every y_j >= 2^-126 or 0): a factor is used only where the two factors' biased
 //     exponents sum to at least 128, which makes the product >= 2^-126; else it is replaced by 0. A
 //     product dropped so is below 2^-125 (one in [2^-126, 2^-125) can be dropped too), and so is every
@@ -84,7 +81,6 @@ greal power_product(int e, greal y0, greal y1, greal y2, greal y3, greal y4, gre
                     greal y7, greal y8, greal y9, greal y10, greal y11, greal y12, greal y13) {
     greal acc = greal(1.0);
     bool any = false;
-    bool several = bitCount(e) > 1;
 #define POW_BIT(j) \
     if ((e & (1 << (j))) != 0) { \
         greal next; \
@@ -93,8 +89,7 @@ greal power_product(int e, greal y0, greal y1, greal y2, greal y3, greal y4, gre
             greal factor = normal ? y##j : greal(0.0); \
             next = acc * factor; \
         } else { \
-            greal yj = several && y##j < greal(FLUSH_LIMIT) ? greal(0.0) : y##j; \
-            greal product = acc * yj; \
+            greal product = acc * y##j; \
             next = product < greal(FLUSH_LIMIT) ? greal(0.0) : product; \
         } \
         acc = any ? next : y##j; \
@@ -110,16 +105,26 @@ greal integer_power_1m(greal t, uint m) {
     greal c = min(t, greal(1.0));
     greal y0 = greal(1.0) - c;
 // (Both candidates are formed first: a select of two plain values stays a select, where glslang
-// would turn a select of expressions into a branch.) A y below 2^-63 is not squared (its square is 0):
-// the square would be a denormal, and every operation on a denormal costs about 100 cycles on x86
-// (measured: without a flush the kernel was slower than with exp2/log2). So every y is >= 2^-126 or 0,
-// and power_product keeps its products normal the same way. (Without BRIGHT the limit is 2^-60, the
-// result's own flush, which changes no result and needs one constant fewer.)
+// would turn a select of expressions into a branch.) No operation may meet a denormal: each costs about
+// 100 cycles on x86, and a select does not keep the discarded candidate from being computed. So
+//   * without BRIGHT, a y below 2^-30 gives 0 instead of its square: every y is then >= 2^-60 or 0
+//     (y0 = 1 - c is >= 2^-24 or 0), every square formed, kept or not, is >= 2^-120, and the powers
+//     need no flush of their own (a square dropped so is below 2^-60, where they are flushed anyway).
+//     Squaring every y down to 2^-60, as before, formed denormal squares that the select then
+//     discarded: removing them made the one-light kernel 1.09x to 1.12x faster (docs/design.md).
+//   * with BRIGHT, where powers are kept down to 2^-126, a y below 2^-63 is replaced by 0 before it is
+//     squared, so every square formed is >= 2^-126 or 0.
 #define POW_SQUARE(j, i) \
     c = c * (greal(2.0) - c); \
     greal from_c##j = greal(1.0) - c; \
-    greal product##j = y##i * y##i; \
-    greal squared##j = y##i < greal(BRIGHT ? POWER_SQUARE_LIMIT : FLUSH_LIMIT) ? greal(0.0) : product##j; \
+    greal squared##j; \
+    if (BRIGHT) { \
+        greal base##j = y##i < greal(POWER_SQUARE_LIMIT) ? greal(0.0) : y##i; \
+        squared##j = base##j * base##j; \
+    } else { \
+        greal product##j = y##i * y##i; \
+        squared##j = y##i < greal(SQUARE_FLUSH) ? greal(0.0) : product##j; \
+    } \
     greal y##j = c < greal(0.5) ? from_c##j : squared##j;
     POW_SQUARE(1, 0) POW_SQUARE(2, 1) POW_SQUARE(3, 2) POW_SQUARE(4, 3) POW_SQUARE(5, 4)
     POW_SQUARE(6, 5) POW_SQUARE(7, 6) POW_SQUARE(8, 7) POW_SQUARE(9, 8) POW_SQUARE(10, 9)
@@ -131,9 +136,9 @@ greal integer_power_1m(greal t, uint m) {
         p = ((k) == 0 || m == uint(k)) ? r : p; \
     }
     BAKED_MATERIAL_SLOTS(POW_PICK)
-    // >= 2^-126 or 0; without BRIGHT flushed below 2^-60 like exp2_f32's results, so that att x power
-    // stays a normal number (with BRIGHT the caller flushes: power_min).
-    return BRIGHT || p >= greal(FLUSH_LIMIT) ? p : greal(0.0);
+    // >= 2^-60 or 0 without BRIGHT, like exp2_f32's results, so that att x power stays a normal
+    // number; >= 2^-126 or 0 with BRIGHT, where the caller flushes (power_min).
+    return p;
 }
 #endif
 

@@ -28,6 +28,11 @@ struct Sums {
     avec3 specular; // sum att * spec * is
     avec3 diffuse_c;
     avec3 specular_c;
+    // ONE_LIGHT (one light in the dispatch): that light's specular power and its is x att (0 where
+    // N.L <= 0), kept apart so that the material's ks multiplies the weight, not the power: the
+    // power, the end of the longest dependency chain, then meets one multiply and one add.
+    greal power;
+    avec3 spec_weight;
 };
 
 // acc += v, compensated (Kahan) when COMPENSATED, else a plain sum.
@@ -85,10 +90,11 @@ dvec3 normalize0_f64(dvec3 v) {
 #define pow_1m pow_1m_f32
 #endif
 
-// The specular factor spec(L) for unit L (or L = 0), given n_dot_l = N.L. Model and accuracy are
-// specialisation constants: the unused paths are removed before code generation. The direction math
-// runs in `real` (f16 in the f16 variant); the power and the result are in `greal`.
-greal specular_factor(Surface s, rvec3 L, real n_dot_l) {
+// The specular power, R.V^alpha or N.H^alpha, for unit L (or L = 0), whatever the sign of N.L (see
+// specular_factor). Model and accuracy are specialisation constants: the unused paths are removed
+// before code generation. The direction math runs in `real` (f16 in the f16 variant); the power and
+// the result are in `greal`. The result is finite, in [0, 1].
+greal specular_power(Surface s, rvec3 L) {
     real base;   // R.V (Phong) or N.H (Blinn-Phong)
     real t;      // 1 - base, computed without cancellation
     if (BLINN) {
@@ -132,6 +138,11 @@ greal specular_factor(Surface s, rvec3 L, real n_dot_l) {
         p = pow_1m(greal(t), s.alpha, s.zero_pow);
 #endif
     }
+    return p;
+}
+// The specular factor spec(L), given n_dot_l = N.L: the power where N.L > 0, else 0.
+greal specular_factor(Surface s, rvec3 L, real n_dot_l) {
+    greal p = specular_power(s, L);
     return n_dot_l > real(0.0) ? p : greal(0.0);
 }
 
@@ -213,10 +224,18 @@ void add_light(Surface s, rvec3 L, greal att, gvec3 id, gvec3 is, greal p_min, i
     greal w = max(greal(n_dot_l), greal(0.0)) * att;
     accumulate(acc.diffuse, acc.diffuse_c, avec3(id * w));
     if (SPECULAR) {
-        greal p = specular_factor(s, L, n_dot_l);
         // Without BRIGHT the accurate powers arrive flushed below 2^-60 already (mathx.glsl).
-        greal ws = (BRIGHT && p < p_min ? greal(0.0) : p) * att;
-        accumulate(acc.specular, acc.specular_c, avec3(is * ws));
+        greal p = specular_power(s, L);
+        p = BRIGHT && p < p_min ? greal(0.0) : p;
+        // Specular only where N.L > 0: the test is on the attenuation, off the power's chain (p is
+        // finite, so p x 0 = 0).
+        greal att_s = n_dot_l > real(0.0) ? att : greal(0.0);
+        if (ONE_LIGHT) {
+            acc.power = p;
+            acc.spec_weight = avec3(is * att_s);
+        } else {
+            accumulate(acc.specular, acc.specular_c, avec3(is * (p * att_s)));
+        }
     }
 }
 

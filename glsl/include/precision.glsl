@@ -71,4 +71,6 @@
 // powers are kept down to 2^-126 (2^-125 for exp2) instead of 2^-60 (phong.glsl, power_min).
 #define POWER_FLOOR 1.1754943508222875e-38
 #define POWER_SQUARE_LIMIT 1.0842021724855044e-19
+// 2^-30: without BRIGHT, a power below it is not squared (its square would be flushed): mathx.glsl.
+#define SQUARE_FLUSH 9.313225746154785e-10
 #define BRIGHT_ATTENUATION 1099511627776.0
