@@ -69,11 +69,15 @@ layout(constant_id = 17) const bool BRIGHT = true;
 const int POINT_LOOP = POINT_COUNT < MAX_POINT ? POINT_COUNT : MAX_POINT;
 const int DIR_LOOP = DIR_COUNT < MAX_DIR ? DIR_COUNT : MAX_DIR;
 const int SPOT_LOOP = SPOT_COUNT < MAX_SPOT ? SPOT_COUNT : MAX_SPOT;
-// One light in the dispatch (no culling): its power and weight are kept apart (Sums, phong.glsl).
+// One light in the dispatch (no culling, no bright light): its power and weight are kept apart (Sums,
+// phong.glsl). A light that is not bright has att x is < 2^41 and (directional) is < 2^40, and valid
+// materials have ks <= 2^20, so ks x is x att cannot saturate where the power would bring the term
+// back into range: the result is the other form's up to rounding. With a bright light it could (a
+// colour of 2e38 at p = 0.5 came out 6% low), so bright lights take the general sum.
 #if defined(CULL)
 const bool ONE_LIGHT = false;
 #else
-const bool ONE_LIGHT = POINT_LOOP + DIR_LOOP + SPOT_LOOP == 1 && !COMPENSATED;
+const bool ONE_LIGHT = POINT_LOOP + DIR_LOOP + SPOT_LOOP == 1 && !COMPENSATED && !BRIGHT;
 #endif
 #if defined(PRECISION_F64)
 #define MAX_MATERIALS 512

@@ -845,6 +845,71 @@ fn bright_lights_keep_their_specular_tails_in_every_power_path() {
     }
 }
 
+#[test]
+fn a_one_light_term_that_only_the_power_brings_into_range_is_not_saturated() {
+    // One light whose ks x is x att exceeds f32's range while x^alpha brings the term back into it: a
+    // point light of colour 2e38 at att = 1 / 0.55 (is x att = 3.6e38), ks = 1; a directional light
+    // of specular colour 1e35 on ks = 2^20 (ks x is = 1e41). The one-light kernel forms ks x is x att
+    // before the power only where that cannot saturate (ONE_LIGHT excludes bright lights): with the
+    // product formed and clamped first the first case came out 6% low and the second 300x low.
+    let Some(mut e) = engine("one light, saturating weight") else { return };
+    let mut g = GBuffer::new(48, 48).expect("g-buffer");
+    for (i, (p, n)) in g.position.iter_mut().zip(&mut g.normal).enumerate() {
+        *p = [((i % 48) as f32 - 23.5) * 0.85, ((i / 48) as f32 - 23.5) * 0.85, 0.0];
+        *n = [0.0, 0.0, 1.0];
+    }
+    let point = point_at(DVec3::new(0.3, -0.2, 3.0), 2e38, Attenuation { a: 0.0, b: 0.0, c: 0.55 });
+    let directional = Light::Directional(vkphong::model::DirectionalLight {
+        direction: DVec3::new(0.1, 0.05, -1.0),
+        diffuse: DVec3::ZERO,
+        specular: DVec3::splat(1e35),
+        space: Space::World,
+    });
+    let baked = ShadeOptions {
+        material_data: MaterialData::Baked,
+        light_data: LightData::Baked,
+        ..Default::default()
+    };
+    let table = ShadeOptions { light_data: LightData::Uniform, ..Default::default() };
+    for (light, ks) in [(point, 1.0), (directional, 2f64.powi(20))] {
+        for shininess in [8.0, 8.5] {
+            let material =
+                Material { name: None, ka: DVec3::ZERO, kd: DVec3::ZERO, ks: DVec3::splat(ks), shininess };
+            let mut scene =
+                scene1(material, vec![light.clone()], DVec3::new(0.0, 0.0, 4.0), SpecularModel::Phong);
+            scene.ambient = DVec3::ZERO;
+            let reference = vkphong::reference::shade(&g, &scene).expect("reference");
+            // Pixels whose true result is representable but whose ks x is x att is not, and where R.V
+            // is not so small that its rounding, times alpha, dominates (above 1e34: R.V > 0.13).
+            let max = f32::MAX as f64;
+            let inside: Vec<usize> = (0..reference.len())
+                .filter(|&i| reference[i][0] > 1e34 && reference[i][0] < 0.9 * max)
+                .collect();
+            assert!(inside.len() >= 20, "{shininess}, {light:?}: only {} pixels in range", inside.len());
+            let tol = 2f64.powi(-16) + shininess * 2f64.powi(-21);
+            for (name, opts) in [("baked", baked), ("table", table)] {
+                let out = e.shade(&g, &scene, &opts).unwrap_or_else(|err| panic!("{name}: {err}"));
+                assert_no_validation_messages(e.device());
+                let worst = inside
+                    .iter()
+                    .map(|&i| ((out.pixels[i][0] as f64 - reference[i][0]) / reference[i][0]).abs())
+                    .fold(0.0, f64::max);
+                assert!(
+                    worst <= tol,
+                    "{name}, shininess {shininess}, {light:?}: max rel {worst:.3e} > {tol:.3e}"
+                );
+                // Where the true result is beyond f32, the output saturates and stays finite.
+                for (o, r) in out.pixels.iter().zip(&reference) {
+                    assert!(o[0].is_finite(), "{name}: non-finite output");
+                    if r[0] >= max {
+                        assert_eq!(o[0], f32::MAX, "{name}: an out-of-range result saturates");
+                    }
+                }
+            }
+        }
+    }
+}
+
 fn run(e: &mut Engine, case: &Case, opts: &ShadeOptions) -> vkphong::Shaded {
     e.shade(&case.g, &case.scene, opts).unwrap_or_else(|err| panic!("{}: {err}", case.name))
 }

@@ -105,15 +105,18 @@ greal integer_power_1m(greal t, uint m) {
     greal c = min(t, greal(1.0));
     greal y0 = greal(1.0) - c;
 // (Both candidates are formed first: a select of two plain values stays a select, where glslang
-// would turn a select of expressions into a branch.) No operation may meet a denormal: each costs about
-// 100 cycles on x86, and a select does not keep the discarded candidate from being computed. So
+// would turn a select of expressions into a branch.) No operation may meet a denormal (for a normal t
+// or t = 0; a denormal t, from an L - Rv whose components are all below 2^-63, is not covered): each
+// costs about 100 cycles on x86, and a select does not keep the discarded candidate from being
+// computed. So
 //   * without BRIGHT, a y below 2^-30 gives 0 instead of its square: every y is then >= 2^-60 or 0
 //     (y0 = 1 - c is >= 2^-24 or 0), every square formed, kept or not, is >= 2^-120, and the powers
 //     need no flush of their own (a square dropped so is below 2^-60, where they are flushed anyway).
 //     Squaring every y down to 2^-60, as before, formed denormal squares that the select then
-//     discarded: removing them made the one-light kernel 1.09x to 1.12x faster (docs/design.md).
+//     discarded: removing them made the one-light kernel 1.08x to 1.12x faster (docs/design.md).
 //   * with BRIGHT, where powers are kept down to 2^-126, a y below 2^-63 is replaced by 0 before it is
-//     squared, so every square formed is >= 2^-126 or 0.
+//     squared, so every square formed is >= 2^-126 or 0 (the test then precedes the multiply on the
+//     chain, one operation more per squaring than without BRIGHT).
 #define POW_SQUARE(j, i) \
     c = c * (greal(2.0) - c); \
     greal from_c##j = greal(1.0) - c; \

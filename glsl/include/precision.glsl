@@ -66,7 +66,8 @@
 #endif
 
 // f32 powers (x^alpha, greal in f32 and f16): 2^-126, the smallest normal f32, below which every power
-// is returned as 0; 2^-63, below which a power is not squared (its square would be a denormal); and
+// is returned as 0; 2^-63, below which a power is not squared with BRIGHT (its square would be a
+// denormal; without BRIGHT the limit is SQUARE_FLUSH, 2^-30); and
 // 2^40, the attenuation (colour-scaled: see layout::colour_scale) from which a light is bright and its
 // powers are kept down to 2^-126 (2^-125 for exp2) instead of 2^-60 (phong.glsl, power_min).
 #define POWER_FLOOR 1.1754943508222875e-38

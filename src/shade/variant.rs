@@ -390,8 +390,11 @@ pub const FEW_LIGHTS_HIGHEST_BIT: u32 = 8;
 ///   overlaps the others'), so the operations decide: the squarings up to the highest bit (8
 ///   operations each: the complement's step, the power taken from it, the square, the flush and the
 ///   two selects), the products of each exponent's set bits (1 each), one select per material and 2
-///   more must come to fewer than `ACCURATE_POWER_OPS`. In practice that means shininess values
-///   below 64 (five squarings);
+///   more (once the power's final flush, which no longer exists; kept so that the crossover stays
+///   where it was measured) must come to fewer than `ACCURATE_POWER_OPS`. In practice that means
+///   shininess values below 64 (five squarings). Remeasured once the squarings formed no denormals
+///   (2026-12-18): squaring the synthetic table at 64 + 1 lights still took 1.17x exp2/log2's time
+///   (273.2 against 233.6 ms);
 /// - with at most [`FEW_LIGHTS`] lights one light's dependency chain decides, since nothing else
 ///   overlaps it, and the squarings' chain is the shorter one up to [`FEW_LIGHTS_HIGHEST_BIT`]
 ///   squarings (shininess below 512). Measured on lavapipe (2026-12-15, the synthetic scene): the
