@@ -28,9 +28,10 @@ struct Sums {
     avec3 specular; // sum att * spec * is
     avec3 diffuse_c;
     avec3 specular_c;
-    // ONE_LIGHT (one light in the dispatch): that light's specular power and its is x att (0 where
-    // N.L <= 0), kept apart so that the material's ks multiplies the weight, not the power: the
-    // power, the end of the longest dependency chain, then meets one multiply and one add.
+    // ONE_LIGHT (one light in the dispatch, not bright: shade.comp): that light's specular power and
+    // its is x att (0 where N.L <= 0), kept apart so that the material's ks multiplies the weight,
+    // not the power: the power, the end of the longest dependency chain, then meets one multiply and
+    // one add.
     greal power;
     avec3 spec_weight;
 };
