@@ -753,6 +753,28 @@ fn bright_lights_at_tiny_attenuation_are_not_flushed_in_any_kernel() {
     }
 }
 
+/// A plane 40 wide at z = 0 facing up, 48 x 48 pixels: seen from 4 above, R.V runs from 1 down to
+/// about 0.1.
+fn specular_plane() -> GBuffer {
+    let mut g = GBuffer::new(48, 48).expect("g-buffer");
+    for (i, (p, n)) in g.position.iter_mut().zip(&mut g.normal).enumerate() {
+        *p = [((i % 48) as f32 - 23.5) * 0.85, ((i / 48) as f32 - 23.5) * 0.85, 0.0];
+        *n = [0.0, 0.0, 1.0];
+    }
+    g
+}
+
+/// The two power paths of a one-light scene: baked lights and materials (squared integer powers),
+/// and uniform lights with the material table (exp2/log2).
+fn baked_and_table() -> [ShadeOptions; 2] {
+    let baked = ShadeOptions {
+        material_data: MaterialData::Baked,
+        light_data: LightData::Baked,
+        ..Default::default()
+    };
+    [baked, ShadeOptions { light_data: LightData::Uniform, ..Default::default() }]
+}
+
 #[test]
 fn bright_lights_keep_their_specular_tails_in_every_power_path() {
     // A light of specular colour 1e30 on purely specular materials: where x^alpha falls below 2^-60
@@ -761,12 +783,7 @@ fn bright_lights_keep_their_specular_tails_in_every_power_path() {
     // powers down to 2^-126 (power_min in phong.glsl). Shininess 127 (seven set bits) and 128 are
     // squared at one light, 100.5 and 1000 use exp2/log2; the table kernel uses exp2/log2 for all.
     let Some(mut e) = engine("bright lights, specular tails") else { return };
-    let mut g = GBuffer::new(48, 48).expect("g-buffer");
-    for (i, (p, n)) in g.position.iter_mut().zip(&mut g.normal).enumerate() {
-        // A plane 40 wide seen from 4 above: R.V from 1 down to about 0.1.
-        *p = [((i % 48) as f32 - 23.5) * 0.85, ((i / 48) as f32 - 23.5) * 0.85, 0.0];
-        *n = [0.0, 0.0, 1.0];
-    }
+    let g = specular_plane();
     let specular =
         |shininess| Material { name: None, ka: DVec3::ZERO, kd: DVec3::ZERO, ks: DVec3::ONE, shininess };
     // Mixed components: the directional light's flush follows its 1e30, not its 1e-4 (a flush that
@@ -790,12 +807,7 @@ fn bright_lights_keep_their_specular_tails_in_every_power_path() {
         range: None,
         space: Space::World,
     });
-    let baked = ShadeOptions {
-        material_data: MaterialData::Baked,
-        light_data: LightData::Baked,
-        ..Default::default()
-    };
-    let table = ShadeOptions { light_data: LightData::Uniform, ..Default::default() };
+    let [baked, table] = baked_and_table();
     let culled =
         ShadeOptions { cull_epsilon: 1e-30, cull_always: true, light_data: LightData::Uniform, ..baked };
     for light in [directional, point, spot] {
@@ -853,11 +865,7 @@ fn a_one_light_term_that_only_the_power_brings_into_range_is_not_saturated() {
     // before the power only where that cannot saturate (ONE_LIGHT excludes bright lights): with the
     // product formed and clamped first the first case came out 6% low and the second 300x low.
     let Some(mut e) = engine("one light, saturating weight") else { return };
-    let mut g = GBuffer::new(48, 48).expect("g-buffer");
-    for (i, (p, n)) in g.position.iter_mut().zip(&mut g.normal).enumerate() {
-        *p = [((i % 48) as f32 - 23.5) * 0.85, ((i / 48) as f32 - 23.5) * 0.85, 0.0];
-        *n = [0.0, 0.0, 1.0];
-    }
+    let g = specular_plane();
     let point = point_at(DVec3::new(0.3, -0.2, 3.0), 2e38, Attenuation { a: 0.0, b: 0.0, c: 0.55 });
     let directional = Light::Directional(vkphong::model::DirectionalLight {
         direction: DVec3::new(0.1, 0.05, -1.0),
@@ -865,12 +873,7 @@ fn a_one_light_term_that_only_the_power_brings_into_range_is_not_saturated() {
         specular: DVec3::splat(1e35),
         space: Space::World,
     });
-    let baked = ShadeOptions {
-        material_data: MaterialData::Baked,
-        light_data: LightData::Baked,
-        ..Default::default()
-    };
-    let table = ShadeOptions { light_data: LightData::Uniform, ..Default::default() };
+    let [baked, table] = baked_and_table();
     for (light, ks) in [(point, 1.0), (directional, 2f64.powi(20))] {
         for shininess in [8.0, 8.5] {
             let material =
